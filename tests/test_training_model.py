@@ -57,7 +57,8 @@ def test_every_output_has_its_shape_for_every_variant(variant, dataset, pairs):
                    style_class=batch["style_class"])
     assert output.trajectory.shape == (8, 10, 2)
     assert output.controls.shape == (8, 3)
-    assert output.controls[:, 0].abs().max() <= 1 and output.controls[:, 1:].min() >= 0
+    if not config.normalize_controls:  # standardised controls are unbounded until the Policy clips them
+        assert output.controls[:, 0].abs().max() <= 1 and output.controls[:, 1:].min() >= 0
     assert (output.style_value is not None) == (variant in ("stage", "bc-pref"))
     if output.style_value is not None:
         assert output.style_value.shape == (8,)

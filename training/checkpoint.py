@@ -108,3 +108,10 @@ def load_checkpoint(path: str | Path) -> dict[str, Any]:
     if payload_digest(payload) != payload[DIGEST_KEY]:
         raise CheckpointError(f"{path}: the content does not match its SHA-256 digest; the file is corrupted")
     return payload
+
+
+def checkpoint_config_values(payload: dict[str, Any]) -> dict[str, Any]:
+    """The checkpoint's config fields; one written before `normalize_controls` existed emits bounded controls."""
+    values = dict(payload["config"])
+    values.setdefault("normalize_controls", "controls" in payload.get("normalization", {}))
+    return values

@@ -55,7 +55,7 @@ def main(argv: list[str] | None = None, prog: str = "stage-sumo train") -> int:
 def _run(args: argparse.Namespace) -> int:
     from pathlib import Path
 
-    from training.checkpoint import load_checkpoint
+    from training.checkpoint import checkpoint_config_values, load_checkpoint
     from training.configuration import StageConfig, load_config
     from training.errors import ConfigError
     from training.train import LAST_CHECKPOINT, train
@@ -67,7 +67,7 @@ def _run(args: argparse.Namespace) -> int:
     if args.resume and args.config is None:
         # Resume with the checkpoint's own config; only what the command line says changes.
         saved = load_checkpoint(Path(args.out) / LAST_CHECKPOINT)
-        config = StageConfig.from_dict(saved["config"], source=str(Path(args.out) / LAST_CHECKPOINT))
+        config = StageConfig.from_dict(checkpoint_config_values(saved), source=str(Path(args.out) / LAST_CHECKPOINT))
     else:
         config = load_config(args.config)
     overrides = {}

@@ -97,6 +97,11 @@ class StageConfig:
     val_fraction: share of episodes held out for validation (episode-level split).
     min_std: lower bound of a normalisation standard deviation, so constant features
         (e.g. a speed limit that never changes) are not blown up.
+    normalize_controls: learn steer/throttle/brake standardised per channel (mean/std of the
+        training split, std floored at min_std = 1e-2, as the STAGE authors' code), so a
+        lane-keeping steer of ~0.01 is as visible to the loss as a throttle of ~0.3; the
+        decoder's control head is then linear and inference un-standardises and clips. False:
+        the decoder emits them in their ranges (tanh, sigmoid; checkpoints before this field).
 
     Bookkeeping
     -----------
@@ -143,6 +148,7 @@ class StageConfig:
 
     val_fraction: float = 0.1
     min_std: float = 1e-2
+    normalize_controls: bool = True
 
     log_interval: int = 50
     eval_interval: int = 500

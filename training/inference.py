@@ -21,7 +21,7 @@ from typing import Mapping
 import numpy as np
 import torch
 
-from training.checkpoint import load_checkpoint
+from training.checkpoint import checkpoint_config_values, load_checkpoint
 from training.configuration import StageConfig, variant_uses_discrete_style, variant_uses_style_value
 from training.errors import CheckpointError, TrainingError
 from training.modeling import StagePolicyModel
@@ -137,7 +137,9 @@ class Policy:
             style_class = torch.from_numpy(self.style_class(styles)).to(self.device)
         output = self.model(observation, style_value=style_value, style_class=style_class)
         trajectory = self.normalizer.denormalize_trajectory(output.trajectory).cpu().numpy().astype(np.float32)
-        controls = output.controls.cpu().numpy().astype(np.float32)
+        controls = self.normalizer.denormalize_controls(output.controls).cpu().numpy().astype(np.float32)
+        controls[:, 0] = np.clip(controls[:, 0], -1.0, 1.0)  # standardised outputs are unbounded
+        controls[:, 1:] = np.clip(controls[:, 1:], 0.0, 1.0)
         return PolicyBatchOutput(trajectory, controls[:, 0], controls[:, 1], controls[:, 2])
 
     # --- the style encoder, for evaluation
@@ -165,7 +167,7 @@ class Policy:
         observation_t = self.normalizer.normalize_observation(
             {name: torch.from_numpy(np.ascontiguousarray(v)).to(self.device) for name, v in batch.items()})
         action_t = {"trajectory": self.normalizer.normalize_trajectory(torch.from_numpy(trajectory).to(self.device)),
-                    "controls": torch.from_numpy(controls).to(self.device)}
+                    "controls": self.normalizer.normalize_controls(torch.from_numpy(controls).to(self.device))}
         posterior = self.model.encode_modality(observation_t, action_t)
         if posterior.style_value is not None:
             return self.calibrated_style(posterior.style_value.double().cpu().numpy())
@@ -188,7 +190,7 @@ def load_policy(path: str | Path, device: str | torch.device = "cpu") -> Policy:
     """A checkpoint (best.pt / last.pt) -> a ready Policy; needs no dataset."""
     payload = load_checkpoint(path)
     try:
-        config = StageConfig.from_dict(payload["config"], source=f"{path} (config)")
+        config = StageConfig.from_dict(checkpoint_config_values(payload), source=f"{path} (config)")
         model = StagePolicyModel(config, payload["observation_spec"])
         model.load_state_dict(payload["model_state"])
     except (TrainingError, RuntimeError, KeyError, TypeError, ValueError) as err:

@@ -17,7 +17,8 @@
                                                                                                      │
  learned queries (10 trajectory + 1 control) ──► transformer decoder (cross-attends memory) ◄────────┘
       ├─ 10 trajectory queries ──► Linear ──► (x, y) per future step (normalised; metres after processing)
-      └─ control query ──► Linear ──► steer (tanh, [-1, 1]), throttle, brake (sigmoid, [0, 1])
+      └─ control query ──► Linear ──► steer, throttle, brake standardised per channel (normalize_controls;
+                                      the Normalizer maps them back), or tanh / sigmoid (older checkpoints)
 ```
 
 Variants change only the modality token: `stage` = [V, z]; `bc-pref` = [V]; `cvae` = [z];
@@ -54,7 +55,7 @@ class ModelOutput:
     """What one forward pass returns; the modality fields are None where the variant or mode has none."""
 
     trajectory: torch.Tensor  # [B, T, 2] normalised trajectory
-    controls: torch.Tensor  # [B, 3] steer in [-1, 1], throttle and brake in [0, 1]
+    controls: torch.Tensor  # [B, 3] standardised (normalize_controls) or steer in [-1, 1], throttle/brake in [0, 1]
     style_value: torch.Tensor | None = None  # [B] raw V(x, a) (training mode)
     style_logits: torch.Tensor | None = None  # [B, 3] discrete style encoder (cvae-discrete, training mode)
     latent_mean: torch.Tensor | None = None  # [B, latent]
@@ -307,6 +308,9 @@ class StagePolicyModel(nn.Module):
         decoded = self.decoder(queries, memory)
         trajectory = self.trajectory_head(decoded[:, : self.chunk_size])
         raw_controls = self.control_head(decoded[:, self.chunk_size])
-        controls = torch.cat([torch.tanh(raw_controls[:, :1]), torch.sigmoid(raw_controls[:, 1:])], dim=1)
+        if self.config.normalize_controls:  # standardised units; the Normalizer maps them back
+            controls = raw_controls
+        else:
+            controls = torch.cat([torch.tanh(raw_controls[:, :1]), torch.sigmoid(raw_controls[:, 1:])], dim=1)
         return ModelOutput(trajectory, controls, posterior.style_value, posterior.style_logits,
                            posterior.latent_mean, posterior.latent_logvar)

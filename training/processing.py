@@ -4,7 +4,10 @@ The statistics (per element mean and standard deviation of every vector observat
 the target trajectory) are computed on the training split only and travel in the checkpoint,
 so the policy normalises a live observation exactly as it normalised the training data.
 The BEV raster is uint8 in {0, 255}: it is only scaled to [0, 1]; it needs no statistics.
-Controls are not normalised: the decoder emits them already in their ranges (tanh, sigmoid).
+Controls (steer, throttle, brake) are standardised per channel when the config asks for it
+(`normalize_controls`): raw steer while keeping a lane is ~0.01, so an unscaled L1 loss barely
+sees it. Their statistics travel in the checkpoint beside the others (`"controls"`); older
+checkpoints have none and their decoder emits bounded controls.
 """
 
 from __future__ import annotations
@@ -28,15 +31,26 @@ class Normalizer:
     """Per-element standardisation of vector observations and of the trajectory (ego frame, metres)."""
 
     def __init__(self, observation_stats: dict[str, tuple[torch.Tensor, torch.Tensor]],
-                 trajectory_stats: tuple[torch.Tensor, torch.Tensor], image_features: tuple[str, ...]):
+                 trajectory_stats: tuple[torch.Tensor, torch.Tensor], image_features: tuple[str, ...],
+                 control_stats: tuple[torch.Tensor, torch.Tensor] | None = None):
         self.observation_stats = {name: (mean.float(), std.float()) for name, (mean, std) in observation_stats.items()}
         self.trajectory_mean, self.trajectory_std = (t.float() for t in trajectory_stats)
         self.image_features = tuple(image_features)
+        self.control_mean, self.control_std = (None, None) if control_stats is None else \
+            (control_stats[0].float(), control_stats[1].float())
+
+    @property
+    def normalizes_controls(self) -> bool:
+        return self.control_mean is not None
 
     @classmethod
     def fit(cls, observations: Mapping[str, np.ndarray], observation_spec: Mapping[str, Mapping],
-            trajectory: np.ndarray, trajectory_valid: np.ndarray, min_std: float) -> "Normalizer":
-        """Statistics over the given (training) samples; trajectory points past an episode end are skipped."""
+            trajectory: np.ndarray, trajectory_valid: np.ndarray, min_std: float,
+            controls: np.ndarray | None = None) -> "Normalizer":
+        """Statistics over the given (training) samples; trajectory points past an episode end are skipped.
+
+        `controls` [N, 3] (steer, throttle, brake): per-channel statistics when given.
+        """
         stats = {}
         images = []
         for name, entry in observation_spec.items():
@@ -52,12 +66,15 @@ class Normalizer:
         mean = (trajectory * weight).sum(axis=0) / count
         var = (((trajectory - mean) ** 2) * weight).sum(axis=0) / count
         std = np.maximum(np.sqrt(var), min_std)
-        return cls(stats, (torch.from_numpy(mean), torch.from_numpy(std)), tuple(images))
+        control_stats = None if controls is None else _mean_std(np.asarray(controls, dtype=np.float64), min_std)
+        return cls(stats, (torch.from_numpy(mean), torch.from_numpy(std)), tuple(images), control_stats)
 
     def to(self, device: torch.device | str) -> "Normalizer":
         self.observation_stats = {n: (m.to(device), s.to(device)) for n, (m, s) in self.observation_stats.items()}
         self.trajectory_mean = self.trajectory_mean.to(device)
         self.trajectory_std = self.trajectory_std.to(device)
+        if self.normalizes_controls:
+            self.control_mean, self.control_std = self.control_mean.to(device), self.control_std.to(device)
         return self
 
     def normalize_observation(self, observation: Mapping[str, torch.Tensor]) -> dict[str, torch.Tensor]:
@@ -75,20 +92,36 @@ class Normalizer:
     def denormalize_trajectory(self, trajectory: torch.Tensor) -> torch.Tensor:
         return trajectory * self.trajectory_std + self.trajectory_mean
 
+    def normalize_controls(self, controls: torch.Tensor) -> torch.Tensor:
+        """Raw controls [..., 3] -> the model's units (unchanged when the controls are not normalised)."""
+        if not self.normalizes_controls:
+            return controls
+        return (controls - self.control_mean) / self.control_std
+
+    def denormalize_controls(self, controls: torch.Tensor) -> torch.Tensor:
+        if not self.normalizes_controls:
+            return controls
+        return controls * self.control_std + self.control_mean
+
     def state_dict(self) -> dict:
         """Tensors and plain types only (loadable with torch.load(weights_only=True))."""
-        return {
+        state = {
             "observation": {n: {"mean": m.cpu(), "std": s.cpu()} for n, (m, s) in self.observation_stats.items()},
             "trajectory": {"mean": self.trajectory_mean.cpu(), "std": self.trajectory_std.cpu()},
             "image_features": list(self.image_features),
         }
+        if self.normalizes_controls:
+            state["controls"] = {"mean": self.control_mean.cpu(), "std": self.control_std.cpu(),
+                                 "channels": ["steer", "throttle", "brake"]}
+        return state
 
     @classmethod
     def from_state_dict(cls, state: Mapping) -> "Normalizer":
         try:
             obs = {n: (v["mean"], v["std"]) for n, v in state["observation"].items()}
             traj = (state["trajectory"]["mean"], state["trajectory"]["std"])
-            return cls(obs, traj, tuple(state["image_features"]))
+            controls = (state["controls"]["mean"], state["controls"]["std"]) if "controls" in state else None
+            return cls(obs, traj, tuple(state["image_features"]), controls)
         except (KeyError, TypeError, AttributeError) as err:
             raise CheckpointError(f"normalisation statistics are incomplete ({err})") from None
 

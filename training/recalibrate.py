@@ -19,7 +19,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from training.checkpoint import DIGEST_KEY, load_checkpoint, save_checkpoint
+from training.checkpoint import DIGEST_KEY, checkpoint_config_values, load_checkpoint, save_checkpoint
 from training.configuration import StageConfig
 from training.data import load_episode_dataset
 from training.errors import TrainingError
@@ -31,7 +31,7 @@ from training.train import style_calibration
 def recalibrate(checkpoint: str | Path, data_dir: str | Path, unit: str = "episode",
                 out: str | Path | None = None) -> dict:
     payload = load_checkpoint(checkpoint)
-    config = dataclasses.replace(StageConfig.from_dict(payload["config"], source=f"{checkpoint} (config)"),
+    config = dataclasses.replace(StageConfig.from_dict(checkpoint_config_values(payload), source=f"{checkpoint} (config)"),
                                  calibration_unit=unit)
     train_episodes = payload["training_state"].get("train_episodes")
     if not train_episodes:

@@ -22,7 +22,7 @@ import torch
 import torch.distributed as dist
 from tqdm import tqdm
 
-from training.checkpoint import load_checkpoint, save_checkpoint
+from training.checkpoint import checkpoint_config_values, load_checkpoint, save_checkpoint
 from training.configuration import (
     StageConfig,
     variant_needs_pairs,
@@ -32,6 +32,7 @@ from training.configuration import (
     variant_uses_style_value,
 )
 from training.data import (
+    CONTROL_COLUMNS,
     BatchPlan,
     BatchSampler,
     DatasetSplit,
@@ -121,7 +122,7 @@ def forward_and_loss(model: torch.nn.Module, normalizer: Normalizer, batch: dict
     """One training forward pass (modality encoder on the recorded action) and its loss terms."""
     observation = normalizer.normalize_observation(batch["observation"])
     target_trajectory = normalizer.normalize_trajectory(batch["trajectory"])
-    action = {"trajectory": target_trajectory, "controls": batch["control_window"]}
+    action = {"trajectory": target_trajectory, "controls": normalizer.normalize_controls(batch["control_window"])}
     latent_noise = None
     if variant_uses_latent(config.variant):
         latent_noise = torch.from_numpy(plan.latent_noise).to(target_trajectory.device)
@@ -134,7 +135,8 @@ def forward_and_loss(model: torch.nn.Module, normalizer: Normalizer, batch: dict
         pair_label = torch.from_numpy(plan.pair_label).to(target_trajectory.device)
     return stage_loss(
         trajectory=output.trajectory, target_trajectory=target_trajectory, trajectory_valid=batch["trajectory_valid"],
-        controls=output.controls, target_controls=batch["controls"], global_samples=plan.global_samples,
+        controls=output.controls, target_controls=normalizer.normalize_controls(batch["controls"]),
+        global_samples=plan.global_samples,
         global_trajectory_points=plan.global_trajectory_points, pref_weight=config.pref_weight,
         kl_weight=config.kl_weight, latent_mean=output.latent_mean, latent_logvar=output.latent_logvar,
         style_a=style_a, style_b=style_b, pair_label=pair_label, global_pairs=plan.global_pairs,
@@ -164,7 +166,7 @@ def raw_style_values(model: StagePolicyModel, normalizer: Normalizer, dataset: E
         batch = batch_tensors(dataset, samples[start: start + EVAL_BATCH], device)
         observation = normalizer.normalize_observation(batch["observation"])
         action = {"trajectory": normalizer.normalize_trajectory(batch["trajectory"]),
-                  "controls": batch["control_window"]}
+                  "controls": normalizer.normalize_controls(batch["control_window"])}
         posterior = model.encode_modality(observation, action)
         if posterior.style_value is not None:
             values.append(posterior.style_value.cpu().numpy())
@@ -214,14 +216,16 @@ def evaluate(model: StagePolicyModel, normalizer: Normalizer, dataset: EpisodeDa
     was_training = model.training
     model.eval()
     samples = _subset(split.val_samples, config.eval_max_samples, config.seed, 19)
-    sums = {"trajectory": 0.0, "trajectory_m": 0.0, "points": 0, "controls": 0.0, "kl": 0.0}
+    sums = {"trajectory": 0.0, "trajectory_m": 0.0, "points": 0, "controls": 0.0, "kl": 0.0,
+            "controls_raw": np.zeros(len(CONTROL_COLUMNS)), "controls_normalised": np.zeros(len(CONTROL_COLUMNS))}
     for start in range(0, len(samples), EVAL_BATCH):
         batch = batch_tensors(dataset, samples[start: start + EVAL_BATCH], device, style_class)
         observation = normalizer.normalize_observation(batch["observation"])
         target = normalizer.normalize_trajectory(batch["trajectory"])
         style_value = None
         if variant_uses_modality(config.variant):
-            posterior = model.encode_modality(observation, {"trajectory": target, "controls": batch["control_window"]})
+            posterior = model.encode_modality(observation, {
+                "trajectory": target, "controls": normalizer.normalize_controls(batch["control_window"])})
             style_value = posterior.style_value
             if posterior.latent_mean is not None:
                 sums["kl"] += float(kl_to_standard_normal(posterior.latent_mean, posterior.latent_logvar).sum())
@@ -232,7 +236,13 @@ def evaluate(model: StagePolicyModel, normalizer: Normalizer, dataset: EpisodeDa
         metres = normalizer.denormalize_trajectory(output.trajectory)
         sums["trajectory_m"] += float((((metres - batch["trajectory"]) ** 2).sum(-1).sqrt() * mask[..., 0]).sum())
         sums["points"] += int(batch["trajectory_valid"].sum())
-        sums["controls"] += float((output.controls - batch["controls"]).abs().sum())
+        target_controls = normalizer.normalize_controls(batch["controls"])
+        sums["controls"] += float((output.controls - target_controls).abs().sum())
+        raw = normalizer.denormalize_controls(output.controls)
+        sums["controls_raw"] += (raw - batch["controls"]).abs().sum(0).double().cpu().numpy()
+        # the same error in units of each channel's training-split std (1e-2 floor): what the loss weighs
+        scale = normalizer.control_std if normalizer.normalizes_controls else torch.ones(3, device=raw.device)
+        sums["controls_normalised"] += ((raw - batch["controls"]).abs() / scale).sum(0).double().cpu().numpy()
     count = max(len(samples), 1)
     metrics: dict[str, Any] = {
         "split": "val",
@@ -243,6 +253,11 @@ def evaluate(model: StagePolicyModel, normalizer: Normalizer, dataset: EpisodeDa
         "pref_loss": None,
         "pref_accuracy": None,
         "val_samples": int(len(samples)),
+        # the per-channel report: mean |error| of the executed controls in their own units and in
+        # training-split standard deviations (a steer error of 0.01 is large when the std is 0.02)
+        "control_mae_per_channel": {c: float(v / count) for c, v in zip(CONTROL_COLUMNS, sums["controls_raw"])},
+        "control_mae_per_channel_std": {c: float(v / count)
+                                        for c, v in zip(CONTROL_COLUMNS, sums["controls_normalised"])},
     }
     metrics["mae"] = metrics["trajectory_mae"] + metrics["control_mae"]
     pairs = split.val_pairs
@@ -306,7 +321,7 @@ def train(data_dir: str | Path, pairs_path: str | Path | None, out_dir: str | Pa
     saved = None
     if resume:
         saved = load_checkpoint(out_dir / LAST_CHECKPOINT)
-        _check_resume_config(StageConfig.from_dict(saved["config"], source=str(out_dir / LAST_CHECKPOINT)), config,
+        _check_resume_config(StageConfig.from_dict(checkpoint_config_values(saved), source=str(out_dir / LAST_CHECKPOINT)), config,
                              out_dir / LAST_CHECKPOINT)
     group = setup_process_group(config)
     try:
@@ -343,7 +358,8 @@ def _train(data_dir: Path, pairs_path: Path | None, out_dir: Path, config: Stage
         style_class = style_classes(scores, score_thresholds)
     train_arrays = dataset.gather(split.train_samples)
     normalizer = Normalizer.fit(train_arrays["observation"], dataset.observation_spec, train_arrays["trajectory"],
-                                train_arrays["trajectory_valid"], config.min_std)
+                                train_arrays["trajectory_valid"], config.min_std,
+                                controls=train_arrays["controls"] if config.normalize_controls else None)
     del train_arrays
     if saved is not None:
         normalizer = Normalizer.from_state_dict(saved["normalization"])

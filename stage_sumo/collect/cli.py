@@ -12,11 +12,13 @@ import math
 import sys
 from pathlib import Path
 
-from stage_sumo.collect.runner import HUMAN_DRIVERS, CollectConfig, collect
+from stage_sumo.collect.runner import HUMAN_DRIVERS, POLICY_DRIVER, CollectConfig, collect
+from stage_sumo.drivers.recovery import ActionNoiseConfig, TakeoverConfig
 from stage_sumo.drivers.style import PRESET_AGGRESSIVENESS, SCRIPTED_DRIVERS
 from stage_sumo.errors import UserError
 
-DRIVERS = (*SCRIPTED_DRIVERS, *HUMAN_DRIVERS)
+DRIVERS = (*SCRIPTED_DRIVERS, *HUMAN_DRIVERS, POLICY_DRIVER)
+EXPERTS = ("mixed", *PRESET_AGGRESSIVENESS)
 
 EXAMPLE = """\
 examples:
@@ -25,6 +27,14 @@ examples:
   stage-sumo collect --driver normal --aggressiveness 0.3 --scenario straight --episodes 5 --out data_a03/
   stage-sumo collect --driver keyboard --scenario right_turn --episodes 3 --out human/    # a window opens
   stage-sumo collect --driver wheel --wheel-profile my_wheel.yaml --scenario all --episodes 2 --out human/
+  stage-sumo collect --driver mixed --noise 0.1 --noise-steer 0.05 --noise-correlation-s 0.5 --seed 1 --out data/
+  stage-sumo collect --driver policy --checkpoint ckpt/best.pt --expert mixed --seed 2 --episodes 20 --out data/
+
+Recovery data (docs/collect.md): --noise perturbs the controls a scripted driver executes while each row
+keeps its clean action as the label (DART); --driver policy lets a trained policy drive at a style drawn
+per episode over [-1, 1] while a scripted expert in the shadow labels every state it reaches (DAgger) and
+takes over when the policy drifts (--takeover-offset-m, --takeover-heading-rad). Column executed_action
+says which action moved the car.
 
 Episode i of a scenario gets a seed derived from (--seed, scenario, i), the same for every driver, so
 drivers meet the same traffic. Re-running the same command resumes: finished episodes are skipped.
@@ -53,6 +63,20 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
                    help="human drivers: 1 = real time at 10 Hz, 0.5 = half speed, 2 = double, 0 = no waiting (default 1)")
     p.add_argument("--wheel-profile", metavar="YAML", help="wheel driver: axis mapping (default: Logitech G923)")
     p.add_argument("--joystick", default="0", metavar="N", help="wheel driver: joystick index (default 0)")
+    p.add_argument("--noise", metavar="SIGMA",
+                   help="scripted drivers: add N(0, SIGMA) to the executed steer, throttle and brake; labels stay clean")
+    for channel in ("steer", "throttle", "brake"):
+        p.add_argument(f"--noise-{channel}", metavar="SIGMA", help=f"noise on the executed {channel} only (overrides --noise)")
+    p.add_argument("--noise-correlation-s", default="0", metavar="T",
+                   help="time constant of the noise (Ornstein-Uhlenbeck, stationary std SIGMA); 0 = white (default)")
+    p.add_argument("--checkpoint", metavar="CKPT", help="--driver policy: the policy that drives (default: the bundled model)")
+    p.add_argument("--expert", default="mixed", metavar="EXPERT",
+                   help="--driver policy: the shadow expert, mixed (aggressiveness from the episode's style, "
+                        "default) or a preset (" + ", ".join(PRESET_AGGRESSIVENESS) + ")")
+    p.add_argument("--takeover-offset-m", default=str(TakeoverConfig.max_lane_offset_m), metavar="M",
+                   help=f"--driver policy: the expert takes over beyond this lane offset (default {TakeoverConfig.max_lane_offset_m})")
+    p.add_argument("--takeover-heading-rad", default=str(TakeoverConfig.max_heading_error_rad), metavar="RAD",
+                   help=f"--driver policy: ...or this heading error (default {TakeoverConfig.max_heading_error_rad})")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.set_defaults(func=run)
     p.error = lambda message: _usage_error(p, message)
@@ -92,7 +116,7 @@ def config_from_args(args) -> CollectConfig:
         raise UserError(f"unknown driver '{driver}' (choose one of: {', '.join(DRIVERS)})")
     aggressiveness = None
     if args.aggressiveness is not None:
-        if driver not in PRESET_AGGRESSIVENESS:
+        if driver not in PRESET_AGGRESSIVENESS and not (driver == POLICY_DRIVER and args.expert != "mixed"):
             raise UserError(f"--aggressiveness applies to the scripted presets ({', '.join(PRESET_AGGRESSIVENESS)}), "
                             f"not to '{driver}'")
         aggressiveness = _float(args.aggressiveness, "--aggressiveness")
@@ -115,11 +139,48 @@ def config_from_args(args) -> CollectConfig:
         raise UserError("--workers > 1 works for scripted drivers without --gui (one person, one window)")
     if args.wheel_profile and driver != "wheel":
         raise UserError("--wheel-profile applies to --driver wheel")
+    noise = _noise_config(args)
+    if noise.active and driver not in SCRIPTED_DRIVERS:
+        raise UserError(f"--noise applies to the scripted drivers ({', '.join(SCRIPTED_DRIVERS)}), not to '{driver}'")
+    if driver != POLICY_DRIVER and (args.checkpoint or args.expert != "mixed"):
+        raise UserError("--checkpoint and --expert apply to --driver policy")
+    if args.expert not in EXPERTS:
+        raise UserError(f"unknown --expert '{args.expert}' (choose one of: {', '.join(EXPERTS)})")
+    if args.checkpoint and not Path(args.checkpoint).is_file():
+        raise UserError(f"--checkpoint '{args.checkpoint}' does not exist")
+    takeover = TakeoverConfig(max_lane_offset_m=_positive(args.takeover_offset_m, "--takeover-offset-m"),
+                              max_heading_error_rad=_positive(args.takeover_heading_rad, "--takeover-heading-rad"))
     return CollectConfig(driver=driver, scenarios=scenarios, scenario_sources=sources, episodes=episodes, seed=seed, out=Path(args.out),
                          aggressiveness=aggressiveness, workers=workers, gui=args.gui, overwrite=args.overwrite,
                          progress=not args.no_progress, realtime_factor=realtime,
                          wheel_profile=Path(args.wheel_profile) if args.wheel_profile else None,
-                         joystick_index=joystick)
+                         joystick_index=joystick, noise=noise,
+                         checkpoint=Path(args.checkpoint) if args.checkpoint else None, expert=args.expert,
+                         takeover=takeover)
+
+
+def _positive(value: str, name: str) -> float:
+    number = _float(value, name)
+    if number <= 0:
+        raise UserError(f"{name} must be > 0, got {value}")
+    return number
+
+
+def _noise_config(args) -> ActionNoiseConfig:
+    """--noise sets every channel, --noise-<channel> overrides one; all must be >= 0."""
+    base = 0.0 if args.noise is None else _float(args.noise, "--noise")
+    sigmas = {}
+    for channel in ("steer", "throttle", "brake"):
+        given = getattr(args, f"noise_{channel}")
+        name = f"--noise-{channel}" if given is not None else "--noise"
+        sigma = _float(given, name) if given is not None else base
+        if sigma < 0:
+            raise UserError(f"{name} must be >= 0, got {sigma}")
+        sigmas[f"{channel}_sigma"] = sigma
+    correlation = _float(args.noise_correlation_s, "--noise-correlation-s")
+    if correlation < 0:
+        raise UserError(f"--noise-correlation-s must be >= 0, got {args.noise_correlation_s}")
+    return ActionNoiseConfig(correlation_s=correlation, **sigmas)
 
 
 def run(args) -> int:

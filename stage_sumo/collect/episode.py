@@ -1,7 +1,9 @@
 """Drive one episode and turn it into the rows of an episode file (plus its manifest entry).
 
-Row t holds the state at step t, every observation computed from it, and the
-action the driver chose from it (which moves the ego from t to t + 1); the
+Row t holds the state at step t, every observation computed from it, the
+action the driver chose from it as the label, and the action executed (which
+moves the ego from t to t + 1; the same unless the driver perturbs its action
+or a policy drives with an expert in the shadow: `drivers.recovery`); the
 terminal state has no action and is not a row, but its pose still ends the
 trajectory targets of the last rows.
 """
@@ -10,6 +12,7 @@ from __future__ import annotations
 
 import json
 import math
+from collections import Counter
 from dataclasses import dataclass
 
 import numpy as np
@@ -17,6 +20,7 @@ import pyarrow as pa
 
 from stage_sumo.collect.format import EPISODE_METADATA_KEY, FUTURE_STEPS, SCALAR_COLUMNS, arrow_schema, episode_id
 from stage_sumo.collect.metrics import EpisodeMetrics
+from stage_sumo.drivers.base import LabelledAction
 from stage_sumo.observations import ObservationBuilder
 from stage_sumo.sim.ego import Action
 
@@ -82,9 +86,12 @@ def record_episode(world, driver, builder: ObservationBuilder, job: EpisodeJob, 
     while not state.done or k == 0:
         obs = builder.build(world)
         action = driver.act(world) if not state.done else Action()  # a spawn that ends at once still gets a row
+        labelled = getattr(driver, "last_labelled", None) if not state.done else None
+        if labelled is None:
+            labelled = LabelledAction(executed=action, label=action, executed_action="label")
         for name, value in obs.items():
             obs_buffers[name][k] = value.reshape(-1)
-        _append_scalars(scalars, state, action)
+        _append_scalars(scalars, state, labelled)
         metrics.observe(world, state, action)
         k += 1
         if state.done:
@@ -101,12 +108,15 @@ def record_episode(world, driver, builder: ObservationBuilder, job: EpisodeJob, 
     targets, valid = future_targets(np.asarray(poses, dtype=np.float64), k)
     if ended_at_spawn:
         valid[:] = 0
+    executed = Counter(scalars["executed_action"])
     entry = {
         "episode_id": job.episode_id, "file": job.file, "scenario": job.scenario, "driver": job.driver,
         "aggressiveness": None if math.isnan(aggressiveness) else round(aggressiveness, 6),
         "seed": int(job.seed), "steps": int(k), "outcome": outcome, "human": bool(job.human),
         "base_seed": int(job.base_seed), "index": int(job.index), "metrics": metrics.finish(),
+        "executed_actions": {name: int(executed[name]) for name in sorted(executed)},
     }
+    entry.update(getattr(driver, "episode_info", lambda: {})())
     columns = {
         "episode_id": [job.episode_id] * k, "scenario": [job.scenario] * k, "driver": [job.driver] * k,
         "aggressiveness": np.full(k, aggressiveness), "seed": np.full(k, job.seed, dtype=np.int64),
@@ -129,8 +139,9 @@ def record_episode(world, driver, builder: ObservationBuilder, job: EpisodeJob, 
 _CONSTANT = {"episode_id", "scenario", "driver", "aggressiveness", "seed", "outcome"}
 
 
-def _append_scalars(cols: dict[str, list], s, action: Action) -> None:
+def _append_scalars(cols: dict[str, list], s, labelled: LabelledAction) -> None:
     e = s.ego
+    action, executed = labelled.label, labelled.executed
     cols["step"].append(s.step)
     cols["t"].append(s.t)
     cols["x"].append(e.x)
@@ -142,6 +153,10 @@ def _append_scalars(cols: dict[str, list], s, action: Action) -> None:
     cols["steer"].append(action.steer)
     cols["throttle"].append(action.throttle)
     cols["brake"].append(action.brake)
+    cols["executed_steer"].append(executed.steer)
+    cols["executed_throttle"].append(executed.throttle)
+    cols["executed_brake"].append(executed.brake)
+    cols["executed_action"].append(labelled.executed_action)
     cols["lane_id"].append(s.lane_id)
     cols["lane_offset"].append(s.lane_offset)
     cols["heading_error"].append(s.heading_error)

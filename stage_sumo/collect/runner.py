@@ -21,12 +21,14 @@ from stage_sumo.collect.format import episode_seed
 from stage_sumo.collect.metrics import format_summary, summary_rows
 from stage_sumo.collect.store import DatasetStore, write_episode_file
 from stage_sumo.drivers.human import HumanStop
+from stage_sumo.drivers.recovery import ActionNoiseConfig, NoisyDriver, ShadowExpertDriver, TakeoverConfig
 from stage_sumo.drivers.style import PRESET_AGGRESSIVENESS
 from stage_sumo.errors import UserError
 from stage_sumo.observations import ObservationBuilder, ObservationConfig, observation_spec
 from stage_sumo.sim.world import World, WorldConfig
 
 HUMAN_DRIVERS = ("keyboard", "wheel")
+POLICY_DRIVER = "policy"
 
 
 @dataclass(frozen=True)
@@ -53,6 +55,13 @@ class CollectConfig:
     joystick_index: int = 0
     observation: ObservationConfig = field(default_factory=ObservationConfig)
     world: WorldConfig = field(default_factory=WorldConfig)
+    noise: ActionNoiseConfig = field(default_factory=ActionNoiseConfig)
+    """DART: noise on the executed controls of a scripted driver (labels stay clean)."""
+    checkpoint: Path | None = None
+    """`--driver policy`: the policy that drives (None: the bundled model)."""
+    expert: str = "mixed"
+    """`--driver policy`: the shadow expert, `mixed` (aggressiveness from the episode's style) or a preset."""
+    takeover: TakeoverConfig = field(default_factory=TakeoverConfig)
 
     @property
     def human(self) -> bool:
@@ -62,7 +71,16 @@ class CollectConfig:
         sources = dict(zip(self.scenarios, self.scenario_sources)) if self.scenario_sources else {}
         return sources.get(name, name)
 
+    @property
+    def relabels(self) -> bool:
+        """A policy drives and a scripted expert labels (DAgger)."""
+        return self.driver == POLICY_DRIVER
+
     def fixed_aggressiveness(self) -> float | None:
+        if self.relabels:
+            if self.expert == "mixed":
+                return None
+            return self.aggressiveness if self.aggressiveness is not None else PRESET_AGGRESSIVENESS[self.expert]
         if self.human or self.driver == "mixed":
             return None
         return self.aggressiveness if self.aggressiveness is not None else PRESET_AGGRESSIVENESS[self.driver]
@@ -122,9 +140,7 @@ class EpisodeCollector:
 
     def driver(self):
         if self._driver is None:
-            from stage_sumo.drivers.scripted import ScriptedDriver
-
-            self._driver = ScriptedDriver(self.config.driver, aggressiveness=self.config.fixed_aggressiveness())
+            self._driver = make_collect_driver(self.config)
         return self._driver
 
     def run(self, job: EpisodeJob) -> dict:
@@ -151,6 +167,28 @@ class EpisodeCollector:
         if self._world is not None:
             self._world.close()
             self._world = None
+
+
+def make_collect_driver(config: CollectConfig):
+    """The driver a non-human collection drives with: scripted (optionally with action noise) or DAgger."""
+    from stage_sumo.drivers.scripted import ScriptedDriver
+
+    if config.relabels:
+        from stage_sumo.drive import load_policy_or_fail
+        from stage_sumo.drivers.policy import PolicyDriver
+
+        import torch
+
+        torch.set_num_threads(1)  # one SUMO and one small network per process; workers add processes
+        policy = load_policy_or_fail(str(config.checkpoint) if config.checkpoint else None)
+        percentiles = tuple(policy.style_calibration.get("percentiles", (5.0, 95.0)))
+        return ShadowExpertDriver(PolicyDriver(policy), lambda a: ScriptedDriver("normal", aggressiveness=a),
+                                  takeover=config.takeover, calibration_percentiles=percentiles,
+                                  fixed_aggressiveness=config.fixed_aggressiveness())
+    driver = ScriptedDriver(config.driver, aggressiveness=config.fixed_aggressiveness())
+    if config.noise.active:
+        return NoisyDriver(driver, config.noise)
+    return driver
 
 
 # -- worker processes -----------------------------------------------------------------
