@@ -107,6 +107,9 @@ class StageConfig:
     -----------
     log_interval: steps between training lines in metrics.jsonl.
     eval_interval: steps between validation passes (and best/last checkpoints).
+    keep_snapshots: also keep every validation pass's weights as snapshots/step_NNNNNN.pt, the
+        candidates of closed-loop model selection (`stage-sumo select`); best.pt is by validation
+        loss until `select` replaces it.
     eval_max_samples / eval_max_pairs: cap on the validation samples / pairs evaluated.
     calibration_max_samples: training samples whose style values give the calibration.
     calibration_percentiles: the raw style values at these percentiles map to -1 and +1.
@@ -152,6 +155,7 @@ class StageConfig:
 
     log_interval: int = 50
     eval_interval: int = 500
+    keep_snapshots: bool = True
     eval_max_samples: int = 2048
     eval_max_pairs: int = 4096
     calibration_max_samples: int = 20000

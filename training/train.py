@@ -52,9 +52,13 @@ from training.processing import Normalizer
 METRICS_FILE = "metrics.jsonl"
 BEST_CHECKPOINT = "best.pt"
 LAST_CHECKPOINT = "last.pt"
+SNAPSHOT_DIR = "snapshots"
+"""`snapshots/step_NNNNNN.pt` at every validation pass (weights, no optimiser): the candidates
+`stage-sumo select` drives in closed loop to choose best.pt (validation loss says little about
+whether a policy stays on the road)."""
 EVAL_BATCH = 256
 #: Fields a resumed run may change; any other difference from the checkpoint's config is an error.
-RESUMABLE_FIELDS = ("max_steps", "log_interval", "eval_interval", "device", "num_threads")
+RESUMABLE_FIELDS = ("max_steps", "log_interval", "eval_interval", "device", "num_threads", "keep_snapshots")
 
 
 @dataclass
@@ -393,6 +397,8 @@ def _train(data_dir: Path, pairs_path: Path | None, out_dir: Path, config: Stage
         if saved is None:
             for name in (BEST_CHECKPOINT, LAST_CHECKPOINT):
                 (out_dir / name).unlink(missing_ok=True)
+            for stale in (out_dir / SNAPSHOT_DIR).glob("step_*.pt"):
+                stale.unlink()
         _restart_metrics(metrics_path, start_step if saved is not None else None)
 
     def write_metrics(record: dict[str, Any]) -> None:
@@ -473,6 +479,10 @@ def _train(data_dir: Path, pairs_path: Path | None, out_dir: Path, config: Stage
             save_checkpoint(out_dir / LAST_CHECKPOINT, payload)
             if improved:
                 save_checkpoint(out_dir / BEST_CHECKPOINT, payload)
+            if config.keep_snapshots:
+                snapshot = {**payload, "training_state": {k: v for k, v in payload["training_state"].items()
+                                                          if k not in ("optimizer", "scheduler")}}
+                save_checkpoint(out_dir / SNAPSHOT_DIR / f"step_{done:06d}.pt", snapshot)
     bar.close()
     if group.world_size > 1:
         dist.barrier()

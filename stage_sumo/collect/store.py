@@ -23,6 +23,7 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 
 from stage_sumo import __version__
+from stage_sumo.observations.spec import OBSERVATION_SPEC_VERSION
 from stage_sumo.collect.format import EPISODE_ID_RE, EPISODE_METADATA_KEY, FORMAT, FORMAT_VERSION, FUTURE_STEPS, target_spec
 from stage_sumo.errors import UserError
 
@@ -199,6 +200,7 @@ class DatasetStore:
             "step_length_s": self.step_length_s,
             "future_steps": FUTURE_STEPS,
             "observation_spec": self.observation_spec,
+            "observation_spec_version": OBSERVATION_SPEC_VERSION,
             "target_spec": target_spec(),
             "scenarios": sorted({e["scenario"] for e in episodes}),
             "drivers": sorted({e["driver"] for e in episodes}),

@@ -100,9 +100,9 @@ class NoisyDriver:
         noise = self._next_noise(world.config.step_length_s)
         if world.ego.speed < self.noise.min_speed_mps:
             noise = np.array([noise[0], 0.0, 0.0])
-        executed = Action(float(np.clip(label.steer + noise[0], -1.0, 1.0)),
-                          float(np.clip(label.throttle + noise[1], 0.0, 1.0)),
-                          float(np.clip(label.brake + noise[2], 0.0, 1.0)))
+        executed = as_recorded(Action(float(np.clip(label.steer + noise[0], -1.0, 1.0)),
+                                      float(np.clip(label.throttle + noise[1], 0.0, 1.0)),
+                                      float(np.clip(label.brake + noise[2], 0.0, 1.0))))
         self.last_labelled = LabelledAction(executed=executed, label=label, executed_action="perturbed")
         return executed
 
@@ -111,6 +111,11 @@ class NoisyDriver:
         n = self.noise
         return {"action_noise": {"steer_sigma": n.steer_sigma, "throttle_sigma": n.throttle_sigma,
                                  "brake_sigma": n.brake_sigma, "correlation_s": n.correlation_s}}
+
+
+def as_recorded(action: Action) -> Action:
+    """The action rounded to the dataset's float32, so the executed columns are exactly what moved the car."""
+    return Action(*(float(np.float32(v)) for v in (action.steer, action.throttle, action.brake)))
 
 
 # -- DAgger -----------------------------------------------------------------------------
@@ -226,10 +231,12 @@ class ShadowExpertDriver:
                 self.takeovers.append((int(world.state.step), reason))
         if self._expert_steps_left > 0:
             self._expert_steps_left -= 1
-            self.last_labelled = LabelledAction(executed=label, label=label, executed_action="label")
-            return label
-        self.last_labelled = LabelledAction(executed=policy_action, label=label, executed_action="policy")
-        return policy_action
+            executed = as_recorded(label)
+            self.last_labelled = LabelledAction(executed=executed, label=label, executed_action="label")
+            return executed
+        executed = as_recorded(policy_action)
+        self.last_labelled = LabelledAction(executed=executed, label=label, executed_action="policy")
+        return executed
 
     def episode_info(self) -> dict:
         """Manifest entry fields: the commanded style and every takeover (step, reason)."""

@@ -10,6 +10,9 @@ EGO_FEATURES = (
 )
 BEV_CHANNELS = ("drivable", "lane_markings", "route", "vehicles")
 HISTORY_FEATURES = ("x_m", "y_m", "heading_rad", "speed_mps")
+OBSERVATION_SPEC_VERSION = 2
+"""Bumped when a default shape changes (written to every manifest as `observation_spec_version`).
+2: `history_vehicles` 4 -> 8 (the [9, 10, 4] history; see ObservationConfig.history_vehicles)."""
 
 
 @dataclass(frozen=True)
@@ -27,8 +30,12 @@ class ObservationConfig:
     route_points: int = 10
     route_spacing_m: float = 5.0
     history_steps: int = 10
-    history_vehicles: int = 4
-    """Nearest other vehicles in the history (the paper's 5 x 10 x 4 = ego + 4)."""
+    history_vehicles: int = 8
+    """Nearest other vehicles in the history. The paper's 5 x 10 x 4 (ego + 4) misses priority
+    vehicles the ego must yield to: at the left turn, of the (step, oncoming vehicle arriving at
+    the conflict zone within 4 s) events before the ego enters, the 4 nearest include it in 89.9 %,
+    the 24 m BEV in 25.4 %, the 50 m lidar in 57.2 % (missed ones: median 72 m away); the 8 nearest
+    include it in 100 % (scripts/measure_yield_visibility.py, 8 episodes, docs/results/perception)."""
 
     def __post_init__(self):
         if self.bev_size_px < 8 or self.bev_resolution_m <= 0 or not 0 < self.bev_ego_row_fraction < 1:

@@ -1,0 +1,184 @@
+"""Closed-loop model selection: the checkpoint kept as best.pt is the one that drives best.
+
+Validation loss measures one-step imitation on recorded states; whether a policy stays on the
+road, yields and completes its route depends on the states it reaches itself. `stage-sumo select
+CKPT_DIR` drives every snapshot the trainer kept (`snapshots/step_*.pt`, plus last.pt) on
+*validation* seeds at a few styles, scores each by its Average Completion Rate (pluggable:
+`completion` maps one episode summary to the fraction counted as safely completed), and copies
+the winner to best.pt (atomically), with `selection.json` beside it.
+
+Seeds: training data are collected with hashed six-digit seeds (collect.format.episode_seed),
+evaluation uses FIRST_EVAL_SEED (100000) onwards. Validation seeds start at
+VALIDATION_FIRST_SEED and skip every seed of the training dataset's manifest and every seed
+an evaluation of up to EVAL_SEED_RESERVE episodes would use, so the three sets are disjoint.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import shutil
+import tempfile
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Callable
+
+import numpy as np
+
+from stage_sumo.drive import FIRST_EVAL_SEED
+from stage_sumo.errors import UserError
+
+VALIDATION_FIRST_SEED = 60_000
+EVAL_SEED_RESERVE = 1_000
+"""Seeds FIRST_EVAL_SEED ... FIRST_EVAL_SEED + 999 are kept for `stage-sumo eval`."""
+SELECTION_FILE = "selection.json"
+
+
+def lenient_completion(summary: dict) -> float:
+    """The paper's measure: the route fraction driven before the episode ended, whatever ended it."""
+    return float(summary["route_completion"])
+
+
+def strict_completion(summary: dict) -> float:
+    """Strict per-episode completion: 1 only for an episode that ended `completed`; any other
+    outcome (collision, off_road, and the safety outcomes `conflict` / `wrong_way` of issue #10)
+    keeps the route fraction driven before it ended."""
+    return 1.0 if summary.get("outcome") == "completed" else float(summary["route_completion"])
+
+
+@dataclass(frozen=True)
+class SelectionConfig:
+    """What the candidates are driven on: scenarios x styles x seeds, same for every candidate."""
+
+    scenarios: tuple[str, ...]
+    styles: tuple[float, ...] = (-1.0, 0.0, 1.0)
+    seeds_per_scenario: int = 2
+    workers: int = 1
+    max_steps: int | None = None
+    excluded_seeds: frozenset[int] = frozenset()
+
+    def seed_list(self) -> list[int]:
+        reserved = set(range(FIRST_EVAL_SEED, FIRST_EVAL_SEED + EVAL_SEED_RESERVE)) | set(self.excluded_seeds)
+        seeds, seed = [], VALIDATION_FIRST_SEED
+        while len(seeds) < self.seeds_per_scenario:
+            if seed not in reserved:
+                seeds.append(seed)
+            seed += 1
+        return seeds
+
+
+def candidate_checkpoints(ckpt_dir: Path) -> list[Path]:
+    """Every snapshot the trainer kept, and last.pt when no snapshot has its step."""
+    snapshots = sorted((ckpt_dir / "snapshots").glob("step_*.pt"))
+    last = ckpt_dir / "last.pt"
+    if last.is_file():
+        last_step = _step_of(last)
+        if not any(_step_of(s) == last_step for s in snapshots):
+            snapshots.append(last)
+    return snapshots
+
+
+def _step_of(path: Path) -> int:
+    from training.checkpoint import load_checkpoint
+
+    return int(load_checkpoint(path)["training_state"]["step"])
+
+
+def _sha256(path: Path) -> str:
+    return hashlib.sha256(Path(path).read_bytes()).hexdigest()[:16]
+
+
+def closed_loop_scores(candidates: list[Path], config: SelectionConfig, cache_dir: Path,
+                       completion: Callable[[dict], float] = strict_completion,
+                       progress: bool = True) -> list[dict]:
+    """Drive every candidate on the same episodes; one row per candidate with its ACR and details."""
+    from stage_sumo.evaluation.jobs import EpisodeJob
+    from stage_sumo.evaluation.pipeline import resolve_scenarios
+    from stage_sumo.evaluation.runner import ResultCache, run_jobs
+    from training.inference import load_policy
+
+    scenarios = resolve_scenarios(",".join(config.scenarios))
+    seeds = config.seed_list()
+    jobs_by_candidate: dict[Path, list[EpisodeJob]] = {}
+    for path in candidates:
+        variant = load_policy(path).variant
+        digest = _sha256(path)
+        jobs_by_candidate[path] = [
+            EpisodeJob(tag="select", method=variant, scenario=ref.spec, seed=seed, checkpoint=str(path),
+                       checkpoint_sha256=digest, style=float(style), max_steps=config.max_steps,
+                       scenario_sha256=ref.sha256)
+            for ref in scenarios for style in config.styles for seed in seeds]
+    all_jobs = [job for jobs in jobs_by_candidate.values() for job in jobs]
+    results = run_jobs(all_jobs, ResultCache(cache_dir), workers=config.workers, desc="select", progress=progress)
+    rows = []
+    for path, jobs in jobs_by_candidate.items():
+        summaries = [results[job.key]["summary"] for job in jobs]
+        values = np.array([completion(s) for s in summaries])
+        by_scenario = {}
+        for ref in scenarios:
+            mine = [completion(s) for s in summaries if s["scenario"] == ref.name]
+            by_scenario[ref.name] = float(np.mean(mine) * 100)
+        rows.append({"checkpoint": str(path), "step": _step_of(path), "acr_pct": float(values.mean() * 100),
+                     "min_episode_pct": float(values.min() * 100), "by_scenario_pct": by_scenario,
+                     "outcomes": _count(s["outcome"] for s in summaries), "episodes": len(summaries)})
+    return rows
+
+
+def pick_best(rows: list[dict]) -> dict:
+    """Highest ACR; ties by the worse scenario's ACR, then the later step (more training, same driving)."""
+    if not rows:
+        raise UserError("no candidate checkpoints to select from (train with keep_snapshots)")
+    return max(rows, key=lambda r: (round(r["acr_pct"], 6), round(min(r["by_scenario_pct"].values()), 6), r["step"]))
+
+
+def select_best(ckpt_dir: Path, config: SelectionConfig, completion: Callable[[dict], float] = strict_completion,
+                progress: bool = True) -> dict:
+    """Score the candidates of `ckpt_dir`, copy the winner to best.pt, write selection.json; the report."""
+    ckpt_dir = Path(ckpt_dir)
+    candidates = candidate_checkpoints(ckpt_dir)
+    if not candidates:
+        raise UserError(f"{ckpt_dir}: no snapshots/step_*.pt or last.pt to select from")
+    rows = closed_loop_scores(candidates, config, ckpt_dir / "selection_cache", completion, progress)
+    best = pick_best(rows)
+    _copy_atomic(Path(best["checkpoint"]), ckpt_dir / "best.pt")
+    report = {"criterion": f"{completion.__name__} Average Completion Rate on validation seeds",
+              "seeds": config.seed_list(), "styles": list(config.styles), "scenarios": list(config.scenarios),
+              "best": best, "candidates": rows}
+    from stage_sumo.closed_loop import write_json_atomic
+
+    write_json_atomic(ckpt_dir / SELECTION_FILE, report)
+    return report
+
+
+def training_seeds(ckpt_dir: Path) -> set[int]:
+    """Seeds of the dataset the run was trained on (read from its manifest, when it is still there)."""
+    from training.checkpoint import load_checkpoint
+
+    for name in ("last.pt", "best.pt"):
+        path = Path(ckpt_dir) / name
+        if path.is_file():
+            data_dir = load_checkpoint(path)["training_state"].get("data_dir")
+            manifest = Path(data_dir or "") / "manifest.json"
+            if data_dir and manifest.is_file():
+                return {int(e["seed"]) for e in json.loads(manifest.read_text())["episodes"]}
+    return set()
+
+
+def _copy_atomic(source: Path, target: Path) -> None:
+    fd, tmp = tempfile.mkstemp(prefix=f".{target.name}.", suffix=".tmp", dir=target.parent)
+    import os
+
+    os.close(fd)
+    try:
+        shutil.copyfile(source, tmp)
+        os.replace(tmp, target)
+    finally:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+
+
+def _count(values) -> dict[str, int]:
+    out: dict[str, int] = {}
+    for v in values:
+        out[v] = out.get(v, 0) + 1
+    return out
