@@ -1,8 +1,10 @@
 """Copy a trained checkpoint into the package as the bundled default model, with a summary.
 
-    python scripts/bundle_model.py RUN_DIR
+    python scripts/bundle_model.py RUN_DIR [CKPT_DIR [PAIRS_DIR]]
 
-RUN_DIR holds data/ (stage-sumo collect), pairs/ (stage-sumo score) and ckpt/ (stage-sumo train).
+RUN_DIR holds data/ (stage-sumo collect), pairs/ (stage-sumo score) and ckpt/ (stage-sumo train);
+CKPT_DIR / PAIRS_DIR name other ones (the last DAgger round's). CKPT_DIR/selection.json, when
+`stage-sumo select` wrote it, goes into the summary.
 The optimiser state is dropped (it is only needed to resume), which keeps the package small;
 stage_cpu.json records what the model was trained on and how well it did.
 """
@@ -18,14 +20,16 @@ from training.checkpoint import DIGEST_KEY, load_checkpoint, save_checkpoint
 MODELS = Path(__file__).resolve().parent.parent / "stage_sumo" / "models"
 
 
-def main(run_dir: str) -> None:
+def main(run_dir: str, ckpt_dir: str | None = None, pairs_dir: str | None = None) -> None:
     run = Path(run_dir)
-    payload = load_checkpoint(run / "ckpt" / "best.pt")
+    ckpt = Path(ckpt_dir) if ckpt_dir else run / "ckpt"
+    pairs = Path(pairs_dir) if pairs_dir else run / "pairs"
+    payload = load_checkpoint(ckpt / "best.pt")
     payload.pop(DIGEST_KEY)
     payload["training_state"] = {"step": payload["training_state"].get("step")}
     save_checkpoint(MODELS / "stage_cpu.pt", payload)
     manifest = json.loads((run / "data" / "manifest.json").read_text())
-    metrics = [json.loads(line) for line in (run / "ckpt" / "metrics.jsonl").read_text().splitlines() if line]
+    metrics = [json.loads(line) for line in (ckpt / "metrics.jsonl").read_text().splitlines() if line]
     summary = {
         "checkpoint": "stage_cpu.pt",
         "variant": payload["variant"],
@@ -36,16 +40,30 @@ def main(run_dir: str) -> None:
         "pairs_file_rows": None,
         "last_logged": metrics[-1] if metrics else None,
         "reproduce": "scripts/train_bundled_model.sh",
+        "executed_actions": _executed_counts(manifest),
     }
+    selection = ckpt / "selection.json"
+    if selection.is_file():
+        report = json.loads(selection.read_text())
+        summary["closed_loop_selection"] = {k: report.get(k) for k in ("criterion", "seeds", "styles", "best")}
     try:
         import pandas as pd
 
-        summary["pairs_file_rows"] = int(len(pd.read_parquet(run / "pairs" / "pairs.parquet", columns=["label"])))
+        summary["pairs_file_rows"] = int(len(pd.read_parquet(pairs / "pairs.parquet", columns=["label"])))
     except Exception:  # the summary is informative; the model is what matters
         pass
     (MODELS / "stage_cpu.json").write_text(json.dumps(summary, indent=2) + "\n")
-    print(f"bundled {run / 'ckpt' / 'best.pt'} -> {MODELS / 'stage_cpu.pt'}")
+    print(f"bundled {ckpt / 'best.pt'} -> {MODELS / 'stage_cpu.pt'}")
+
+
+def _executed_counts(manifest: dict) -> dict:
+    """Rows per executed-action kind (label / perturbed / policy) over the training data."""
+    counts: dict[str, int] = {}
+    for entry in manifest["episodes"]:
+        for kind, n in (entry.get("executed_actions") or {"label": entry["steps"]}).items():
+            counts[kind] = counts.get(kind, 0) + int(n)
+    return counts
 
 
 if __name__ == "__main__":
-    main(sys.argv[1] if len(sys.argv) > 1 else "runs/bundled")
+    main(*(sys.argv[1:4] if len(sys.argv) > 1 else ["runs/bundled"]))

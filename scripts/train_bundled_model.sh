@@ -1,16 +1,73 @@
 #!/usr/bin/env bash
-# Reproduce the bundled default model (stage_sumo/models/stage_cpu.pt) with the project's own pipeline:
-#   collect (mixed scripted drivers, all scenarios) -> score (rule pairs) -> train (cpu preset) -> bundle.
-# Usage: scripts/train_bundled_model.sh [RUN_DIR]   (env: EPISODES per scenario, PAIRS, WORKERS, MAX_STEPS)
+# Reproduce the bundled default model (stage_sumo/models/stage_cpu.pt) end to end on a 2-core CPU:
+#   1. collect clean mixed scripted episodes (all scenarios)
+#   2. collect DART recovery episodes: the same drivers with noise on the executed controls
+#   3. score (rule pairs) -> train (cpu preset, normalised controls) -> select best.pt in closed loop
+#   4. DAgger rounds: the policy drives, a shadow expert labels -> aggregate -> score -> warm-started
+#      train -> select
+#   5. bundle the last round's best.pt
+# Every stage resumes (collect skips finished episodes, train/select skip what is done), so an
+# interrupted run is continued by running the same command again.
+# Usage: scripts/train_bundled_model.sh [RUN_DIR]
+# env: EPISODES (clean, per scenario), NOISY_EPISODES, DAGGER_EPISODES, DAGGER_ROUNDS, PAIRS,
+#      MAX_STEPS, DAGGER_STEPS, SELECT_SEEDS, SELECT_CANDIDATES, WORKERS, BUNDLE (0: stop before bundling)
 set -euo pipefail
 RUN=${1:-runs/bundled}
-EPISODES=${EPISODES:-120}
+EPISODES=${EPISODES:-60}
+NOISY_EPISODES=${NOISY_EPISODES:-40}
+DAGGER_EPISODES=${DAGGER_EPISODES:-30}
+DAGGER_ROUNDS=${DAGGER_ROUNDS:-1}
 PAIRS=${PAIRS:-100000}
+MAX_STEPS=${MAX_STEPS:-6000}
+DAGGER_STEPS=${DAGGER_STEPS:-3000}
+SELECT_SEEDS=${SELECT_SEEDS:-2}
+SELECT_CANDIDATES=${SELECT_CANDIDATES:-4}
+BUNDLE=${BUNDLE:-1}
 WORKERS=${WORKERS:-2}
+export OMP_NUM_THREADS=${OMP_NUM_THREADS:-1} MKL_NUM_THREADS=${MKL_NUM_THREADS:-1}
 mkdir -p "$RUN"
-# Training seeds start at 0; evaluation (stage-sumo drive / eval) uses seeds from 100000 on.
-stage-sumo collect --driver mixed --scenario all --episodes "$EPISODES" --seed 0 --out "$RUN/data" --workers "$WORKERS"
-stage-sumo score "$RUN/data" --pairs "$PAIRS" --out "$RUN/pairs" --seed 0
-stage-sumo train "$RUN/data" --pairs "$RUN/pairs/pairs.parquet" --out "$RUN/ckpt" --config cpu --seed 0 \
-    ${MAX_STEPS:+--max-steps "$MAX_STEPS"}
-python "$(dirname "$0")/bundle_model.py" "$RUN"
+start=$(date +%s)
+stamp() { echo "[$(( $(date +%s) - start )) s] $*"; }
+
+# Training seeds are hashed from --seed (0, 1, 2+round); selection uses validation seeds from
+# 60000 (skipping the dataset's), evaluation 100000 on.
+stamp "collect clean"
+stage-sumo collect --driver mixed --scenario all --episodes "$EPISODES" --seed 0 --out "$RUN/data" \
+    --workers "$WORKERS" --no-progress
+stamp "collect DART recovery data"
+stage-sumo collect --driver mixed --scenario all --episodes "$NOISY_EPISODES" --seed 1 --out "$RUN/data" \
+    --noise 0.1 --noise-steer 0.06 --noise-correlation-s 0.5 --workers "$WORKERS" --no-progress
+
+train_round() {  # $1 = round, $2 = init checkpoint or ""
+    local round=$1 init=$2 steps=$MAX_STEPS
+    local ckpt="$RUN/ckpt$round"
+    if [ ! -f "$RUN/pairs$round/pairs.parquet" ]; then
+        stamp "round $round: score"
+        stage-sumo score "$RUN/data" --pairs "$PAIRS" --out "$RUN/pairs$round" --seed 0
+    fi
+    if [ -n "$init" ]; then steps=$DAGGER_STEPS; fi
+    stamp "round $round: train"
+    if [ -f "$ckpt/last.pt" ]; then  # interrupted (or finished: then nothing to do)
+        stage-sumo train "$RUN/data" --pairs "$RUN/pairs$round/pairs.parquet" --out "$ckpt" --resume \
+            --max-steps "$steps" --no-progress
+    else
+        stage-sumo train "$RUN/data" --pairs "$RUN/pairs$round/pairs.parquet" --out "$ckpt" --config cpu --seed 0 \
+            --max-steps "$steps" ${init:+--init-from "$init"} --no-progress
+    fi
+    stamp "round $round: closed-loop selection"
+    stage-sumo select "$ckpt" --seeds "$SELECT_SEEDS" --styles -1,0,1 --candidates "$SELECT_CANDIDATES" \
+        --workers "$WORKERS" --no-progress
+}
+
+train_round 0 ""
+for round in $(seq 1 "$DAGGER_ROUNDS"); do
+    previous="$RUN/ckpt$((round - 1))/best.pt"
+    stamp "round $round: DAgger collect (policy drives, shadow expert labels)"
+    stage-sumo collect --driver policy --checkpoint "$previous" --expert mixed --scenario all \
+        --episodes "$DAGGER_EPISODES" --seed $((1 + round)) --out "$RUN/data" --workers "$WORKERS" --no-progress
+    train_round "$round" "$previous"
+done
+if [ "$BUNDLE" = 1 ]; then
+    python "$(dirname "$0")/bundle_model.py" "$RUN" "$RUN/ckpt$DAGGER_ROUNDS" "$RUN/pairs$DAGGER_ROUNDS"
+fi
+stamp "done"

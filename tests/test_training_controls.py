@@ -80,3 +80,18 @@ def test_a_checkpoint_without_control_statistics_keeps_its_bounded_outputs():
     observation = {name: np.zeros([3, *entry["shape"]], dtype=entry["dtype"]) for name, entry in spec.items()}
     out = policy.act_batch(observation, 0.0)
     assert np.all(np.abs(out.steer) <= 1) and np.all((out.throttle >= 0) & (out.throttle <= 1))
+
+
+def test_init_from_starts_from_the_checkpoints_weights_and_normalisation(synthetic_data, tmp_path):
+    first = tmp_path / "round0"
+    train(synthetic_data.data_dir, synthetic_data.pairs_path, first, tiny_config(max_steps=10), progress=False)
+    warm = tmp_path / "round1"
+    # a vanishing learning rate: the warm-started run must still hold the weights it started from
+    train(synthetic_data.data_dir, synthetic_data.pairs_path, warm, tiny_config(max_steps=10, learning_rate=1e-12),
+          progress=False, init_from=first / "last.pt")
+    a, b = load_checkpoint(first / "last.pt"), load_checkpoint(warm / "last.pt")
+    for name, tensor in a["model_state"].items():
+        torch.testing.assert_close(tensor, b["model_state"][name], rtol=0, atol=1e-8)
+    torch.testing.assert_close(a["normalization"]["controls"]["std"], b["normalization"]["controls"]["std"])
+    assert b["training_state"]["init_from"] == str(first / "last.pt")
+    assert sorted(p.name for p in (warm / "snapshots").iterdir()) == ["step_000010.pt"]

@@ -36,6 +36,9 @@ def build_parser(prog: str) -> argparse.ArgumentParser:
     parser.add_argument("--seed", type=int, metavar="S", help="random seed (overrides the config)")
     parser.add_argument("--resume", action="store_true", help="continue CKPT_DIR/last.pt exactly where it stopped")
     parser.add_argument("--overwrite", action="store_true", help="replace checkpoints already in CKPT_DIR")
+    parser.add_argument("--init-from", metavar="CKPT",
+                        help="start from this checkpoint's weights and normalisation (fresh optimiser, step 0), "
+                             "e.g. a DAgger round on the aggregated data")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
     return parser
 
@@ -64,7 +67,11 @@ def _run(args: argparse.Namespace) -> int:
         raise ConfigError("--resume and --overwrite contradict each other; pick one")
     if args.max_steps is not None and args.max_steps < 1:
         raise ConfigError(f"--max-steps must be >= 1, got {args.max_steps}")
-    if args.resume and args.config is None:
+    if args.init_from is not None and args.config is None:
+        # A warm start trains the same network: its config is the default (schedule from the command line).
+        saved = load_checkpoint(args.init_from)
+        config = StageConfig.from_dict(checkpoint_config_values(saved), source=args.init_from)
+    elif args.resume and args.config is None:
         # Resume with the checkpoint's own config; only what the command line says changes.
         saved = load_checkpoint(Path(args.out) / LAST_CHECKPOINT)
         config = StageConfig.from_dict(checkpoint_config_values(saved), source=str(Path(args.out) / LAST_CHECKPOINT))
@@ -80,7 +87,7 @@ def _run(args: argparse.Namespace) -> int:
     if overrides:
         config = StageConfig.from_dict({**config.to_dict(), **overrides}, source="command line")
     result = train(args.data_dir, args.pairs, args.out, config, resume=args.resume, overwrite=args.overwrite,
-                   progress=not args.no_progress)
+                   progress=not args.no_progress, init_from=args.init_from)
     import os
 
     if int(os.environ.get("RANK", "0")) == 0:

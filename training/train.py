@@ -304,6 +304,20 @@ def _check_resume_config(saved: StageConfig, config: StageConfig, path: Path) ->
                               f"{getattr(config, field.name)!r} now; resume with the same config")
 
 
+def _check_initial(initial: dict, config: StageConfig, observation_spec: dict, path) -> None:
+    """`--init-from` needs the same network (every config field but the schedule and bookkeeping) and inputs."""
+    saved = StageConfig.from_dict(checkpoint_config_values(initial), source=str(path))
+    free = set(RESUMABLE_FIELDS) | {"learning_rate", "warmup_steps", "seed", "eval_max_samples", "eval_max_pairs",
+                                    "calibration_max_samples", "val_fraction", "pref_weight", "kl_weight", "dropout"}
+    for field in dataclasses.fields(StageConfig):
+        if field.name not in free and getattr(saved, field.name) != getattr(config, field.name):
+            raise ConfigError(f"{path}: field {field.name!r} is {getattr(saved, field.name)!r} in the checkpoint but "
+                              f"{getattr(config, field.name)!r} now; --init-from needs the same network")
+    shapes = {k: list(v["shape"]) for k, v in initial["observation_spec"].items()}
+    if shapes != {k: list(v["shape"]) for k, v in observation_spec.items()}:
+        raise DatasetError(f"{path}: trained on observations shaped {shapes}, which this dataset does not have")
+
+
 def _restart_metrics(path: Path, resume_step: int | None) -> None:
     """Keep the lines up to the resumed step (later ones came after the last checkpoint); else start empty."""
     kept = []
@@ -318,10 +332,18 @@ def _restart_metrics(path: Path, resume_step: int | None) -> None:
 
 
 def train(data_dir: str | Path, pairs_path: str | Path | None, out_dir: str | Path, config: StageConfig, *,
-          resume: bool = False, overwrite: bool = False, progress: bool = True) -> TrainResult:
-    """Train (or, with resume, continue) a policy; write metrics.jsonl, best.pt and last.pt into out_dir."""
+          resume: bool = False, overwrite: bool = False, progress: bool = True,
+          init_from: str | Path | None = None) -> TrainResult:
+    """Train (or, with resume, continue) a policy; write metrics.jsonl, best.pt and last.pt into out_dir.
+
+    `init_from`: start from another run's weights and normalisation (a fresh optimiser and step 0),
+    e.g. a DAgger round on the aggregated dataset, whose changed split `resume` would refuse.
+    """
     out_dir = Path(out_dir)
     _check_output_dir(out_dir, resume, overwrite)
+    if resume and init_from is not None:
+        raise ConfigError("--resume and --init-from contradict each other; pick one")
+    initial = load_checkpoint(init_from) if init_from is not None else None
     saved = None
     if resume:
         saved = load_checkpoint(out_dir / LAST_CHECKPOINT)
@@ -330,14 +352,15 @@ def train(data_dir: str | Path, pairs_path: str | Path | None, out_dir: str | Pa
     group = setup_process_group(config)
     try:
         return _train(Path(data_dir), Path(pairs_path) if pairs_path else None, out_dir, config, saved, group,
-                      progress)
+                      progress, initial, init_from)
     finally:
         if group.world_size > 1 and dist.is_initialized():
             dist.destroy_process_group()
 
 
 def _train(data_dir: Path, pairs_path: Path | None, out_dir: Path, config: StageConfig, saved: dict | None,
-           group: ProcessGroup, progress: bool) -> TrainResult:
+           group: ProcessGroup, progress: bool, initial: dict | None = None,
+           init_from: str | Path | None = None) -> TrainResult:
     torch.manual_seed(config.seed)
     device = group.device
 
@@ -367,6 +390,9 @@ def _train(data_dir: Path, pairs_path: Path | None, out_dir: Path, config: Stage
     del train_arrays
     if saved is not None:
         normalizer = Normalizer.from_state_dict(saved["normalization"])
+    elif initial is not None:
+        _check_initial(initial, config, dataset.observation_spec, init_from)
+        normalizer = Normalizer.from_state_dict(initial["normalization"])  # the weights expect its scaling
     normalizer.to(device)
 
     # --- model, optimiser, schedule (restored exactly when resuming)
@@ -374,6 +400,8 @@ def _train(data_dir: Path, pairs_path: Path | None, out_dir: Path, config: Stage
     optimizer = torch.optim.AdamW(model.parameters(), lr=config.learning_rate, weight_decay=config.weight_decay)
     scheduler = torch.optim.lr_scheduler.LambdaLR(optimizer, warmup_then_constant(config.warmup_steps))
     start_step, best_val_loss = 0, float("inf")
+    if initial is not None:
+        model.load_state_dict(initial["model_state"])
     if saved is not None:
         state = saved["training_state"]
         model.load_state_dict(saved["model_state"])
@@ -427,6 +455,8 @@ def _train(data_dir: Path, pairs_path: Path | None, out_dir: Path, config: Stage
                 "data_dir": str(data_dir),
                 "pairs_path": str(pairs_path) if pairs_path else None,
                 "world_size": group.world_size,
+                "init_from": str(init_from) if init_from is not None else
+                (saved["training_state"].get("init_from") if saved is not None else None),
             },
             "metrics": val_metrics,
         }

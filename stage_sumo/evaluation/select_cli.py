@@ -28,6 +28,8 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--styles", default="-1,0,1", help="styles each candidate drives at (default -1,0,1)")
     p.add_argument("--seeds", type=int, default=2, help="validation seeds per scenario and style (default 2)")
     p.add_argument("--workers", type=int, default=1, help="processes (one SUMO each; default 1)")
+    p.add_argument("--candidates", type=int, default=None, metavar="N",
+                   help="only the N most recent snapshots (default: all)")
     p.add_argument("--max-steps", type=int, default=None, help="cap episode length (quick runs)")
     p.add_argument("--no-progress", action="store_true")
     p.set_defaults(func=run)
@@ -50,11 +52,11 @@ def run(args) -> int:
     ckpt_dir = Path(args.ckpt_dir)
     if not ckpt_dir.is_dir():
         raise UserError(f"checkpoint directory '{ckpt_dir}' does not exist")
-    if args.seeds < 1 or args.workers < 1:
-        raise UserError("--seeds and --workers must be >= 1")
+    if args.seeds < 1 or args.workers < 1 or (args.candidates is not None and args.candidates < 1):
+        raise UserError("--seeds, --workers and --candidates must be >= 1")
     scenarios = tuple(ref.spec for ref in resolve_scenarios(args.scenario))
     config = SelectionConfig(scenarios=scenarios, styles=_styles(args.styles), seeds_per_scenario=args.seeds,
-                             workers=args.workers, max_steps=args.max_steps,
+                             workers=args.workers, max_steps=args.max_steps, latest_candidates=args.candidates,
                              excluded_seeds=frozenset(training_seeds(ckpt_dir)))
     report = select_best(ckpt_dir, config, progress=not args.no_progress)
     for row in sorted(report["candidates"], key=lambda r: r["step"]):

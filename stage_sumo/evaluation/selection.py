@@ -56,6 +56,8 @@ class SelectionConfig:
     workers: int = 1
     max_steps: int | None = None
     excluded_seeds: frozenset[int] = frozenset()
+    latest_candidates: int | None = None
+    """Only the N most recent snapshots (early ones are under-trained; each costs episodes)."""
 
     def seed_list(self) -> list[int]:
         reserved = set(range(FIRST_EVAL_SEED, FIRST_EVAL_SEED + EVAL_SEED_RESERVE)) | set(self.excluded_seeds)
@@ -67,15 +69,15 @@ class SelectionConfig:
         return seeds
 
 
-def candidate_checkpoints(ckpt_dir: Path) -> list[Path]:
-    """Every snapshot the trainer kept, and last.pt when no snapshot has its step."""
+def candidate_checkpoints(ckpt_dir: Path, latest: int | None = None) -> list[Path]:
+    """Every snapshot the trainer kept (or the `latest` N), and last.pt when no snapshot has its step."""
     snapshots = sorted((ckpt_dir / "snapshots").glob("step_*.pt"))
     last = ckpt_dir / "last.pt"
     if last.is_file():
         last_step = _step_of(last)
         if not any(_step_of(s) == last_step for s in snapshots):
             snapshots.append(last)
-    return snapshots
+    return snapshots[-latest:] if latest else snapshots
 
 
 def _step_of(path: Path) -> int:
@@ -135,7 +137,7 @@ def select_best(ckpt_dir: Path, config: SelectionConfig, completion: Callable[[d
                 progress: bool = True) -> dict:
     """Score the candidates of `ckpt_dir`, copy the winner to best.pt, write selection.json; the report."""
     ckpt_dir = Path(ckpt_dir)
-    candidates = candidate_checkpoints(ckpt_dir)
+    candidates = candidate_checkpoints(ckpt_dir, config.latest_candidates)
     if not candidates:
         raise UserError(f"{ckpt_dir}: no snapshots/step_*.pt or last.pt to select from")
     rows = closed_loop_scores(candidates, config, ckpt_dir / "selection_cache", completion, progress)
