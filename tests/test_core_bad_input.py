@@ -47,6 +47,39 @@ def test_malformed_scenario_yaml(tmp_path, yaml_text, culprit):
         load_scenario(folder)
 
 
+_BASE = "network: {sources: [straight.nod.xml, straight.edg.xml]}\nego: {route: [A2B]}\n"
+
+
+@pytest.mark.parametrize("safety_text, key", [
+    ("safety: {conflict_ttc_s: soon}\n", "safety.conflict_ttc_s: expected float"),
+    ("safety: {conflict_decel_margin_mps2: -1.0}\n", "safety.conflict_decel_margin_mps2: must be >= 0"),
+    ("safety: {conflict_decel_mps2: -6}\n", "safety.conflict_decel_mps2: must be >= 0"),
+    ("safety: {conflict_ends_episode: 0}\n", "safety.conflict_ends_episode: expected bool"),
+    ("safety: {wrong_way_angle_deg: 270}\n", "safety.wrong_way_angle_deg: must be in"),
+    ("safety: {ttc_horizon_s: 0}\n", "safety.ttc_horizon_s: must be > 0"),
+    ("safety: {ttc_s: 1.0}\n", "safety: unknown key 'ttc_s'"),
+    ("safety: [1, 2]\n", "safety: expected dict"),
+])
+def test_bad_safety_thresholds_name_the_file_and_key(tmp_path, safety_text, key):
+    folder = _copy_scenario(tmp_path)
+    (folder / "scenario.yaml").write_text(_BASE + safety_text)
+    with pytest.raises(UserError) as err:
+        load_scenario(folder)
+    message = str(err.value)
+    assert "\n" not in message and str(folder / "scenario.yaml") in message and key in message, message
+
+
+def test_safety_thresholds_default_and_override(tmp_path):
+    folder = _copy_scenario(tmp_path)
+    (folder / "scenario.yaml").write_text(_BASE)
+    default = load_scenario(folder)
+    assert default.safety.conflict_decel_limit(default.traffic.idm.decel) == 6.0  # IDM decel 4.5 + 1.5
+    assert default.safety.conflict_ttc_s == 1.0 and default.safety.conflict_ends_episode
+    (folder / "scenario.yaml").write_text(_BASE + "safety: {conflict_decel_mps2: 7, conflict_ends_episode: false}\n")
+    custom = load_scenario(folder)
+    assert custom.safety.conflict_decel_limit(4.5) == 7.0 and not custom.safety.conflict_ends_episode
+
+
 def test_route_through_an_unknown_edge(tmp_path, monkeypatch):
     monkeypatch.setenv("STAGE_SUMO_CACHE", str(tmp_path / "cache"))
     folder = _copy_scenario(tmp_path)

@@ -12,8 +12,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from stage_sumo.drivers.junction import JunctionModel, movement_through, traffic_accel
-from stage_sumo.drivers.paths import LanePath
+from stage_sumo.sim.junction import JunctionModel, movement_through, traffic_accel
+from stage_sumo.sim.lanes import LanePath
 from stage_sumo.sim.geometry import to_ego_frame, wrap_angle
 
 GAP_CAP_S = 30.0

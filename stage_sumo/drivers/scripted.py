@@ -22,13 +22,14 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from stage_sumo.drivers.control import TrackingConfig, combine, speed_control, track_path
+from stage_sumo.drivers.crossing import time_to_clear
 from stage_sumo.drivers.idm import free_road_accel, interaction_accel, stop_accel
-from stage_sumo.drivers.junction import JunctionModel, time_to_clear, traffic_accel
-from stage_sumo.drivers.paths import LanePath, lane_neighbours, route_lane_path, vehicles_on_path
+from stage_sumo.drivers.paths import lane_neighbours, route_lane_path, vehicles_on_path
 from stage_sumo.drivers.style import PRESET_AGGRESSIVENESS, DriverStyle, style_for
 from stage_sumo.sim.ego import Action
+from stage_sumo.sim.junction import JunctionModel, traffic_accel
+from stage_sumo.sim.lanes import LanePath
 from stage_sumo.sim.roadmap import RoadMap
-from stage_sumo.sim.world import TrafficSnapshot
 
 _STYLE_STREAM = 0x57A1E
 _NOISE_STREAM = 0x0015E
@@ -311,7 +312,7 @@ class ScriptedDriver:
         cfg, sty, p = self.config, self.style, world.params
         traffic = world.state.traffic
         if near is not None and len(traffic):
-            traffic = _subset(traffic, near)
+            traffic = traffic.subset(near)
         accel = traffic_accel(world.history, traffic, world.config.step_length_s, cfg.accel_window_steps)
         arrivals = jm.arrivals(traffic, accel=accel, stopped_speed_mps=cfg.stopped_foe_speed_mps)
         impatience = min(1.0 - cfg.impatience_floor, max(0.0, self._wait_s - sty.patience_s) * cfg.impatience_per_s)
@@ -429,10 +430,3 @@ class ScriptedDriver:
                 return False
         return True
 
-
-def _subset(traffic: TrafficSnapshot, mask: np.ndarray) -> TrafficSnapshot:
-    """The part of a traffic snapshot selected by a boolean mask."""
-    idx = np.flatnonzero(mask)
-    return TrafficSnapshot(ids=[traffic.ids[i] for i in idx], x=traffic.x[idx], y=traffic.y[idx],
-                           heading=traffic.heading[idx], speed=traffic.speed[idx],
-                           length=traffic.length[idx], width=traffic.width[idx])

@@ -53,14 +53,22 @@ def boxes_overlap(box: np.ndarray, others: np.ndarray) -> np.ndarray:
     """Separating-axis test of one box [4, 2] against boxes [N, 4, 2]; True where they intersect."""
     if len(others) == 0:
         return np.zeros(0, dtype=bool)
-    def axes(b):  # two edge normals per rectangle
-        e1 = b[..., 1, :] - b[..., 0, :]
-        e2 = b[..., 2, :] - b[..., 1, :]
+    return boxes_overlap_pairwise(np.broadcast_to(box, others.shape), others)
+
+
+def boxes_overlap_pairwise(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Separating-axis test of boxes a[i] against b[i] (both [N, 4, 2]); True where they intersect."""
+    if len(a) == 0:
+        return np.zeros(0, dtype=bool)
+
+    def axes(box):  # two edge normals per rectangle
+        e1 = box[..., 1, :] - box[..., 0, :]
+        e2 = box[..., 2, :] - box[..., 1, :]
         return np.stack([e1, e2], axis=-2)
-    a_axes = np.broadcast_to(axes(box), (len(others), 2, 2))
-    all_axes = np.concatenate([a_axes, axes(others)], axis=1)  # [N, 4, 2]
-    proj_a = np.einsum("nkd,cd->nkc", all_axes, box)           # [N, 4 axes, 4 corners]
-    proj_b = np.einsum("nkd,ncd->nkc", all_axes, others)
+
+    all_axes = np.concatenate([axes(a), axes(b)], axis=1)  # [N, 4, 2]
+    proj_a = np.einsum("nkd,ncd->nkc", all_axes, a)         # [N, 4 axes, 4 corners]
+    proj_b = np.einsum("nkd,ncd->nkc", all_axes, b)
     separated = (proj_a.max(-1) < proj_b.min(-1)) | (proj_b.max(-1) < proj_a.min(-1))
     return ~separated.any(axis=1)
 

@@ -115,6 +115,11 @@ class RoadMap:
         self.goal_s = self._goal_s()
         self._build_segment_index()
 
+    @property
+    def net(self):
+        """The sumolib network (connections, right of way) for the road's other queries (`sim.junction`)."""
+        return self._net
+
     # -- validation -------------------------------------------------------
     def _check_route(self, route: tuple[str, ...], where: str) -> None:
         for e in route:
@@ -228,6 +233,29 @@ class RoadMap:
         lateral = self._seg_dir[i, 0] * rel_y[i] - self._seg_dir[i, 1] * rel_x[i]
         return LaneMatch(self._lane_list[self._seg_owner[i]], float(lateral), float(herr[i]))
 
+    def opposing_lane(self, x: float, y: float, heading: float, max_angle_rad: float) -> tuple[Lane, float] | None:
+        """The normal lane under (x, y) that runs against the heading (more than `max_angle_rad` apart), if any.
+
+        None when the point is on no normal lane, or when some lane under it (a junction's
+        internal lanes included) agrees with the heading: inside a junction many lanes
+        cross, and only the one being driven counts. Returns the lane and the angle (rad).
+        """
+        rel_x = x - self._seg_a[:, 0]
+        rel_y = y - self._seg_a[:, 1]
+        t = np.clip(rel_x * self._seg_dir[:, 0] + rel_y * self._seg_dir[:, 1], 0.0, self._seg_len)
+        dist = np.hypot(rel_x - t * self._seg_dir[:, 0], rel_y - t * self._seg_dir[:, 1])
+        under = np.flatnonzero(dist <= self._seg_half_width)
+        if not len(under):
+            return None
+        angle = np.abs(wrap_angle(heading - self._seg_heading[under]))
+        if np.any(angle <= max_angle_rad):
+            return None
+        normal = [k for k in range(len(under)) if not self._lane_list[self._seg_owner[under[k]]].internal]
+        if not normal:
+            return None
+        k = min(normal, key=lambda i: dist[under[i]])
+        return self._lane_list[self._seg_owner[under[k]]], float(angle[k])
+
     def lanes_of_edge(self, edge_id: str) -> list[Lane]:
         """Lanes of an edge, rightmost first."""
         return self._edge_lanes.get(edge_id, [])
@@ -238,6 +266,17 @@ class RoadMap:
         for lane in self.lanes.values():
             by_edge.setdefault(lane.edge_id, []).append(lane)
         return {e: sorted(ls, key=lambda l: l.index) for e, ls in by_edge.items()}
+
+    def lanes_ahead(self, lane_id: str) -> list[str]:
+        """The lane and, for an internal lane, the internal lanes after it up to the normal lane it leads to."""
+        chain = [lane_id]
+        while self.lanes[chain[-1]].internal and len(chain) < 8:
+            nxt = [c.getToLane().getID() for c in self._net.getLane(chain[-1]).getOutgoing()]
+            nxt = [i for i in nxt if i in self.lanes]
+            if len(nxt) != 1:
+                break
+            chain.append(nxt[0])
+        return chain
 
     def lane_successors(self, lane_id: str, next_edge: str) -> list[list[str]]:
         """Lane-id chains (internal lanes + the target lane) from `lane_id` into `next_edge`."""

@@ -99,6 +99,37 @@ class TrafficSpec:
 
 
 @dataclass(frozen=True)
+class SafetySpec:
+    """Thresholds of the safety outcomes (`safety:` in scenario.yaml; every key optional).
+
+    Definitions in docs/safety.md; the measures themselves are `stage_sumo.sim.safety`.
+    """
+
+    conflict_decel_mps2: float | None = None
+    """Braking (m/s²) of a vehicle with priority over the ego (or following it) above which the ego
+    caused a conflict; None: the traffic's comfortable IDM `decel` plus `conflict_decel_margin_mps2`."""
+    conflict_decel_margin_mps2: float = 1.5
+    """4.5 + 1.5 = 6 m/s² with the default IDM: harder than any planned stop, short of the 9 m/s² emergency."""
+    conflict_ttc_s: float = 1.0
+    """Time-to-collision below this, while both vehicles move, is a conflict."""
+    moving_speed_mps: float = 0.5
+    """"Moving" for the TTC criterion: both faster than this."""
+    conflict_ends_episode: bool = True
+    """False: a conflict is only recorded (counted, flagged per step) and the episode goes on (data collection)."""
+    wrong_way_angle_deg: float = 90.0
+    """The ego's centre on a lane whose direction differs from its heading by more than this is `wrong_way`."""
+    stopped_speed_mps: float = 1.0
+    """Slower than this before the first conflict area counts as `stopped_before_junction`."""
+    ttc_horizon_s: float = 5.0
+    """Time-to-collision is searched this far ahead; beyond it TTC is +inf."""
+
+    def conflict_decel_limit(self, idm_decel_mps2: float) -> float:
+        if self.conflict_decel_mps2 is not None:
+            return self.conflict_decel_mps2
+        return idm_decel_mps2 + self.conflict_decel_margin_mps2
+
+
+@dataclass(frozen=True)
 class Scenario:
     name: str
     folder: Path
@@ -108,6 +139,7 @@ class Scenario:
     description: str = ""
     episode_length_s: float = 45.0
     netconvert_options: tuple[str, ...] = ()
+    safety: SafetySpec = field(default_factory=SafetySpec)
 
     @property
     def max_steps(self) -> int:
@@ -265,7 +297,28 @@ def _parse(raw: dict, yaml_path: Path) -> Scenario:
         speed_factor=speed_factor, idm=idm, flows=tuple(flows), slow_leaders=tuple(leaders),
     )
     t.finish()
+    safety = _parse_safety(top.take("safety", dict, {}), f"{yaml_path}:safety")
     top.finish()
     return Scenario(name=name, folder=folder, sources=tuple(sources), ego=ego, traffic=traffic,
                     description=description, episode_length_s=episode_length_s,
-                    netconvert_options=netconvert_options)
+                    netconvert_options=netconvert_options, safety=safety)
+
+
+def _parse_safety(raw: Any, where: str) -> SafetySpec:
+    """The `safety:` section: non-negative numbers (a positive angle and horizon), one boolean."""
+    r = _Reader(raw, where)
+    values: dict[str, Any] = {}
+    for f in dataclasses.fields(SafetySpec):
+        if f.name == "conflict_ends_episode":
+            values[f.name] = r.take(f.name, bool, f.default)
+            continue
+        value = r.take(f.name, float, f.default)
+        if value is not None and value < 0:
+            raise UserError(f"{where}.{f.name}: must be >= 0, got {value!r}")
+        values[f.name] = value
+    r.finish()
+    if not 0 < values["wrong_way_angle_deg"] <= 180:
+        raise UserError(f"{where}.wrong_way_angle_deg: must be in (0, 180], got {values['wrong_way_angle_deg']!r}")
+    if values["ttc_horizon_s"] <= 0:
+        raise UserError(f"{where}.ttc_horizon_s: must be > 0, got {values['ttc_horizon_s']!r}")
+    return SafetySpec(**values)

@@ -5,7 +5,9 @@ into SUMO with `moveToXY(keepRoute=2)` so IDM traffic sees and reacts to it,
 SUMO advances the traffic, and the world reads the traffic back through one
 context subscription around the ego (per-vehicle queries are slow over TraCI).
 Collisions are detected here with oriented boxes, because SUMO does not reliably
-report junction collisions of remote-controlled vehicles.
+report junction collisions of remote-controlled vehicles; beside them the
+surrogate safety measures (TTC, DRAC, PET, forced braking) and the `conflict`
+and `wrong_way` events come from `sim.safety`, every step.
 
 One process holds one SUMO: libsumo is a process-wide singleton.
 """
@@ -25,14 +27,21 @@ from stage_sumo.sim.ego import Action, EgoParams, EgoState, step_bicycle
 from stage_sumo.sim.geometry import box_corners, boxes_overlap, heading_to_sumo_angle, sumo_angle_to_heading
 from stage_sumo.sim.netbuild import build_network
 from stage_sumo.sim.roadmap import RoadMap
+from stage_sumo.sim.safety import SafetyEvent, SafetyMonitor, SafetyStep
 from stage_sumo.sim.scenario import Scenario, load_scenario
 from stage_sumo.sim.sumo_home import sumo_binary
 from stage_sumo.sim.traffic import EGO_ID, EGO_TYPE, IDM_TYPE, additional_file, plan_traffic, route_id
 
-OUTCOMES = ("completed", "collision", "off_road", "off_route", "timeout", "sumo_error")
-"""Episode outcomes. `off_route`: the ego entered an edge that is not on its route."""
+OUTCOMES = ("completed", "collision", "off_road", "wrong_way", "off_route", "conflict", "timeout", "sumo_error")
+"""Episode outcomes. `off_route`: the ego entered an edge that is not on its route; `wrong_way`: its centre
+is on a lane running against its heading; `conflict`: it made a vehicle with the right of way (or a follower)
+brake harder than the scenario's limit, or its TTC fell below the threshold (docs/safety.md)."""
+FAILURE_OUTCOMES = ("collision", "off_road", "wrong_way", "off_route", "conflict", "sumo_error")
+"""Outcomes that end the safely driven mileage (the strict Average Completion Rate)."""
+LENIENT_FAILURE_OUTCOMES = ("collision", "off_road", "off_route", "sumo_error")
+"""The failures counted before safety was measured (the lenient Average Completion Rate)."""
 
-_SUBSCRIBED = (tc.VAR_POSITION, tc.VAR_ANGLE, tc.VAR_SPEED, tc.VAR_LENGTH, tc.VAR_WIDTH)
+_SUBSCRIBED = (tc.VAR_POSITION, tc.VAR_ANGLE, tc.VAR_SPEED, tc.VAR_LENGTH, tc.VAR_WIDTH, tc.VAR_ACCELERATION)
 
 
 @dataclass(frozen=True)
@@ -47,6 +56,8 @@ class WorldConfig:
     """Radius of the traffic subscription around the ego."""
     history_steps: int = 10
     sumo_extra_args: tuple[str, ...] = ()
+    conflict_ends_episode: bool | None = None
+    """Override of the scenario's `safety.conflict_ends_episode` (None: the scenario's; False: record only)."""
 
 
 @dataclass
@@ -60,11 +71,24 @@ class TrafficSnapshot:
     speed: np.ndarray
     length: np.ndarray
     width: np.ndarray
+    accel: np.ndarray | None = None
+    """SUMO's acceleration of each vehicle over the last step (m/s², < 0 braking); zeros if not given."""
+
+    def __post_init__(self):
+        if self.accel is None:
+            self.accel = np.zeros(len(self.ids))
 
     @classmethod
     def empty(cls) -> "TrafficSnapshot":
         z = np.zeros(0)
-        return cls([], z, z, z, z, z, z)
+        return cls([], z, z, z, z, z, z, z)
+
+    def subset(self, index: np.ndarray) -> "TrafficSnapshot":
+        """The vehicles at positions `index` (an int array or a boolean mask)."""
+        idx = np.flatnonzero(index) if np.asarray(index).dtype == bool else np.asarray(index, dtype=int)
+        return TrafficSnapshot(ids=[self.ids[i] for i in idx], x=self.x[idx], y=self.y[idx], heading=self.heading[idx],
+                               speed=self.speed[idx], length=self.length[idx], width=self.width[idx],
+                               accel=self.accel[idx])
 
     def __len__(self) -> int:
         return len(self.ids)
@@ -96,6 +120,10 @@ class WorldState:
     traffic: TrafficSnapshot
     outcome: str | None = None
     collided_with: str | None = None
+    safety: SafetyStep = field(default_factory=SafetyStep)
+    """This step's surrogate safety measures (TTC, DRAC, PET, forced braking, conflict, wrong way)."""
+    event: SafetyEvent | None = None
+    """The conflict or wrong-way event that ended the episode (who, when, the measured value)."""
 
     @property
     def done(self) -> bool:
@@ -129,6 +157,10 @@ class World:
         self.state: WorldState | None = None
         self.history: deque[WorldState] = deque(maxlen=self.config.history_steps)
         self._sumo_road = ""
+        self.safety = SafetyMonitor(self.roadmap, self.scenario.safety, self.params,
+                                    self.scenario.traffic.idm.decel, self.config.step_length_s)
+        ends = self.config.conflict_ends_episode
+        self.conflict_ends_episode = self.scenario.safety.conflict_ends_episode if ends is None else ends
 
     # -- life cycle -----------------------------------------------------------
     def _sumo_args(self, seed: int) -> list[str]:
@@ -207,6 +239,7 @@ class World:
         self._sumo_road = ""
         self._s_last = self.roadmap.start_s
         self._step = 0
+        self.safety.reset()
         self._place_ego_and_step(first=True)
         for leader in plan.leaders:  # slow leaders keep their lane: they are the reason to overtake
             if leader.id in self.sumo.vehicle.getIDList():
@@ -287,16 +320,17 @@ class World:
         if not ids:
             return TrafficSnapshot.empty()
         n = len(ids)
-        data = np.empty((n, 5))
+        data = np.empty((n, 7))
         for i, vid in enumerate(ids):
             r = results[vid]
             pos = r[tc.VAR_POSITION]
-            data[i] = (pos[0], pos[1], r[tc.VAR_ANGLE], r[tc.VAR_SPEED], r[tc.VAR_LENGTH])
-        width = np.array([results[vid][tc.VAR_WIDTH] for vid in ids])
+            data[i] = (pos[0], pos[1], r[tc.VAR_ANGLE], r[tc.VAR_SPEED], r[tc.VAR_LENGTH], r[tc.VAR_WIDTH],
+                       r[tc.VAR_ACCELERATION])
         heading = np.radians(90.0 - data[:, 2])
         half = data[:, 4] / 2
         return TrafficSnapshot(ids=ids, x=data[:, 0] - half * np.cos(heading), y=data[:, 1] - half * np.sin(heading),
-                               heading=heading, speed=data[:, 3], length=data[:, 4], width=width)
+                               heading=heading, speed=data[:, 3], length=data[:, 4], width=data[:, 5],
+                               accel=data[:, 6])
 
     def _observe(self, action: Action, outcome: str | None) -> WorldState:
         ego = self.ego
@@ -319,24 +353,31 @@ class World:
         progress = float(np.clip(self._s_last - rm.start_s, 0.0, rm.route_length))
 
         gap, collided = self._gap_and_collision(traffic)
+        t = round(self._step * self.config.step_length_s, 6)
+        safety = SafetyStep() if outcome is not None else self.safety.measure(t, ego, lane, traffic)
+        event = None
         if outcome is None:
             if collided is not None:
                 outcome = "collision"
             elif not rm.on_drivable(ego.x, ego.y):
                 outcome = "off_road"
+            elif safety.wrong_way is not None:
+                outcome, event = "wrong_way", safety.wrong_way
             elif lane is not None and not lane.internal and lane.edge_id not in rm.route_edges:
                 outcome = "off_route"
+            elif safety.conflict is not None and self.conflict_ends_episode:
+                outcome, event = "conflict", safety.conflict
             elif self._s_last >= rm.goal_s:
                 outcome = "completed"
             elif self._step >= self.scenario.max_steps:
                 outcome = "timeout"
         return WorldState(
-            step=self._step, t=round(self._step * self.config.step_length_s, 6), ego=ego, action=action,
+            step=self._step, t=t, ego=ego, action=action,
             lane_id=lane.id if lane else "", lane_index=lane.index if lane else -1,
             lane_offset=match.lateral, heading_error=match.heading_error,
             dist_left_edge=max(left, 0.0), dist_right_edge=max(right, 0.0), speed_limit=speed_limit,
             gap=gap, progress_m=progress, progress_fraction=progress / rm.route_length,
-            traffic=traffic, outcome=outcome, collided_with=collided)
+            traffic=traffic, outcome=outcome, collided_with=collided, safety=safety, event=event)
 
     def _gap_and_collision(self, traffic: TrafficSnapshot) -> tuple[float, str | None]:
         if len(traffic) == 0:

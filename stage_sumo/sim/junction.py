@@ -1,4 +1,8 @@
-"""Junction conflicts: where the ego's path crosses or merges with other movements, and when foes arrive.
+"""Junction geometry: where the ego's path crosses or merges with other movements, who has the right of way, when foes arrive.
+
+The road's facts about a junction, in one place: the scripted driver's gap
+acceptance, the world's safety measures (`sim.safety`) and the episode
+metrics all read them from here.
 
 The conflicts are found geometrically from the SUMO network (every movement
 through the same junction whose centre line comes within a car's width of the
@@ -6,7 +10,8 @@ ego's), so the same code serves the unprotected left turn, the right turn onto
 a two-lane road and any other scenario. Every foe counts, priority or not:
 SUMO's IDM vehicles do not yield to an ego that has not entered the junction.
 Edge priorities (read from the built network) only decide whose braking may be
-read as giving way.
+read as giving way; the right of way proper (`foe_has_priority`) is SUMO's own
+junction logic (the `<request>` response matrix of the built network).
 """
 
 from __future__ import annotations
@@ -18,8 +23,8 @@ from functools import lru_cache
 
 import numpy as np
 
-from stage_sumo.drivers.paths import LanePath, project_points
 from stage_sumo.sim.geometry import Polyline, wrap_angle
+from stage_sumo.sim.lanes import LanePath, project_points
 from stage_sumo.sim.roadmap import RoadMap
 
 SAMPLE_STEP_M = 0.25
@@ -70,14 +75,22 @@ class JunctionModel:
         self.foe_paths: list[LanePath] = []
         self.foe_yields: list[bool] = []
         """Per foe path: it comes from a road of lower priority than the ego's, so it must give way."""
+        self.foe_has_priority: list[bool] = []
+        """Per foe path: SUMO's junction logic makes the ego's movement yield to it."""
+        self.foe_must_yield: list[bool] = []
+        """Per foe path: SUMO's junction logic makes it yield to the ego's movement."""
         priorities = edge_priorities(str(roadmap.net_file))
         ego_priority = priorities.get(incoming_edge, 0)
+        ego_link = _link(roadmap, path.lane_ids[max(k - 1, 0)], path.lane_ids[k], outgoing_lane)
         for chain in _movements(roadmap, self.junction):
             foe_edge = roadmap.lanes[chain[0]].edge_id
             if foe_edge == incoming_edge:
                 continue  # same road as the ego: those are leaders and followers, not foes
             self.foe_paths.append(LanePath.build(roadmap, chain))
             self.foe_yields.append(priorities.get(foe_edge, 0) < ego_priority)
+            foe_link = _link(roadmap, chain[0], chain[1], chain[-1])
+            self.foe_has_priority.append(_forbids(roadmap, foe_link, ego_link))
+            self.foe_must_yield.append(_forbids(roadmap, ego_link, foe_link))
         threshold = ego_width_m / 2 + foe_width_m / 2 + clearance_m
         ego_s = np.arange(entry_s - APPROACH_M, exit_s + DEPARTURE_M, SAMPLE_STEP_M)
         ego_s = ego_s[(ego_s >= 0) & (ego_s <= path.length)]
@@ -103,9 +116,65 @@ class JunctionModel:
                 foe_in_s=float(foe_s[hit_f[0]]) if len(hit_f) else float(foe_s[0]),
                 foe_out_s=float(foe_s[hit_f[-1]]) if len(hit_f) else float(foe_s[-1]), merge=merge))
         self.conflicts = sorted(conflicts, key=lambda c: c.ego_in_s)
+        self.ego_line = path.line
+        self.area_reach_m = threshold
+        """A vehicle whose axis comes this close to the ego's path inside a conflict's interval is in that area."""
+
+    def in_area(self, k: int, traffic, idx: np.ndarray, s: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Which of the located vehicles (`idx`, `s` from `locate`) occupy conflict area k right now,
+        and where on the ego's path (arc length) each comes closest to it.
+
+        On the foe's path within the conflict's interval, and near the ego's path within
+        its interval: a vehicle that shares its first lane with the foe movement but goes
+        elsewhere is on the foe path without being in the area.
+        """
+        c = self.conflicts[k]
+        if not len(idx):
+            return np.zeros(0, dtype=bool), np.zeros(0)
+        half = traffic.length[idx] / 2
+        on_foe = (s + half >= c.foe_in_s) & (s - half <= c.foe_out_s)
+        area_s = np.arange(c.ego_in_s, c.ego_out_s + SAMPLE_STEP_M, SAMPLE_STEP_M)
+        area = self.ego_line.sample(area_s)
+        cos_h, sin_h = np.cos(traffic.heading[idx]), np.sin(traffic.heading[idx])
+        best = np.full(len(idx), np.inf)
+        where = np.zeros(len(idx))
+        for along in (-1.0, 0.0, 1.0):  # rear, centre, front of each vehicle
+            px = traffic.x[idx] + along * half * cos_h
+            py = traffic.y[idx] + along * half * sin_h
+            d = np.hypot(px[:, None] - area[None, :, 0], py[:, None] - area[None, :, 1])
+            i = d.argmin(axis=1)
+            d_min = d[np.arange(len(idx)), i]
+            closer = d_min < best
+            best[closer], where[closer] = d_min[closer], area_s[i[closer]]
+        return on_foe & (best <= self.area_reach_m), where
+
+    @property
+    def entry_area_s(self) -> float:
+        """Arc length (on the ego's path) where the first conflict area begins."""
+        return self.conflicts[0].ego_in_s
+
+    def locate(self, traffic, match_lateral_m: float = 1.6,
+               match_heading_rad: float = math.radians(40.0)) -> dict[int, tuple[np.ndarray, np.ndarray]]:
+        """Foe path index -> (traffic positions on it, their centre's arc length), for foes with a conflict.
+
+        A vehicle on a lane that several movements start from (straight on, or
+        turning) is placed on all of them: nobody outside it knows where it goes.
+        """
+        out: dict[int, tuple[np.ndarray, np.ndarray]] = {}
+        if len(traffic) == 0:
+            return out
+        for foe_index in sorted({c.foe for c in self.conflicts}):
+            foe = self.foe_paths[foe_index]
+            s, lateral, direction, _ = project_points(foe.line, traffic.x, traffic.y)
+            ok = (np.abs(lateral) < match_lateral_m) & (np.abs(wrap_angle(traffic.heading - direction)) < match_heading_rad)
+            ok &= (s > 1e-3) & (s < foe.length - 1e-3)
+            idx = np.flatnonzero(ok)
+            out[foe_index] = (idx, s[idx])
+        return out
 
     def arrivals(self, traffic, accel: np.ndarray | None = None, stopped_speed_mps: float = 1.0,
-                 match_lateral_m: float = 1.6, match_heading_rad: float = math.radians(40.0)) -> list[FoeArrival]:
+                 match_lateral_m: float = 1.6, match_heading_rad: float = math.radians(40.0),
+                 priority_only: bool = False) -> list[FoeArrival]:
         """For each conflict (same order as `conflicts`), the foe that reaches it first.
 
         A vehicle on a lane that several movements start from (straight on, or
@@ -116,6 +185,7 @@ class JunctionModel:
         if it brakes (`accel`, m/s², per vehicle), so that one slowing down to
         stop at its line reads as yielding. A foe with priority that brakes is
         more likely slowing for its own turn, so its braking is not trusted.
+        `priority_only` leaves out the foes the ego does not have to yield to.
         """
         out = [FoeArrival(math.inf, None) for _ in self.conflicts]
         if len(traffic) == 0 or not self.conflicts:
@@ -123,15 +193,14 @@ class JunctionModel:
         by_foe: dict[int, list[int]] = {}
         for k, c in enumerate(self.conflicts):
             by_foe.setdefault(c.foe, []).append(k)
+        located = self.locate(traffic, match_lateral_m, match_heading_rad)
         for foe_index, conflict_ids in by_foe.items():
-            foe = self.foe_paths[foe_index]
+            if priority_only and not self.foe_has_priority[foe_index]:
+                continue
             trust_braking = self.foe_yields[foe_index] and accel is not None
-            s, lateral, direction, _ = project_points(foe.line, traffic.x, traffic.y)
-            ok = (np.abs(lateral) < match_lateral_m) & (np.abs(wrap_angle(traffic.heading - direction)) < match_heading_rad)
-            ok &= (s > 1e-3) & (s < foe.length - 1e-3)
-            for j in np.flatnonzero(ok):
-                front = s[j] + traffic.length[j] / 2
-                rear = s[j] - traffic.length[j] / 2
+            for j, s_j in zip(*located[foe_index]):
+                front = s_j + traffic.length[j] / 2
+                rear = s_j - traffic.length[j] / 2
                 v = float(traffic.speed[j])
                 a = min(float(accel[j]), 0.0) if trust_braking else 0.0
                 for k in conflict_ids:
@@ -169,6 +238,24 @@ def edge_priorities(net_file: str) -> dict[str, int]:
                 out[elem.get("id")] = int(elem.get("priority"))
             elem.clear()
     return out
+
+
+def _link(roadmap: RoadMap, from_lane: str, via_or_to: str, to_lane: str | None):
+    """The sumolib connection of a movement (None if the network has no such connection)."""
+    lane = roadmap.net.getLane(from_lane)
+    for conn in lane.getOutgoing():
+        if conn.getViaLaneID() == via_or_to or (to_lane is not None and conn.getToLane().getID() == to_lane
+                                               and not conn.getViaLaneID()):
+            return conn
+    return next((c for c in lane.getOutgoing() if to_lane is not None and c.getToLane().getID() == to_lane), None)
+
+
+def _forbids(roadmap: RoadMap, prohibitor, prohibited) -> bool:
+    """SUMO's right of way: must `prohibited` (a connection) yield to `prohibitor`?"""
+    if prohibitor is None or prohibited is None:
+        return False
+    node = prohibited.getFrom().getToNode()
+    return bool(node.forbids(prohibitor, prohibited))
 
 
 def movement_through(roadmap: RoadMap, from_lane: str, internal_lane: str) -> list[str] | None:
@@ -209,35 +296,3 @@ def _movements(roadmap: RoadMap, junction: str) -> list[list[str]]:
                 if inner and junction_of(inner[0]) == junction:
                     chains.append([lane.id, *[c for c in chain if c in roadmap.lanes]])
     return chains
-
-
-def time_to_clear(to_entry_m: float, to_clear_m: float, speed_mps: float, accel_mps2: float, decel_mps2: float,
-                  turn_speed_mps: float) -> float:
-    """Seconds until the ego has cleared a point `to_clear_m` ahead, crossing the junction at `turn_speed`.
-
-    A fast ego first slows down to the turning speed by the junction entry
-    (`to_entry_m` ahead), so its clearing time is not its distance over its
-    current speed; a slow one accelerates up to the turning speed.
-    """
-    v, vt = max(speed_mps, 0.0), max(turn_speed_mps, 0.5)
-    if v <= vt or to_entry_m <= 0:
-        return time_to_travel(to_clear_m, v, accel_mps2, max(vt, v if to_entry_m <= 0 else vt))
-    braking = (v * v - vt * vt) / (2 * max(decel_mps2, 0.1))
-    if braking >= to_entry_m:
-        t_approach = 2 * to_entry_m / (v + vt)
-    else:
-        t_approach = (to_entry_m - braking) / v + (v - vt) / max(decel_mps2, 0.1)
-    return t_approach + max(to_clear_m - to_entry_m, 0.0) / vt
-
-
-def time_to_travel(distance_m: float, speed_mps: float, accel_mps2: float, cap_mps: float) -> float:
-    """Seconds to cover a distance from `speed`, accelerating at `accel` up to `cap` (then cruising)."""
-    if distance_m <= 0:
-        return 0.0
-    v, a, cap = max(speed_mps, 0.0), max(accel_mps2, 0.1), max(cap_mps, 0.5)
-    if v >= cap:
-        return distance_m / v
-    d_acc = (cap * cap - v * v) / (2 * a)
-    if d_acc >= distance_m:
-        return (-v + math.sqrt(v * v + 2 * a * distance_m)) / a
-    return (cap - v) / a + (distance_m - d_acc) / cap

@@ -1,0 +1,507 @@
+"""Surrogate safety measures of the ego, every step: TTC, DRAC, PET, forced braking, conflicts, wrong way.
+
+Facts about the world, measured beside collisions and read by everyone else
+(drivers, collect metrics, drive reports, eval): nobody recomputes them.
+Definitions and thresholds are in docs/safety.md; in short:
+
+- **TTC** (time-to-collision): the first time at which the ego's box and another
+  vehicle's box would overlap if both kept their speed, the other vehicles on
+  their lanes and the ego on its junction movement (outside junctions: its
+  heading and yaw rate), searched up to `ttc_horizon_s`; +inf if never.
+- **DRAC** (deceleration rate to avoid a crash): |relative velocity| / (2 TTC),
+  the constant deceleration of the relative motion that stops it at contact (for
+  a follower this is the classic Δv² / (2 gap)).
+- **PET** (post-encroachment time) at the junction's conflict areas: the time
+  from one road user leaving a conflict area to the other entering it.
+- **forced braking** (`max_decel_caused`): the hardest deceleration, read from
+  SUMO's own vehicle state (`VAR_ACCELERATION`), of any vehicle that has the ego
+  in its path: the ego in the corridor ahead of it with nobody in between, or the
+  ego inside a junction conflict area the vehicle is heading into.
+
+SUMO's `device.ssm` is not used: it sees the moveToXY-placed ego only through the
+lane SUMO mapped it onto (see docs/safety.md for what it misses), and it reports
+through an output file at the end of each encounter, not per step.
+
+A `conflict` is braking harder than the scenario's limit by a vehicle that has the
+right of way over the ego (or follows it), or a TTC below the threshold while both move.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from stage_sumo.sim.ego import EgoParams, EgoState
+from stage_sumo.sim.geometry import box_corners, boxes_overlap, boxes_overlap_pairwise, to_ego_frame, wrap_angle
+from stage_sumo.sim.junction import JunctionModel
+from stage_sumo.sim.lanes import LanePath
+from stage_sumo.sim.roadmap import Lane, RoadMap
+from stage_sumo.sim.scenario import SafetySpec
+
+TTC_STEP_S = 0.1
+"""Resolution of the TTC search (one simulation step)."""
+PATH_MIN_LOOKAHEAD_M = 10.0
+PATH_LOOKAHEAD_S = 4.0
+"""A vehicle's path is the corridor ahead of its front, max(10 m, 4 s at its speed) long..."""
+PATH_MARGIN_M = 0.3
+"""...and its width plus this on each side."""
+FOLLOWER_ANGLE_RAD = math.radians(60.0)
+"""A vehicle with the ego in its path and within this angle of the ego's heading is following it."""
+STOP_ZONE_M = 20.0
+"""`stopped_before_junction` looks at the last this many metres (ego front) before the first conflict area."""
+JUNCTION_WATCH_BEFORE_M = 80.0
+"""Foes are placed on the conflict areas' paths (PET, junction braking) from this far before the junction."""
+
+
+@dataclass(frozen=True)
+class SafetyEvent:
+    """A conflict or a wrong-way drive: who, when, and the measured value."""
+
+    kind: str
+    """"conflict" or "wrong_way"."""
+    t: float
+    measure: str
+    """"decel_mps2" (the other vehicle's braking), "ttc_s", or "heading_diff_deg" (wrong way)."""
+    value: float
+    vehicle_id: str | None = None
+    """The other vehicle (conflicts)."""
+    lane_id: str | None = None
+    """The lane driven against (wrong way)."""
+
+    def as_dict(self) -> dict:
+        return {"kind": self.kind, "t": round(self.t, 3), "measure": self.measure, "value": _finite(self.value, 3),
+                "vehicle_id": self.vehicle_id, "lane_id": self.lane_id}
+
+
+@dataclass(frozen=True)
+class SafetyStep:
+    """The safety measures at one step."""
+
+    min_ttc_s: float = math.inf
+    ttc_vehicle: str | None = None
+    max_drac_mps2: float = 0.0
+    max_decel_caused: float = 0.0
+    """Hardest braking (m/s², >= 0) of a vehicle that has the ego in its path."""
+    decel_vehicle: str | None = None
+    pet_s: float = math.nan
+    """A post-encroachment time completed at this step (NaN: none)."""
+    conflict: SafetyEvent | None = None
+    """This step is in conflict (whether or not the episode ends on it)."""
+    wrong_way: SafetyEvent | None = None
+
+
+@dataclass
+class JunctionRecord:
+    """The ego's behaviour at the first junction conflict area of its route (None: never got there)."""
+
+    entry_speed: float | None = None
+    """m/s when its front entered the first conflict area."""
+    stopped_before_junction: bool | None = None
+    """Slower than `stopped_speed_mps` in the last `STOP_ZONE_M` before that area (None: no junction)."""
+    accepted_gap_s: float | None = None
+    """Time to arrival of the nearest priority vehicle at the conflict areas at entry (+inf: none)."""
+
+
+@dataclass
+class _Movement:
+    """One way through a junction of the route, with its conflicts."""
+
+    path: LanePath
+    model: JunctionModel
+    first: bool
+    """The first junction of the route (the one `JunctionRecord` describes)."""
+
+
+@dataclass
+class _Tally:
+    """Episode accumulators."""
+
+    record: JunctionRecord = field(default_factory=JunctionRecord)
+    min_ttc_s: float = math.inf
+    max_drac_mps2: float = 0.0
+    max_decel_caused: float = 0.0
+    min_pet_s: float = math.inf
+    conflicts: int = 0
+    events: list = field(default_factory=list)
+    in_conflict_with: set = field(default_factory=set)
+
+
+class SafetyMonitor:
+    """Measures one episode's safety, step by step (`reset`, then `measure` after every world step)."""
+
+    def __init__(self, roadmap: RoadMap, spec: SafetySpec, params: EgoParams, idm_decel_mps2: float,
+                 step_length_s: float):
+        self.roadmap, self.spec, self.params = roadmap, spec, params
+        self.step_length_s = step_length_s
+        self.decel_limit_mps2 = spec.conflict_decel_limit(idm_decel_mps2)
+        self._movements = self._route_movements()
+        self._lane_lines: dict = {}
+        self.reset()
+
+    def _route_movements(self) -> dict[str, list[_Movement]]:
+        """Incoming lane id -> every movement from it into the next route edge that has conflicts."""
+        rm = self.roadmap
+        out: dict[str, list[_Movement]] = {}
+        route = list(rm.route_edges)
+        first_junction = None
+        for a, b in zip(route, route[1:]):
+            for lane in rm.lanes_of_edge(a):
+                for chain in rm.lane_successors(lane.id, b):
+                    path = LanePath.build(rm, [lane.id, *chain])
+                    if not path.junctions:
+                        continue
+                    entry, exit_ = path.junctions[0]
+                    model = JunctionModel(rm, path, entry, exit_, self.params.width_m)
+                    if not model.conflicts:
+                        continue
+                    first_junction = first_junction or model.junction
+                    out.setdefault(lane.id, []).append(_Movement(path, model, model.junction == first_junction))
+        return out
+
+    @property
+    def has_junction(self) -> bool:
+        return bool(self._movements)
+
+    def reset(self) -> None:
+        self.tally = _Tally()
+        if self._movements:
+            self.tally.record.stopped_before_junction = False
+        self._movement: _Movement | None = None
+        self._s = 0.0
+        self._entered: set[str] = set()
+        self._zone_state: dict[tuple[str, int], list] = {}
+        self._rear_passes: dict[str, tuple[list, list]] = {}
+
+    # -- per step -----------------------------------------------------------------------------
+    def measure(self, t: float, ego: EgoState, lane: Lane | None, traffic) -> SafetyStep:
+        """The measures at time t (s) for the ego on `lane` (None: on no lane) among `traffic`."""
+        spec = self.spec
+        wrong = self._wrong_way(t, ego)
+        movement = self._active_movement(ego, lane)
+        ego_path = None
+        if movement is not None and lane is not None and lane.internal:
+            ego_path = (movement.path.line, self._s)
+        ttc, drac = time_to_collision(ego, self.params, traffic, spec.ttc_horizon_s, ego_path,
+                                      self._lane_paths(ego, traffic, spec.ttc_horizon_s))
+        located = self._locate(movement, traffic)
+        decel, counts, vehicle_in_path = self._forced_braking(ego, traffic, movement, located)
+        pet = self._post_encroachment(t, movement, located, traffic)
+        if movement is not None and movement.first:
+            self._junction_record(ego, movement, traffic)
+
+        both_move = (traffic.speed > spec.moving_speed_mps) & (ego.speed > spec.moving_speed_mps) if len(traffic) else None
+        conflict = None
+        in_conflict: set[str] = set()
+        if len(traffic):
+            hard = np.flatnonzero(counts & (decel > self.decel_limit_mps2))
+            close = np.flatnonzero(both_move & (ttc < spec.conflict_ttc_s))
+            in_conflict = {traffic.ids[j] for j in hard} | {traffic.ids[j] for j in close}
+            if len(hard):
+                j = int(hard[np.argmax(decel[hard])])
+                conflict = SafetyEvent("conflict", t, "decel_mps2", float(decel[j]), vehicle_id=traffic.ids[j])
+            elif len(close):
+                j = int(close[np.argmin(ttc[close])])
+                conflict = SafetyEvent("conflict", t, "ttc_s", float(ttc[j]), vehicle_id=traffic.ids[j])
+
+        step = SafetyStep(pet_s=pet, conflict=conflict, wrong_way=wrong)
+        if len(traffic):
+            k = int(np.argmin(ttc))
+            in_path = np.flatnonzero(vehicle_in_path)
+            d = int(in_path[np.argmax(decel[in_path])]) if len(in_path) else -1
+            step = SafetyStep(
+                min_ttc_s=float(ttc[k]), ttc_vehicle=traffic.ids[k] if math.isfinite(ttc[k]) else None,
+                max_drac_mps2=float(drac.max()), max_decel_caused=float(decel[d]) if d >= 0 else 0.0,
+                decel_vehicle=traffic.ids[d] if d >= 0 and decel[d] > 0 else None,
+                pet_s=pet, conflict=conflict, wrong_way=wrong)
+        self._tally_step(step, in_conflict)
+        return step
+
+    def _tally_step(self, step: SafetyStep, in_conflict: set[str]) -> None:
+        tl = self.tally
+        tl.min_ttc_s = min(tl.min_ttc_s, step.min_ttc_s)
+        tl.max_drac_mps2 = max(tl.max_drac_mps2, step.max_drac_mps2)
+        tl.max_decel_caused = max(tl.max_decel_caused, step.max_decel_caused)
+        if math.isfinite(step.pet_s):
+            tl.min_pet_s = min(tl.min_pet_s, step.pet_s)
+        new = in_conflict - tl.in_conflict_with  # one conflict per vehicle, however many steps it lasts
+        if new and step.conflict is not None:
+            tl.conflicts += len(new)
+            tl.events.append(step.conflict)
+        tl.in_conflict_with |= in_conflict
+        if step.wrong_way is not None and not any(e.kind == "wrong_way" for e in tl.events):
+            tl.events.append(step.wrong_way)
+
+    def _wrong_way(self, t: float, ego: EgoState) -> SafetyEvent | None:
+        hit = self.roadmap.opposing_lane(ego.x, ego.y, ego.heading, math.radians(self.spec.wrong_way_angle_deg))
+        if hit is None:
+            return None
+        lane, angle = hit
+        return SafetyEvent("wrong_way", t, "heading_diff_deg", math.degrees(angle), lane_id=lane.id)
+
+    def _lane_paths(self, ego: EgoState, traffic, horizon_s: float) -> dict[int, tuple]:
+        """Vehicle position -> (the polyline of its lane ahead, its arc length on it), for those that may meet the ego.
+
+        On an internal lane the way on is known (the internal chain into one outgoing lane);
+        on a normal lane it is that lane (which way it turns next is unknown, so straight on).
+        """
+        out = {}
+        rm = self.roadmap
+        reach = math.hypot(self.params.length_m, self.params.width_m)
+        dist = np.hypot(traffic.x - ego.x, traffic.y - ego.y)
+        for j in np.flatnonzero(dist <= reach + (ego.speed + traffic.speed) * horizon_s):
+            lane = rm.match_lane(float(traffic.x[j]), float(traffic.y[j]), float(traffic.heading[j])).lane
+            if lane is None:
+                continue
+            line = self._lane_lines.get(lane.id)
+            if line is None:
+                line = self._lane_lines[lane.id] = rm.lane_path_line(rm.lanes_ahead(lane.id))
+            out[int(j)] = (line, line.project(float(traffic.x[j]), float(traffic.y[j])).s)
+        return out
+
+    def _active_movement(self, ego: EgoState, lane: Lane | None) -> _Movement | None:
+        """The junction movement the ego is on or heading into (kept while it is inside the junction)."""
+        if lane is not None and not lane.internal:
+            options = self._movements.get(lane.id)
+            if options:
+                pick = next((m for m in options if _lane_index(m.path.lane_ids[-1]) == lane.index), options[0])
+                if pick is not self._movement:
+                    self._movement = pick
+                    self._s = pick.path.line.project(ego.x, ego.y).s
+            elif self._movement is not None and lane.id not in self._movement.path.lane_ids:
+                self._movement = None
+        elif lane is not None and lane.internal and (self._movement is None or lane.id not in self._movement.path.lane_ids):
+            for options in self._movements.values():
+                match = next((m for m in options if lane.id in m.path.lane_ids), None)
+                if match is not None:
+                    self._movement = match
+                    self._s = match.path.line.project(ego.x, ego.y).s
+                    break
+        m = self._movement
+        if m is not None:
+            self._s = m.path.line.project(ego.x, ego.y, self._s - 10.0, self._s + 10.0).s
+            if self._s < m.model.entry_s - JUNCTION_WATCH_BEFORE_M:
+                return None
+        return m
+
+    def _locate(self, movement: _Movement | None, traffic) -> dict:
+        if movement is None or len(traffic) == 0:
+            return {}
+        return movement.model.locate(traffic)
+
+    def _forced_braking(self, ego: EgoState, traffic, movement: _Movement | None, located: dict):
+        """Per vehicle: its braking (m/s², >= 0), whether it counts for a conflict, whether the ego is in its path."""
+        n = len(traffic)
+        if n == 0:
+            z = np.zeros(0)
+            return z, z.astype(bool), z.astype(bool)
+        decel = np.maximum(-traffic.accel, 0.0)
+        in_path = _ego_in_corridor(ego, self.params, traffic)
+        follows = in_path & (np.abs(wrap_angle(traffic.heading - ego.heading)) < FOLLOWER_ANGLE_RAD)
+        priority = np.zeros(n, dtype=bool)
+        must_yield = np.zeros(n, dtype=bool)
+        if movement is not None:
+            half = self.params.length_m / 2
+            front, rear = self._s + half, self._s - half
+            jm = movement.model
+            for c in jm.conflicts:
+                idx, s = located.get(c.foe, (np.zeros(0, dtype=int), np.zeros(0)))
+                if not len(idx):
+                    continue
+                if jm.foe_has_priority[c.foe]:
+                    priority[idx] = True
+                if jm.foe_must_yield[c.foe]:
+                    must_yield[idx] = True
+                ego_inside = front >= c.ego_in_s and rear <= c.ego_out_s
+                if not ego_inside:
+                    continue
+                look = np.maximum(PATH_MIN_LOOKAHEAD_M, traffic.speed[idx] * PATH_LOOKAHEAD_S)
+                foe_front, foe_rear = s + traffic.length[idx] / 2, s - traffic.length[idx] / 2
+                coming = (foe_rear <= c.foe_out_s) & (foe_front >= c.foe_in_s - look)
+                in_path[idx[coming]] = True
+        counts = in_path & (follows | priority | ~must_yield)
+        return decel, counts, in_path
+
+    def _post_encroachment(self, t: float, movement: _Movement | None, located: dict, traffic) -> float:
+        """PET completed at this step over the active movement's conflict areas (NaN if none).
+
+        Ego first: from the ego's rear passing the point of its path where the other vehicle
+        enters the area, to that entry (a merge area is long; its whole length is no measure).
+        Other vehicle first: from it leaving the area to the ego's front entering it.
+        """
+        if movement is None:
+            return math.nan
+        half = self.params.length_m / 2
+        front, rear = self._s + half, self._s - half
+        jm = movement.model
+        key_base = "|".join(movement.path.lane_ids)
+        passes = self._rear_passes.setdefault(key_base, ([], []))
+        if not passes[1] or rear > passes[1][-1]:
+            passes[0].append(t)
+            passes[1].append(rear)
+        pet = math.nan
+        for k, c in enumerate(jm.conflicts):
+            state = self._zone_state.setdefault((key_base, k), [False, False, None])  # ego in, foe in, foe left
+            ego_in = front >= c.ego_in_s and rear <= c.ego_out_s
+            idx, s = located.get(c.foe, (np.zeros(0, dtype=int), np.zeros(0)))
+            inside, where = jm.in_area(k, traffic, idx, s)
+            foe_in = bool(np.any(inside))
+            was_ego, was_foe, foe_left = state
+            if ego_in and not was_ego and not foe_in and foe_left is not None:
+                pet = _min_nan(pet, t - foe_left)
+            if foe_in and not was_foe and not ego_in:
+                point = float(where[inside].min())
+                if passes[1] and passes[1][-1] >= point:
+                    pet = _min_nan(pet, t - float(np.interp(point, passes[1], passes[0])))
+            if was_foe and not foe_in:
+                foe_left = t
+            self._zone_state[(key_base, k)] = [ego_in, foe_in, foe_left]
+        return pet
+
+    def _junction_record(self, ego: EgoState, movement: _Movement, traffic) -> None:
+        rec = self.tally.record
+        if movement.model.junction in self._entered:
+            return
+        front = self._s + self.params.length_m / 2
+        to_area = movement.model.entry_area_s - front
+        if to_area > 0:
+            if to_area <= STOP_ZONE_M and ego.speed < self.spec.stopped_speed_mps:
+                rec.stopped_before_junction = True
+            return
+        self._entered.add(movement.model.junction)
+        rec.entry_speed = float(ego.speed)
+        arrivals = movement.model.arrivals(traffic, accel=None, priority_only=True)
+        rec.accepted_gap_s = float(min([a.time_s for a in arrivals] + [math.inf]))
+
+    # -- episode ------------------------------------------------------------------------------
+    def report(self) -> dict:
+        """The episode's safety and junction behaviour, JSON-ready (see docs/safety.md for units and nulls)."""
+        tl, rec = self.tally, self.tally.record
+        return {
+            "entry_speed": _finite(rec.entry_speed, 3),
+            "stopped_before_junction": rec.stopped_before_junction,
+            "accepted_gap_s": None if rec.accepted_gap_s is None else round(min(rec.accepted_gap_s, GAP_CAP_S), 3),
+            "max_decel_caused": round(tl.max_decel_caused, 3),
+            "min_ttc_s": _finite(tl.min_ttc_s, 3),
+            "max_drac_mps2": round(tl.max_drac_mps2, 3),
+            "min_pet_s": _finite(tl.min_pet_s, 3),
+            "conflicts": int(tl.conflicts),
+            "safety_events": [e.as_dict() for e in tl.events],
+        }
+
+
+GAP_CAP_S = 30.0
+"""`accepted_gap_s` in reports when no priority vehicle was coming (+inf; JSON has no infinity)."""
+REPORT_KEYS = ("entry_speed", "stopped_before_junction", "accepted_gap_s", "max_decel_caused", "min_ttc_s",
+               "max_drac_mps2", "min_pet_s", "conflicts")
+"""The per-episode safety numbers every report carries (plus the list `safety_events`)."""
+
+
+def time_to_collision(ego: EgoState, params: EgoParams, traffic, horizon_s: float,
+                      ego_path: tuple | None = None, paths: dict | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """Per vehicle: TTC (s, +inf if no contact within the horizon) and DRAC (m/s², 0 without a TTC).
+
+    Everyone keeps its speed. A vehicle follows its lane (`paths[j]` = (polyline, arc length),
+    straight on past the lane's end); one without (off any lane) and the ego outside a junction
+    keep their heading and turn rate (the ego's yaw rate from its bicycle model); the ego inside
+    a junction follows its movement (`ego_path`). The boxes are tested every `TTC_STEP_S`;
+    vehicles that cannot meet the ego within the horizon even head-on are skipped first.
+    """
+    n = len(traffic)
+    ttc = np.full(n, math.inf)
+    drac = np.zeros(n)
+    if n == 0:
+        return ttc, drac
+    reach_ego = math.hypot(params.length_m, params.width_m) / 2
+    reach = reach_ego + np.hypot(traffic.length, traffic.width) / 2
+    dist = np.hypot(traffic.x - ego.x, traffic.y - ego.y)
+    cand = np.flatnonzero(dist <= reach + (ego.speed + traffic.speed) * horizon_s)
+    if not len(cand):
+        return ttc, drac
+    times = np.arange(0.0, horizon_s + 1e-9, TTC_STEP_S)
+    if ego_path is not None:
+        ex, ey, eh = _along(ego_path[0], ego_path[1], ego.speed, times)
+    else:
+        ex, ey, eh = _ctrv(ego.x, ego.y, ego.heading, ego.speed, ego.yaw_rate, times)   # [T]
+    ox, oy, oh = (np.empty((len(times), len(cand))) for _ in range(3))
+    for c, j in enumerate(cand):
+        lane = (paths or {}).get(int(j))
+        if lane is not None:
+            ox[:, c], oy[:, c], oh[:, c] = _along(lane[0], lane[1], traffic.speed[j], times)
+        else:
+            ox[:, c], oy[:, c], oh[:, c] = _ctrv(traffic.x[j], traffic.y[j], traffic.heading[j], traffic.speed[j], 0.0, times)
+    near = np.hypot(ox - ex[:, None], oy - ey[:, None]) <= reach[cand][None, :]
+    ti, ci = np.nonzero(near)
+    if len(ti):
+        ego_boxes = box_corners(ex[ti], ey[ti], eh[ti], np.full(len(ti), params.length_m), np.full(len(ti), params.width_m))
+        j = cand[ci]
+        other = box_corners(ox[ti, ci], oy[ti, ci], oh[ti, ci], traffic.length[j], traffic.width[j])
+        hit = boxes_overlap_pairwise(ego_boxes, other)
+        for t_idx, c_idx in zip(ti[hit], ci[hit]):  # np.nonzero is row-major: the first hit per vehicle is its TTC
+            j = cand[c_idx]
+            if math.isinf(ttc[j]):
+                ttc[j] = times[t_idx]
+    finite = np.isfinite(ttc) & (ttc > 0)
+    if finite.any():
+        vx = traffic.speed * np.cos(traffic.heading) - ego.speed * math.cos(ego.heading)
+        vy = traffic.speed * np.sin(traffic.heading) - ego.speed * math.sin(ego.heading)
+        drac[finite] = np.hypot(vx, vy)[finite] / (2.0 * ttc[finite])
+    return ttc, drac
+
+
+def _along(line, s0: float, speed: float, times: np.ndarray):
+    """Poses along a polyline from arc length s0 at constant speed, straight on past its end."""
+    s = s0 + speed * times
+    inside = np.minimum(s, line.length)
+    pts = line.sample(inside)
+    heading = np.array([line.heading_at(min(v, line.length - 1e-6)) for v in inside])
+    beyond = np.maximum(s - line.length, 0.0)
+    return pts[:, 0] + beyond * np.cos(heading), pts[:, 1] + beyond * np.sin(heading), heading
+
+
+def _ctrv(x, y, heading, speed, turn_rate, t):
+    """Poses after t seconds at constant speed and turn rate (broadcasts over arrays)."""
+    turn_rate = np.asarray(turn_rate, dtype=np.float64)
+    h = heading + turn_rate * t
+    straight = np.abs(turn_rate) < 1e-4
+    safe = np.where(straight, 1.0, turn_rate)
+    px = np.where(straight, x + speed * t * np.cos(heading), x + speed / safe * (np.sin(h) - np.sin(heading)))
+    py = np.where(straight, y + speed * t * np.sin(heading), y + speed / safe * (np.cos(heading) - np.cos(h)))
+    return px, py, np.broadcast_to(h, np.broadcast(px, py).shape)
+
+
+def _ego_in_corridor(ego: EgoState, params: EgoParams, traffic) -> np.ndarray:
+    """Per vehicle: the ego's box is in the corridor ahead of it, with no other vehicle nearer in that corridor."""
+    n = len(traffic)
+    look = np.maximum(PATH_MIN_LOOKAHEAD_M, traffic.speed * PATH_LOOKAHEAD_S)
+    cos_h, sin_h = np.cos(traffic.heading), np.sin(traffic.heading)
+    start = traffic.length / 2
+    cx = traffic.x + (start + look / 2) * cos_h
+    cy = traffic.y + (start + look / 2) * sin_h
+    corridors = box_corners(cx, cy, traffic.heading, look, traffic.width + 2 * PATH_MARGIN_M)
+    ego_box = box_corners(ego.x, ego.y, ego.heading, params.length_m, params.width_m)[0]
+    hit = boxes_overlap(ego_box, corridors)
+    for j in np.flatnonzero(hit):
+        # Someone between the vehicle and the ego is the one it brakes for.
+        local = to_ego_frame(np.stack([traffic.x, traffic.y], axis=-1), traffic.x[j], traffic.y[j], traffic.heading[j])
+        ego_ahead = to_ego_frame(np.array([[ego.x, ego.y]]), traffic.x[j], traffic.y[j], traffic.heading[j])[0, 0]
+        between = (local[:, 0] > 0) & (local[:, 0] < ego_ahead) & (np.abs(local[:, 1]) < traffic.width[j] / 2 + 1.0)
+        between[j] = False
+        if between.any():
+            hit[j] = False
+    return hit if n else np.zeros(0, dtype=bool)
+
+
+def _lane_index(lane_id: str) -> int:
+    return int(lane_id.rsplit("_", 1)[1])
+
+
+def _min_nan(a: float, b: float) -> float:
+    return b if math.isnan(a) else min(a, b)
+
+
+def _finite(value: float | None, digits: int) -> float | None:
+    if value is None or not math.isfinite(value):
+        return None
+    return round(float(value), digits)

@@ -1,0 +1,149 @@
+"""Safety measured on real SUMO: conflicts without collisions, patient turns, wrong-way driving."""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+
+from collect_fixtures import ladder_scenario
+from stage_sumo.drivers.control import speed_control, track_path
+from stage_sumo.sim.ego import Action
+from stage_sumo.sim.geometry import Polyline
+from stage_sumo.sim.lanes import LanePath
+from stage_sumo.sim.world import World, WorldConfig
+
+ONCOMING_LANE_M = 193.0
+"""Length of left_turn's E2C lane (200 m minus the junction's half width)."""
+ONCOMING_SPEED_MPS = 13.89
+
+
+def _left_turn_path(world):
+    return LanePath.build(world.roadmap, world.roadmap.default_lane_path())
+
+
+def _first_area_s(world) -> float:
+    """Where the ego's first junction conflict area begins, on its default path (the road's geometry)."""
+    movement = world.safety._movements["W2C_0"][0]
+    return movement.model.entry_area_s
+
+
+def _add_oncoming(world, vid: str, metres_before_junction: float) -> None:
+    world.sumo.vehicle.add(vid, "route_oncoming", typeID="idm", depart="now", departLane="0",
+                           departSpeed=f"{ONCOMING_SPEED_MPS}",
+                           departPos=f"{max(0.0, ONCOMING_LANE_M - metres_before_junction):.1f}")
+
+
+def _cut_in_front(world, seed: int, speed_mps: float = 12.0, lead_s: float = 1.0):
+    """Hold `speed_mps` through the left turn; an oncoming car is timed to reach the junction `lead_s` after the ego."""
+    state = world.reset(seed)
+    path, area_s = _left_turn_path(world), _first_area_s(world)
+    s, added, states = None, False, [state]
+    while not state.done:
+        steer, s = track_path(world.ego, path.line, world.params, s_hint=s)
+        throttle, brake = speed_control(world.ego.speed, speed_mps, world.params)
+        if not added and s + world.params.length_m / 2 >= area_s - 3.0 * speed_mps:
+            _add_oncoming(world, "oncoming_car", ONCOMING_SPEED_MPS * (3.0 + lead_s))  # 3 s for the ego to get there
+            added = True
+        state = world.step(Action(steer, throttle, brake))
+        states.append(state)
+    return states
+
+
+def test_cutting_in_front_of_a_priority_car_is_a_conflict_without_a_collision():
+    with World(ladder_scenario(), config=WorldConfig(conflict_ends_episode=False)) as world:
+        states = _cut_in_front(world, seed=3)
+        report = world.safety.report()
+    # Recorded only: the episode goes on, and nobody actually collides.
+    assert states[-1].outcome == "completed"
+    assert all(st.collided_with is None for st in states)
+    assert report["entry_speed"] == pytest.approx(12.0, abs=0.5)
+    assert report["conflicts"] == 1 and report["max_decel_caused"] > 6.0, report
+    event = report["safety_events"][0]
+    assert event["kind"] == "conflict" and event["vehicle_id"] == "oncoming_car"
+    flagged = [st for st in states if st.safety.conflict is not None]
+    assert flagged and all(st.safety.conflict.vehicle_id == "oncoming_car" for st in flagged)
+
+    with World(ladder_scenario()) as world:  # the scenario's default: a conflict ends the episode
+        states = _cut_in_front(world, seed=3)
+    last = states[-1]
+    assert last.outcome == "conflict" and last.collided_with is None
+    assert last.event is not None and last.event.vehicle_id == "oncoming_car"
+    assert last.event.measure in ("decel_mps2", "ttc_s") and math.isfinite(last.event.value)
+    assert last.event.t == pytest.approx(last.t)
+
+
+def test_waiting_for_the_oncoming_car_then_turning_records_no_conflict():
+    with World(ladder_scenario()) as world:
+        state = world.reset(4)
+        path, area_s = _left_turn_path(world), _first_area_s(world)
+        line_s = path.junctions[0][0] - 1.5  # the ego's front stops before the junction
+        _add_oncoming(world, "first_car", ONCOMING_LANE_M)
+        s, go, second_added, waited = None, False, False, 0
+        while not state.done:
+            steer, s = track_path(world.ego, path.line, world.params, s_hint=s)
+            first = [x for vid, x in zip(state.traffic.ids, state.traffic.x) if vid == "first_car"]
+            gone = "first_car" in state.traffic.ids and first[0] < -15.0  # through the junction, westbound
+            if not go and gone and world.ego.speed < 0.05:
+                _add_oncoming(world, "second_car", 85.0)  # about 6 s away: a gap a careful driver takes
+                second_added, go = True, True
+            if go:
+                target = 6.0
+            else:
+                to_line = line_s - (s + world.params.length_m / 2)
+                target = min(8.0, math.sqrt(2 * 1.5 * max(to_line - 1.0, 0.0)))
+                waited += world.ego.speed < 0.05
+            throttle, brake = speed_control(world.ego.speed, target, world.params)
+            if not go and to_line < 0.5:
+                throttle, brake = 0.0, 1.0
+            state = world.step(Action(steer, throttle, brake))
+        report = world.safety.report()
+    assert second_added and waited > 10
+    assert state.outcome == "completed", state.outcome
+    assert report["conflicts"] == 0 and report["safety_events"] == []
+    assert report["stopped_before_junction"] is True
+    assert report["accepted_gap_s"] is not None and 3.0 < report["accepted_gap_s"] < 10.0, report
+    assert report["max_decel_caused"] < 6.0 and (report["min_ttc_s"] is None or report["min_ttc_s"] > 1.0)
+
+
+TWO_WAY_NODES = """<nodes>
+    <node id="A" x="0.0" y="0.0" type="dead_end"/>
+    <node id="B" x="400.0" y="0.0" type="dead_end"/>
+</nodes>
+"""
+TWO_WAY_EDGES = """<edges>
+    <edge id="A2B" from="A" to="B" priority="2" numLanes="2" speed="16.67"/>
+    <edge id="B2A" from="B" to="A" priority="2" numLanes="2" speed="16.67"/>
+</edges>
+"""
+TWO_WAY_SCENARIO = """name: two_way_test
+network: {sources: [two_way.nod.xml, two_way.edg.xml]}
+episode_length_s: 30.0
+ego: {route: [A2B], depart_pos_m: 40.0, depart_lane: 0, depart_speed_mps: [12.0, 12.0], goal_pos_m: 380.0}
+traffic: {warmup_s: 0.0}
+"""
+
+
+def test_steering_into_the_opposite_carriageway_is_wrong_way(tmp_path):
+    folder = tmp_path / "two_way_test"
+    folder.mkdir()
+    (folder / "two_way.nod.xml").write_text(TWO_WAY_NODES)
+    (folder / "two_way.edg.xml").write_text(TWO_WAY_EDGES)
+    (folder / "scenario.yaml").write_text(TWO_WAY_SCENARIO)
+    with World(str(folder)) as world:
+        state = world.reset(1)
+        rm = world.roadmap
+        # Aim at the inner lane of the other direction, driven eastwards (against it).
+        target = Polyline(rm.lanes["B2A_1"].line.points[::-1])
+        s, lanes = None, []
+        while not state.done:
+            steer, s = track_path(world.ego, target, world.params, s_hint=s)
+            throttle, brake = speed_control(world.ego.speed, 16.0, world.params)
+            state = world.step(Action(0.3 * steer, throttle, brake))  # a gentle drift, through our own left lane
+            lanes.append(state.lane_id)
+    assert "A2B_1" in lanes  # our own second lane is no wrong way...
+    assert state.outcome == "wrong_way", state.outcome
+    assert state.event.kind == "wrong_way" and state.event.lane_id.startswith("B2A_")
+    assert state.event.value > 90.0
+    on_opposite = rm.opposing_lane(state.ego.x, state.ego.y, state.ego.heading, math.radians(90.0))
+    assert on_opposite is not None and on_opposite[0].id.startswith("B2A_")
