@@ -235,7 +235,7 @@ class World:
                 veh.setSpeedMode(EGO_ID, 0)
                 veh.setLaneChangeMode(EGO_ID, 0)
                 veh.subscribeContext(EGO_ID, tc.CMD_GET_VEHICLE_VARIABLE, self.config.context_range_m, list(_SUBSCRIBED))
-            veh.moveToXY(EGO_ID, "", -1, front_x, front_y, heading_to_sumo_angle(ego.heading), 2)
+            veh.moveToXY(EGO_ID, "", -1, front_x, front_y, heading_to_sumo_angle(ego.heading), 3)
             veh.setPreviousSpeed(EGO_ID, ego.speed)
             self.sumo.simulationStep()
             self._keep_route()

@@ -1,0 +1,63 @@
+#!/usr/bin/env bash
+# Mutation testing of one core module with mutmut (outside CI: minutes to hours per module).
+#
+#   scripts/mutation_test.sh MODULE [PYTEST_ARGS...]
+#   e.g. scripts/mutation_test.sh stage_sumo/sim/geometry.py
+#        scripts/mutation_test.sh scoring/score.py -k "not slow"
+#
+# Needs the `mutation` extra:  pip install -c constraints.txt -e ".[mutation]"
+# Copies the work tree (tracked + untracked, not ignored files) to a scratch folder, configures
+# mutmut there to mutate MODULE only and to run the tests listed for it below (the fast,
+# in-process tests that exercise it; mutmut links a mutant only to tests that called its
+# function in the test process, so CLI-subprocess tests would not count anyway), then prints
+# the killed-mutant score. Mutants named in scripts/mutation_equivalent.txt (equivalent ones,
+# each with its reason) are left out of the score.
+# Environment: MUTATION_WORKERS (default 2), MUTATION_KEEP=1 keeps the scratch folder.
+set -euo pipefail
+
+module=${1:?usage: scripts/mutation_test.sh MODULE [PYTEST_ARGS...]}
+shift
+repo=$(cd "$(dirname "$0")/.." && pwd)
+
+# The tests that claim each module's behaviour (fast ones; world/builder need real SUMO).
+case "$module" in
+  stage_sumo/sim/geometry.py)        tests="tests/test_core_geometry.py" ;;
+  scoring/score.py)                  tests="tests/test_scoring_rule.py tests/test_scoring_data.py" ;;
+  training/losses.py)                tests="tests/test_training_losses.py tests/test_training_model.py" ;;
+  stage_sumo/collect/store.py)       tests="tests/test_collect_store.py" ;;
+  training/data.py)                  tests="tests/test_training_data.py tests/test_training_model.py" ;;
+  stage_sumo/drivers/policy.py)      tests="tests/test_drive_policy.py" ;;
+  stage_sumo/sim/world.py)           tests="tests/test_core_world.py tests/test_core_junctions.py" ;;
+  stage_sumo/observations/builder.py) tests="tests/test_core_observations.py" ;;
+  *) echo "mutation_test.sh: no test list for '$module' (add one to this script)" >&2; exit 2 ;;
+esac
+[[ -f "$repo/$module" ]] || { echo "mutation_test.sh: $module does not exist" >&2; exit 2; }
+command -v mutmut >/dev/null || { echo "mutation_test.sh: mutmut not installed (pip install -c constraints.txt -e '.[mutation]')" >&2; exit 2; }
+
+work=$(mktemp -d "${TMPDIR:-/tmp}/stage-sumo-mutation.XXXXXX")
+[[ "${MUTATION_KEEP:-0}" == 1 ]] || trap 'rm -rf "$work"' EXIT
+(cd "$repo" && git ls-files -co --exclude-standard -z | xargs -0 cp --parents -t "$work")
+
+toml_list() { local out="" x; for x in "$@"; do out+="\"$x\", "; done; echo "[${out%, }]"; }
+# shellcheck disable=SC2086
+cat >> "$work/pyproject.toml" <<TOML
+
+[tool.mutmut]
+source_paths = ["stage_sumo", "scoring", "training", "networks"]
+only_mutate = ["$module"]
+also_copy = ["tests", "networks", "stage_sumo/models", "scoring/default_rules.yaml"]
+pytest_add_cli_args_test_selection = $(toml_list $tests "$@")
+pytest_add_cli_args = ["-p", "no:cacheprovider", "-q"]
+TOML
+
+cd "$work"
+# The scratch copy must be what the tests import, not the editable install or a PYTHONPATH.
+unset PYTHONPATH
+export SDL_VIDEODRIVER=dummy SDL_AUDIODRIVER=dummy OMP_NUM_THREADS=1 MKL_NUM_THREADS=1
+echo "mutation_test.sh: $module against $tests (scratch: $work)"
+mutmut run --max-children "${MUTATION_WORKERS:-2}" > "$work/mutmut-run.log" 2>&1 || { tail -30 "$work/mutmut-run.log"; exit 1; }
+mutmut export-cicd-stats > /dev/null
+mutmut results > "$work/mutmut-results.txt"
+python "$repo/scripts/mutation_score.py" "$work/mutants/mutmut-cicd-stats.json" "$work/mutmut-results.txt" \
+    "$repo/scripts/mutation_equivalent.txt"
+echo "inspect a survivor: (cd $work && mutmut show NAME)   [with MUTATION_KEEP=1]"
