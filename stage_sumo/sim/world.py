@@ -1,7 +1,7 @@
 """The co-simulation world: one SUMO (libsumo, or TraCI + sumo-gui) plus the project's ego.
 
 Per step: the ego's bicycle model integrates the action, the pose is written
-into SUMO with `moveToXY(keepRoute=2)` so IDM traffic sees and reacts to it,
+into SUMO with `moveToXY(keepRoute=3)` so IDM traffic sees and reacts to it,
 SUMO advances the traffic, and the world reads the traffic back through one
 context subscription around the ego (per-vehicle queries are slow over TraCI).
 Collisions are detected here with oriented boxes, because SUMO does not reliably
@@ -128,7 +128,6 @@ class World:
         self._started = False
         self.state: WorldState | None = None
         self.history: deque[WorldState] = deque(maxlen=self.config.history_steps)
-        self._sumo_road = ""
 
     # -- life cycle -----------------------------------------------------------
     def _sumo_args(self, seed: int) -> list[str]:
@@ -204,7 +203,6 @@ class World:
             veh.setSpeedFactor(leader.id, leader.speed_factor)
         self.ego = EgoState(x=x, y=y, heading=heading, speed=speed)
         self.history.clear()
-        self._sumo_road = ""
         self._s_last = self.roadmap.start_s
         self._step = 0
         self._place_ego_and_step(first=True)
@@ -235,34 +233,18 @@ class World:
                 veh.setSpeedMode(EGO_ID, 0)
                 veh.setLaneChangeMode(EGO_ID, 0)
                 veh.subscribeContext(EGO_ID, tc.CMD_GET_VEHICLE_VARIABLE, self.config.context_range_m, list(_SUBSCRIBED))
+            # keepRoute=3 = 2 (the exact pose) + 1 (matched to a lane of the ego's own route). With 2 alone
+            # SUMO re-routes the ego onto whatever lane is nearest (inside the right turn: the W2C -> C2E
+            # connection), and junction foes yield to the ego only along the route SUMO holds for it.
             veh.moveToXY(EGO_ID, "", -1, front_x, front_y, heading_to_sumo_angle(ego.heading), 3)
             veh.setPreviousSpeed(EGO_ID, ego.speed)
             self.sumo.simulationStep()
-            self._keep_route()
         except self.sumo.TraCIException:
             return False
         except self._fatal_error:
             self.close()  # SUMO is gone; the next reset starts a new one
             return False
         return True
-
-    def _keep_route(self) -> None:
-        """moveToXY may re-route the ego onto the lane it matched; restore the scenario route.
-
-        A vehicle placed by moveToXY only registers at a junction if its route holds the
-        edges beyond it, so traffic yields to it only while its route is right.
-        """
-        road = self.sumo.vehicle.getRoadID(EGO_ID)
-        if road == self._sumo_road or not road or road.startswith(":"):
-            self._sumo_road = road
-            return
-        self._sumo_road = road
-        route = self.roadmap.route_edges
-        if road in route:
-            expected = list(route[route.index(road):])
-            current = self.sumo.vehicle.getRoute(EGO_ID)[self.sumo.vehicle.getRouteIndex(EGO_ID):]
-            if list(current) != expected:
-                self.sumo.vehicle.setRoute(EGO_ID, expected)
 
     def step(self, action: Action | np.ndarray | list) -> WorldState:
         """Apply one action for one step (0.1 s) and report the new state."""

@@ -1,0 +1,150 @@
+"""Junctions on real SUMO: crossing and oncoming collisions, and foes that yield to the ego.
+
+The world writes the ego into SUMO with `moveToXY`; junction foes only yield to it while SUMO
+holds the ego on its scenario route, so these tests watch the route SUMO holds as well as what
+the foes do.
+"""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+
+from core_helpers import RouteFollower, empty_world
+from stage_sumo.drivers.scripted import ScriptedDriver
+from stage_sumo.sim.ego import Action
+from stage_sumo.sim.geometry import heading_to_sumo_angle
+from stage_sumo.sim.world import World
+
+
+class StandingFoe:
+    """A vehicle held still at a pose: its centre at (x, y), facing `heading`.
+
+    SUMO re-aligns a parked vehicle with its lane, so the pose is written again before every step.
+    """
+
+    def __init__(self, world, vid: str, route: list[str], x: float, y: float, heading: float):
+        self.world, self.vid = world, vid
+        world.sumo.route.add(f"{vid}_route", route)
+        world.sumo.vehicle.add(vid, f"{vid}_route", typeID="idm", depart="now", departSpeed="0")
+        world.step(Action(0.0, 0.0, 1.0))  # inserts it
+        self.length_m = world.sumo.vehicle.getLength(vid)
+        half = self.length_m / 2
+        self.front = (x + half * math.cos(heading), y + half * math.sin(heading), heading_to_sumo_angle(heading))
+        world.sumo.vehicle.setSpeedMode(vid, 0)
+        world.sumo.vehicle.setSpeed(vid, 0.0)
+        self.hold()
+        world.step(Action(0.0, 0.0, 1.0))
+        assert vid in world.state.traffic.ids
+
+    def hold(self) -> None:
+        self.world.sumo.vehicle.moveToXY(self.vid, "", -1, *self.front, 2)
+
+
+def _drive_into(world, foe: StandingFoe, max_steps: int = 300):
+    follower = RouteFollower(world, target_speed=6.0)
+    states = [world.state]
+    while not states[-1].done and len(states) < max_steps:
+        foe.hold()
+        states.append(world.step(follower.action()))
+    return states
+
+
+def test_a_vehicle_crossing_the_ego_path_is_a_collision():
+    """right_turn: a car stands across the side road, perpendicular to the ego, which drives into it."""
+    with empty_world("right_turn") as world:
+        world.reset(seed=1)
+        x0, y0 = world.ego.x, world.ego.y  # on S2C, heading north
+        assert abs(world.ego.heading - math.pi / 2) < 0.05
+        foe = StandingFoe(world, "crossing", ["W2C", "C2E"], x0, y0 + 30.0, 0.0)  # 30 m ahead, facing east
+        states = _drive_into(world, foe)
+        last = states[-1]
+        assert last.outcome == "collision" and last.collided_with == "crossing"
+        # It is the first contact: the ego's front reached the crossing car's near flank (y0 + 30 - 0.9 m).
+        ego_front = last.ego.y + world.params.length_m / 2
+        assert y0 + 30.0 - 0.9 < ego_front < y0 + 30.0 - 0.9 + last.ego.speed * 0.1 + 0.05
+        assert states[-2].outcome is None
+
+
+def test_an_oncoming_vehicle_in_the_ego_lane_is_a_collision():
+    """straight: a car stands in the ego's lane facing it (head-on)."""
+    with empty_world("straight") as world:
+        world.reset(seed=1)
+        x0, y0, h0 = world.ego.x, world.ego.y, world.ego.heading
+        ahead_x, ahead_y = x0 + 40.0 * math.cos(h0), y0 + 40.0 * math.sin(h0)
+        edges = list(world.roadmap.route_edges)
+        foe = StandingFoe(world, "oncoming", edges, ahead_x, ahead_y, h0 + math.pi)
+        states = _drive_into(world, foe)
+        last = states[-1]
+        assert last.outcome == "collision" and last.collided_with == "oncoming"
+        # Head-on: the two fronts meet, 40 m - both half lengths from the start, within one step.
+        travelled = math.hypot(last.ego.x - x0, last.ego.y - y0)
+        meet = 40.0 - foe.length_m / 2 - world.params.length_m / 2
+        assert meet <= travelled < meet + last.ego.speed * 0.1 + 0.05
+
+
+def _enter_right_turn_and_stop(world):
+    """Drive the right turn until the ego is well into the junction, then stand there."""
+    follower = RouteFollower(world, target_speed=5.0)
+    while not (world.state.lane_id.startswith(":") and world.ego.heading < math.radians(50)):
+        state = world.step(follower.action())
+        assert state.outcome is None and state.step < 400, state.outcome
+    follower.target_speed = 0.0
+    for _ in range(20):
+        world.step(follower.action())
+    assert world.ego.speed == 0.0
+    return follower
+
+
+def test_priority_traffic_yields_to_an_ego_inside_the_right_turn():
+    """right_turn: the ego stands inside the junction, merging into C2E lane 0; cars from the left
+    (priority road, W2C -> C2E lane 0, kept in their lane) stop behind it instead of driving into it."""
+    with empty_world("right_turn") as world:
+        world.reset(seed=5)
+        follower = _enter_right_turn_and_stop(world)
+        sumo_road = world.sumo.vehicle.getRoadID("ego")
+        assert sumo_road.startswith(":")
+        # SUMO holds the ego on the scenario's route (S2C -> C2E), on the right turn's connection.
+        assert list(world.sumo.vehicle.getRoute("ego")) == list(world.scenario.ego.route)
+        right_turn_edges = {c[4].rsplit("_", 1)[0] for c in world.sumo.lane.getLinks("S2C_0") if c[0].startswith("C2E")}
+        assert sumo_road in right_turn_edges, (sumo_road, right_turn_edges)
+        world.sumo.route.add("from_left_test", ["W2C", "C2E"])
+        for k in range(3):
+            world.sumo.vehicle.add(f"from_left{k}", "from_left_test", typeID="idm", depart="now", departLane="0",
+                                   departPos=f"{110 - 25 * k}", departSpeed="12")
+            world.sumo.vehicle.setLaneChangeMode(f"from_left{k}", 0)  # they must wait, not pass in lane 1
+        speeds = {f"from_left{k}": [] for k in range(3)}
+        for _ in range(150):
+            state = world.step(follower.action())
+            assert state.outcome is None, f"{state.outcome} with {state.collided_with}"
+            assert list(world.sumo.vehicle.getRoute("ego")) == list(world.scenario.ego.route)
+            for vid, v in speeds.items():
+                v.append(world.sumo.vehicle.getSpeed(vid))
+        first = speeds["from_left0"]
+        assert max(first[:5]) > 10.0 and first[-1] < 0.1  # it came at speed, and stopped
+        # It waits behind the ego (SUMO reports its front bumper): short of the ego's rear, in the lane it merges into.
+        x_front = world.sumo.vehicle.getPosition("from_left0")[0]
+        ego_rear_x = world.ego.x - world.params.length_m / 2 * math.cos(world.ego.heading)
+        assert x_front < ego_rear_x - 0.5
+        assert world.sumo.vehicle.getLaneID("from_left0").rsplit("_", 1)[0] in ("W2C", ":C_12")
+
+
+@pytest.mark.parametrize("name", ["left_turn", "right_turn"])
+def test_sumo_keeps_the_ego_on_its_scenario_route_through_the_junction(name):
+    """Whatever lane the ego's pose is nearest to, SUMO holds it on its scenario route (junction
+    foes yield only to a vehicle whose route crosses their path)."""
+    with World(name) as world:
+        route = list(world.scenario.ego.route)
+        for seed in (0, 3):
+            state = world.reset(seed=seed)
+            driver = ScriptedDriver("normal")
+            driver.reset(world, seed)
+            roads = []
+            while not state.done:
+                state = world.step(driver.act(world))
+                if state.outcome is None:
+                    roads.append(world.sumo.vehicle.getRoadID("ego"))
+                    assert list(world.sumo.vehicle.getRoute("ego")) == route, (seed, state.step, roads[-1])
+            assert any(r.startswith(":") for r in roads) and roads[-1] == route[-1]
+            assert state.outcome == "completed"
