@@ -95,11 +95,26 @@ def test_cli_unknown_scenario_is_one_line_without_traceback():
     assert proc.stderr.strip().count("\n") == 0 and "moon_base" in proc.stderr
 
 
-@pytest.mark.parametrize("driver", ["lane_keeping", "normal"])
-def test_demo_drives_and_prints_a_summary(driver):
-    proc = _cli("demo", "--scenario", "right_turn", "--driver", driver)
+def _demo_row(driver: str) -> dict:
+    proc = _cli("demo", "--scenario", "straight", "--driver", driver, "--seed", "4")
     assert proc.returncode == 0, proc.stderr
-    assert "right_turn" in proc.stdout and "%" in proc.stdout
+    header, row = proc.stdout.splitlines()[:2]
+    assert header.split()[:3] == ["scenario", "seed", "outcome"]
+    name, seed, outcome, route, steps, mean_v, _gap = row.split()
+    return {"scenario": name, "seed": int(seed), "outcome": outcome, "route": float(route.rstrip("%")) / 100,
+            "steps": int(steps), "mean_speed": float(mean_v)}
+
+
+def test_demo_drives_the_driver_it_is_asked_for():
+    """Same scenario and seed: the aggressive preset drives faster than the conservative one, and the
+    lane keeper (no overtaking, fixed cruise) differs from both; each completes the road."""
+    rows = {driver: _demo_row(driver) for driver in ("conservative", "aggressive", "lane_keeping")}
+    for driver, row in rows.items():
+        assert row["scenario"] == "straight" and row["seed"] == 4, driver
+        assert row["outcome"] == "completed" and row["route"] == 1.0, (driver, row)
+    assert rows["aggressive"]["mean_speed"] > rows["conservative"]["mean_speed"] + 1.0
+    assert rows["aggressive"]["steps"] < rows["conservative"]["steps"]
+    assert len({(r["mean_speed"], r["steps"]) for r in rows.values()}) == 3
 
 
 def test_bench_reports_env_and_bare_rates():

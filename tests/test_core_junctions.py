@@ -11,35 +11,10 @@ import math
 
 import pytest
 
-from core_helpers import RouteFollower, empty_world
+from core_helpers import RouteFollower, StandingFoe, empty_world
 from stage_sumo.drivers.scripted import ScriptedDriver
 from stage_sumo.sim.ego import Action
-from stage_sumo.sim.geometry import heading_to_sumo_angle
 from stage_sumo.sim.world import World
-
-
-class StandingFoe:
-    """A vehicle held still at a pose: its centre at (x, y), facing `heading`.
-
-    SUMO re-aligns a parked vehicle with its lane, so the pose is written again before every step.
-    """
-
-    def __init__(self, world, vid: str, route: list[str], x: float, y: float, heading: float):
-        self.world, self.vid = world, vid
-        world.sumo.route.add(f"{vid}_route", route)
-        world.sumo.vehicle.add(vid, f"{vid}_route", typeID="idm", depart="now", departSpeed="0")
-        world.step(Action(0.0, 0.0, 1.0))  # inserts it
-        self.length_m = world.sumo.vehicle.getLength(vid)
-        half = self.length_m / 2
-        self.front = (x + half * math.cos(heading), y + half * math.sin(heading), heading_to_sumo_angle(heading))
-        world.sumo.vehicle.setSpeedMode(vid, 0)
-        world.sumo.vehicle.setSpeed(vid, 0.0)
-        self.hold()
-        world.step(Action(0.0, 0.0, 1.0))
-        assert vid in world.state.traffic.ids
-
-    def hold(self) -> None:
-        self.world.sumo.vehicle.moveToXY(self.vid, "", -1, *self.front, 2)
 
 
 def _drive_into(world, foe: StandingFoe, max_steps: int = 300):

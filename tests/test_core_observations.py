@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 import stage_sumo  # noqa: F401  (registers the gymnasium ids)
-from core_helpers import RouteFollower, empty_world
+from core_helpers import RouteFollower, StandingFoe, empty_world
 from stage_sumo.observations import ObservationBuilder, ObservationConfig, observation_spec
 from stage_sumo.sim.ego import Action
 from stage_sumo.sim.world import World
@@ -44,20 +44,63 @@ def test_bev_sizes_follow_the_config():
     assert obs["history"].shape == (3, 10, 4)
 
 
-def test_bev_shows_road_ahead_route_and_a_vehicle_in_front():
+def test_bev_shows_road_ahead_and_route_but_not_the_ego():
     with World("straight") as world:
-        world.reset(seed=2)  # the scenario puts a slow leader 25-45 m ahead in the ego's lane
+        world.reset(seed=2)
         obs = ObservationBuilder().build(world)
-        leader = world.state.traffic
-        rel = np.hypot(leader.x - world.ego.x, leader.y - world.ego.y)
         bev = obs["bev"]
         assert set(np.unique(bev)) <= {0, 255}
         ego_row, ego_col = 48, 32
         assert bev[0, ego_row, ego_col] == 255 and bev[2, ego_row, ego_col] == 255  # on road, on route
         assert bev[0, :, 0].max() == 0  # 16 m to the left is off the road
-        if (rel < 20).any():
-            assert bev[3, :ego_row - 4, ego_col - 3:ego_col + 4].max() == 255
         assert bev[3, ego_row - 3:ego_row + 4, ego_col - 1:ego_col + 2].max() == 0  # the ego is not drawn
+
+
+def _bev_pixel(fwd_m: float, left_m: float, config: ObservationConfig) -> tuple[int, int]:
+    """The BEV pixel (row, column) of a point `fwd_m` ahead of and `left_m` left of the ego, as the spec
+    documents the image: heading up, the ego at row n * fraction, column n // 2, resolution m/px."""
+    n, res = config.bev_size_px, config.bev_resolution_m
+    return (int(math.floor(n * config.bev_ego_row_fraction - fwd_m / res)),
+            int(math.floor(n // 2 - left_m / res)))
+
+
+def test_bev_draws_each_vehicle_where_it_is_with_its_orientation():
+    config = ObservationConfig()
+    with empty_world("straight") as world:
+        world.reset(seed=1)
+        ego = world.ego
+        c, s = math.cos(ego.heading), math.sin(ego.heading)
+
+        def at(fwd, left):
+            return ego.x + fwd * c - left * s, ego.y + fwd * s + left * c
+
+        edges = list(world.roadmap.route_edges)
+        # Ahead in the ego's lane, lengthwise; and ahead-left in the next lane, turned across it.
+        ahead = StandingFoe(world, "ahead", edges, *at(12.0, 0.0), ego.heading)
+        across = StandingFoe(world, "across", edges, *at(4.0, 3.5), ego.heading + math.pi / 2)
+        ahead.hold(), across.hold()
+        world.step(Action(0.0, 0.0, 1.0))
+        ego = world.ego  # it rolled on while the two were placed: measure from where it is now
+        vehicles = ObservationBuilder(config).build(world)["bev"][3]
+    c, s = math.cos(ego.heading), math.sin(ego.heading)
+
+    def rel(vid):
+        x, y = (ahead if vid == "ahead" else across).centre
+        return (x - ego.x) * c + (y - ego.y) * s, -(x - ego.x) * s + (y - ego.y) * c
+
+    (fa, la), (fx, lx) = rel("ahead"), rel("across")
+    assert vehicles[_bev_pixel(fa, la, config)] == 255
+    assert vehicles[_bev_pixel(fa + 1.8, la, config)] == 255      # 4.5 m long, along the lane
+    assert vehicles[_bev_pixel(fa, la + 1.5, config)] == 0        # 1.8 m wide
+    assert vehicles[_bev_pixel(fx, lx, config)] == 255
+    assert vehicles[_bev_pixel(fx, lx + 1.8, config)] == 255      # turned: its length runs sideways
+    assert vehicles[_bev_pixel(fx + 1.5, lx, config)] == 0
+    # Nothing else is drawn: about 2 x 4.5 m x 1.8 m of lit pixels (0.25 m2 each), give or take the edges.
+    assert 45 <= int((vehicles == 255).sum()) <= 90
+    rows, cols = np.nonzero(vehicles)
+    near = [min(math.hypot(r - pr, col - pc) for pr, pc in (_bev_pixel(fa, la, config), _bev_pixel(fx, lx, config)))
+            for r, col in zip(rows, cols)]
+    assert max(near) <= 2.9 / config.bev_resolution_m  # within half a car's diagonal of a car centre
 
 
 def test_lidar_sees_road_edges_and_a_vehicle_ahead():
