@@ -15,6 +15,7 @@ from pathlib import Path
 from stage_sumo.collect.runner import HUMAN_DRIVERS, CollectConfig, collect
 from stage_sumo.drivers.style import PRESET_AGGRESSIVENESS, SCRIPTED_DRIVERS
 from stage_sumo.errors import UserError
+from stage_sumo.parallel import require_ray
 
 DRIVERS = (*SCRIPTED_DRIVERS, *HUMAN_DRIVERS)
 
@@ -22,6 +23,7 @@ EXAMPLE = """\
 examples:
   stage-sumo collect --driver mixed --scenario all --episodes 60 --seed 0 --out data/
   stage-sumo collect --driver aggressive --scenario left_turn --episodes 20 --out data/ --workers 2
+  stage-sumo collect --driver mixed --scenario all --episodes 600 --out data/ --ray          # on a Ray cluster
   stage-sumo collect --driver normal --aggressiveness 0.3 --scenario straight --episodes 5 --out data_a03/
   stage-sumo collect --driver keyboard --scenario right_turn --episodes 3 --out human/    # a window opens
   stage-sumo collect --driver wheel --wheel-profile my_wheel.yaml --scenario all --episodes 2 --out human/
@@ -47,6 +49,9 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--seed", default="0", metavar="S", help="base seed of the episode seeds (default 0)")
     p.add_argument("--out", required=True, metavar="DIR", help="dataset directory (created; resumed if it exists)")
     p.add_argument("--workers", default="1", metavar="K", help="parallel processes, one SUMO each (default 1)")
+    p.add_argument("--ray", nargs="?", const="auto", metavar="ADDRESS",
+                   help="run the episodes on a Ray cluster: the running one (`ray start`; default), HOST:PORT, "
+                        "or 'local' (a cluster on this machine for this run); needs the [ray] extra")
     p.add_argument("--gui", action="store_true", help="watch in sumo-gui through TraCI (one worker)")
     p.add_argument("--overwrite", action="store_true", help="delete the dataset in --out before collecting")
     p.add_argument("--realtime-factor", default="1.0", metavar="F",
@@ -113,10 +118,19 @@ def config_from_args(args) -> CollectConfig:
     human = driver in HUMAN_DRIVERS
     if workers > 1 and (human or args.gui):
         raise UserError("--workers > 1 works for scripted drivers without --gui (one person, one window)")
+    if args.ray is not None:
+        if human or args.gui:
+            raise UserError("--ray works for scripted drivers without --gui (one person, one window)")
+        if workers > 1:
+            raise UserError("--ray and --workers exclude each other: on Ray the cluster's CPUs set the parallelism")
+        require_ray()  # one line on how to install it, before anything is written
+    # Workers (Ray: on other machines, in other directories) get folders as absolute paths, as eval's do.
+    known = set(list_scenarios())
+    sources = tuple(s if s in known else str(Path(s).resolve()) for s in sources)
     if args.wheel_profile and driver != "wheel":
         raise UserError("--wheel-profile applies to --driver wheel")
     return CollectConfig(driver=driver, scenarios=scenarios, scenario_sources=sources, episodes=episodes, seed=seed, out=Path(args.out),
-                         aggressiveness=aggressiveness, workers=workers, gui=args.gui, overwrite=args.overwrite,
+                         aggressiveness=aggressiveness, workers=workers, ray_address=args.ray, gui=args.gui, overwrite=args.overwrite,
                          progress=not args.no_progress, realtime_factor=realtime,
                          wheel_profile=Path(args.wheel_profile) if args.wheel_profile else None,
                          joystick_index=joystick)

@@ -1,29 +1,31 @@
-"""The collection loop: plan the episodes, skip the finished ones, drive the rest (serially or in processes).
+"""The collection loop: plan the episodes, skip the finished ones, drive the rest (here, in processes or on Ray).
 
-Parallel collection uses spawned processes because libsumo holds one SUMO per
-process. Each worker writes its episode files itself (atomically) and reports
-the manifest entry back; only the main process writes the manifest. An
-episode's content depends on its job alone (scenario, driver, seed), so the
-files are identical whatever the number of workers.
+Parallel collection runs through `stage_sumo.parallel` (one SUMO per process: libsumo).
+A worker drives an episode and encodes its file; the bytes and the manifest entry come
+back, and only this process writes (episode file atomically, then the manifest), so
+`--out` only has to exist where the command runs. An episode's content depends on its
+job alone (scenario, driver, seed), so the files are identical whatever the backend or
+the number of workers.
 """
 
 from __future__ import annotations
 
-import multiprocessing
 import sys
 import time
 from collections import Counter
+from contextlib import closing
 from dataclasses import dataclass, field
 from pathlib import Path
 
 from stage_sumo.collect.episode import EpisodeJob, record_episode
 from stage_sumo.collect.format import episode_seed
 from stage_sumo.collect.metrics import format_summary, summary_rows
-from stage_sumo.collect.store import DatasetStore, write_episode_file
+from stage_sumo.collect.store import DatasetStore, episode_file_bytes, write_episode_bytes
 from stage_sumo.drivers.human import HumanStop
 from stage_sumo.drivers.style import PRESET_AGGRESSIVENESS
 from stage_sumo.errors import UserError
 from stage_sumo.observations import ObservationBuilder, ObservationConfig, observation_spec
+from stage_sumo.parallel import Backend, Work, run_episodes
 from stage_sumo.sim.world import World, WorldConfig
 
 HUMAN_DRIVERS = ("keyboard", "wheel")
@@ -44,6 +46,8 @@ class CollectConfig:
     aggressiveness: float | None = None
     """Overrides the preset's aggressiveness (scripted presets only)."""
     workers: int = 1
+    ray_address: str | None = None
+    """Run the episodes on this Ray cluster ("auto", "local", HOST:PORT) instead of local processes."""
     gui: bool = False
     overwrite: bool = False
     progress: bool = True
@@ -62,6 +66,10 @@ class CollectConfig:
         sources = dict(zip(self.scenarios, self.scenario_sources)) if self.scenario_sources else {}
         return sources.get(name, name)
 
+    @property
+    def backend(self) -> Backend:
+        return Backend(workers=self.workers, ray_address=self.ray_address)
+
     def fixed_aggressiveness(self) -> float | None:
         if self.human or self.driver == "mixed":
             return None
@@ -78,6 +86,15 @@ class CollectResult:
 
     def summary(self) -> str:
         return format_summary(summary_rows(self.entries))
+
+
+@dataclass(frozen=True)
+class EpisodeFile:
+    """A driven episode as it travels back from a worker: its manifest entry and its encoded file."""
+
+    entry: dict
+    data: bytes
+    steps: int
 
 
 def plan_jobs(config: CollectConfig) -> list[EpisodeJob]:
@@ -127,8 +144,9 @@ class EpisodeCollector:
             self._driver = ScriptedDriver(self.config.driver, aggressiveness=self.config.fixed_aggressiveness())
         return self._driver
 
-    def run(self, job: EpisodeJob) -> dict:
+    def run(self, job: EpisodeJob) -> EpisodeFile:
         world = self.world_for(job.scenario)
+        before = self.steps
 
         def count(_world):
             self.steps += 1
@@ -144,8 +162,7 @@ class EpisodeCollector:
             self.close()
             first = str(err).strip().splitlines()[0] if str(err).strip() else ""
             raise UserError(f"episode {job.episode_id} failed: {type(err).__name__}: {first}") from None
-        write_episode_file(self.config.out, job.file, recorded.table)
-        return recorded.entry
+        return EpisodeFile(entry=recorded.entry, data=episode_file_bytes(recorded.table), steps=self.steps - before)
 
     def close(self) -> None:
         if self._world is not None:
@@ -153,7 +170,7 @@ class EpisodeCollector:
             self._world = None
 
 
-# -- worker processes -----------------------------------------------------------------
+# -- worker processes (local or Ray) ------------------------------------------------------
 _WORKER: EpisodeCollector | None = None
 
 
@@ -162,10 +179,13 @@ def _init_worker(config: CollectConfig) -> None:
     _WORKER = EpisodeCollector(config)
 
 
-def _work(job: EpisodeJob) -> tuple[dict, int]:
-    before = _WORKER.steps
-    entry = _WORKER.run(job)
-    return entry, _WORKER.steps - before
+def _work(job: EpisodeJob) -> EpisodeFile:
+    return _WORKER.run(job)
+
+
+def _close_worker() -> None:
+    if _WORKER is not None:
+        _WORKER.close()
 
 
 # -- the loop -------------------------------------------------------------------------
@@ -192,37 +212,39 @@ def collect(config: CollectConfig, driver=None, stream=sys.stderr) -> CollectRes
     progress = _Progress(len(pending), enabled=config.progress, stream=stream)
     collected: list[dict] = []
     stopped = False
+
+    def keep(job: EpisodeJob, episode: EpisodeFile) -> None:
+        write_episode_bytes(config.out, job.file, episode.data)
+        store.add(episode.entry)
+        collected.append(episode.entry)
+        progress.episode_done(episode.entry, episode.steps)
+
     try:
-        if config.workers > 1 and len(pending) > 1:
-            ctx = multiprocessing.get_context("spawn")
-            with ctx.Pool(min(config.workers, len(pending)), initializer=_init_worker, initargs=(config,)) as pool:
-                try:
-                    for entry, steps in pool.imap_unordered(_work, pending, chunksize=1):
-                        store.add(entry)
-                        collected.append(entry)
-                        progress.episode_done(entry, steps)
-                except BaseException:
-                    pool.terminate()
-                    raise
+        if config.backend.parallel and (len(pending) > 1 or config.ray_address is not None):
+            work = Work(run=_work, setup=_init_worker, setup_args=(config,), teardown=_close_worker)
+            with closing(run_episodes(work, pending, config.backend, describe=_describe, stream=stream)) as finished:
+                for job, episode in finished:
+                    keep(job, episode)
         else:
             collector = EpisodeCollector(config, driver=driver)
             try:
                 for job in pending:
-                    before = collector.steps
                     try:
-                        entry = collector.run(job)
+                        episode = collector.run(job)
                     except HumanStop:
                         stopped = True
                         break
-                    store.add(entry)
-                    collected.append(entry)
-                    progress.episode_done(entry, collector.steps - before)
+                    keep(job, episode)
             finally:
                 collector.close()
     finally:
         progress.close()
     return CollectResult(collected=collected, skipped=skipped, entries=list(store.manifest()["episodes"]),
                          stopped_by_user=stopped)
+
+
+def _describe(job: EpisodeJob) -> str:
+    return job.episode_id
 
 
 class _Progress:

@@ -96,14 +96,20 @@ def atomic_write_bytes(path: Path, writer) -> None:
             tmp.unlink()
 
 
-def write_episode_file(out: Path, relative_file: str, table) -> None:
-    """zstd; dictionary pages and statistics only for the scalar columns (for the observation lists they
-    cost more time than they save: a 400-step episode writes in ~0.07 s instead of ~0.12 s, ~20% larger)."""
-    path = out / relative_file
+def episode_file_bytes(table) -> bytes:
+    """The episode file's bytes: zstd; dictionary pages and statistics only for the scalar columns (for the
+    observation lists they cost more time than they save: a 400-step episode writes in ~0.07 s instead of
+    ~0.12 s, ~20% larger). Encoded where the episode was driven (a worker), written by the caller."""
     scalars = [f.name for f in table.schema if not pa.types.is_fixed_size_list(f.type)]
     strings = [f.name for f in table.schema if pa.types.is_string(f.type)]
-    atomic_write_bytes(path, lambda tmp: pq.write_table(table, tmp, compression="zstd", use_dictionary=strings,
-                                                        write_statistics=scalars))
+    sink = pa.BufferOutputStream()
+    pq.write_table(table, sink, compression="zstd", use_dictionary=strings, write_statistics=scalars)
+    return sink.getvalue().to_pybytes()
+
+
+def write_episode_bytes(out: Path, relative_file: str, data: bytes) -> None:
+    """Put an encoded episode file in place atomically."""
+    atomic_write_bytes(out / relative_file, lambda tmp: tmp.write_bytes(data))
 
 
 def episode_entry_from_file(path: Path) -> dict | None:

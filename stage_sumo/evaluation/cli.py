@@ -58,6 +58,9 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--scenario", default="all", help="left_turn, right_turn, straight, a folder, a comma-separated "
                    "list, or all (default: all)")
     p.add_argument("--workers", type=int, default=1, help="processes, one SUMO each (results do not depend on it)")
+    p.add_argument("--ray", nargs="?", const="auto", metavar="ADDRESS",
+                   help="run the episodes on a Ray cluster: the running one (`ray start`; default), HOST:PORT, or "
+                        "'local'; checkpoints must be at the same path on every node; needs the [ray] extra")
     p.add_argument("--execute", default="controls", choices=("controls", "trajectory"),
                    help="apply the policy's controls (default, as the paper) or track its trajectory")
     p.add_argument("--max-steps", type=int, metavar="N", help="cap on episode length in steps (quick runs); "
@@ -103,7 +106,7 @@ def _command(args: argparse.Namespace) -> str:
     """The command line that reproduces this run (for the report), rebuilt from the parsed options."""
     parts = ["stage-sumo", "eval"]
     for flag in ("checkpoint", "baselines", "variants", "out", "seeds", "first_seed", "imitation_episodes",
-                 "scenario", "workers", "execute", "max_steps"):
+                 "scenario", "workers", "ray", "execute", "max_steps"):
         value = getattr(args, flag)
         if value is not None:
             parts += [f"--{flag.replace('_', '-')}", str(value)]
@@ -124,7 +127,13 @@ def _evaluate(args: argparse.Namespace) -> int:
     options = {"seeds": args.seeds, "styles": _floats(args.styles, "--styles") or DEFAULT_STYLES,
                "aggressiveness": _floats(args.aggressiveness, "--aggressiveness") or DEFAULT_AGGRESSIVENESS,
                "imitation_episodes": args.imitation_episodes, "execute": args.execute, "max_steps": args.max_steps,
-               "workers": args.workers}
+               "workers": args.workers, "ray_address": args.ray}
+    if args.ray is not None:
+        from stage_sumo.parallel import require_ray
+
+        if args.workers > 1:
+            raise UserError("--ray and --workers exclude each other: on Ray the cluster's CPUs set the parallelism")
+        require_ray()
     if args.first_seed is not None:
         options["first_seed"] = args.first_seed
     scenarios = resolve_scenarios(args.scenario)

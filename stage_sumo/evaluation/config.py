@@ -58,6 +58,8 @@ class EvalConfig:
     max_steps: cap on episode length in steps (None: the scenario's own time limit). For quick runs.
     plan_every_steps: the figure draws the planned 1 s trajectory every this many steps.
     workers: processes (one SUMO each); results do not depend on it.
+    ray_address: run the episodes on this Ray cluster instead ("auto", "local", HOST:PORT); see
+        `stage_sumo.parallel.Backend`. Results do not depend on it either.
     criteria: thresholds of the ✓ / ✗ decisions.
     """
 
@@ -72,6 +74,7 @@ class EvalConfig:
     max_steps: int | None = None
     plan_every_steps: int = 20
     workers: int = 1
+    ray_address: str | None = None
     criteria: CapabilityCriteria = field(default_factory=CapabilityCriteria)
 
     def __post_init__(self):
@@ -100,6 +103,12 @@ class EvalConfig:
         # The expert rows need the presets, whatever else was asked for.
         levels = set(float(a) for a in self.aggressiveness) | set(PRESET_AGGRESSIVENESS.values())
         object.__setattr__(self, "aggressiveness", tuple(sorted(levels)))
+
+    @property
+    def backend(self):
+        from stage_sumo.parallel import Backend
+
+        return Backend(workers=self.workers, ray_address=self.ray_address)
 
     @property
     def seed_list(self) -> list[int]:

@@ -150,15 +150,15 @@ def evaluate(config: EvalConfig, methods: list[Method], scenarios: list[Scenario
     keys = {j.key for j in round_one}
     cached = sum(cache.path(k).is_file() for k in keys)
     if progress:
-        print(f"stage-sumo eval: {len(keys)} episodes in round one ({cached} cached), {config.workers} worker(s)",
+        print(f"stage-sumo eval: {len(keys)} episodes in round one ({cached} cached), {config.backend.describe()}",
               flush=True)
-    results = run_jobs(round_one, cache, config.workers, "episodes", progress)
+    results = run_jobs(round_one, cache, config.backend, "episodes", progress)
     sources = [j for j in round_one if j.tag == "imitation-source"]
     replays = plan.imitation_replay_jobs(config, methods, sources, results)
     replay_keys = {j.key for j in replays}
     cached += sum(cache.path(k).is_file() for k in replay_keys)
     if replays:
-        results.update(run_jobs(replays, cache, config.workers, "imitation replays", progress))
+        results.update(run_jobs(replays, cache, config.backend, "imitation replays", progress))
 
     # A fixed order (not the order workers finished in): sums, and so every number, match a serial run.
     rows = sorted(results.values(), key=_row_order)

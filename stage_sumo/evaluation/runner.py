@@ -1,10 +1,9 @@
-"""Run episode jobs serially or in worker processes, caching every result on disk as it arrives.
+"""Run episode jobs serially, in worker processes or on Ray, caching every result on disk as it arrives.
 
 The cache makes a long evaluation resumable: an interrupted run leaves one JSON file per
 finished episode, and the next run with the same jobs (same keys) only drives the rest.
-Workers are spawned processes (each holds its own SUMO; fork would share libsumo's state), in a
-ProcessPoolExecutor: a worker that dies (a crash inside SUMO) breaks the pool with an error
-instead of silently losing its episode and hanging, as multiprocessing.Pool would.
+Parallel runs go through `stage_sumo.parallel` (a dying worker costs its episode a rerun,
+never a hang); results come back here and only this process writes the cache.
 Results are keyed, never positional, so the order in which workers finish does not matter.
 """
 
@@ -13,10 +12,12 @@ from __future__ import annotations
 import json
 import os
 import tempfile
+from contextlib import closing
 from pathlib import Path
 
 from stage_sumo.errors import UserError
 from stage_sumo.evaluation.jobs import EpisodeJob, close_worlds, init_worker, run_job_safely
+from stage_sumo.parallel import Backend, Work, run_episodes
 
 
 class ResultCache:
@@ -49,9 +50,9 @@ class ResultCache:
                 os.unlink(tmp)
 
 
-def run_jobs(jobs: list[EpisodeJob], cache: ResultCache, workers: int = 1, desc: str = "episodes",
+def run_jobs(jobs: list[EpisodeJob], cache: ResultCache, backend: Backend = Backend(), desc: str = "episodes",
              progress: bool = True) -> dict[str, dict]:
-    """Every job's result by key: cached ones read back, the others driven (in `workers` processes)."""
+    """Every job's result by key: cached ones read back, the others driven (here, in processes or on Ray)."""
     from tqdm import tqdm
 
     unique = {job.key: job for job in jobs}
@@ -76,7 +77,9 @@ def run_jobs(jobs: list[EpisodeJob], cache: ResultCache, workers: int = 1, desc:
         bar.update(1)
 
     try:
-        if workers <= 1 or len(pending) <= 1:
+        if not pending:
+            pass
+        elif not backend.parallel or (len(pending) == 1 and not backend.uses_ray):
             import torch
 
             threads = torch.get_num_threads()
@@ -87,25 +90,12 @@ def run_jobs(jobs: list[EpisodeJob], cache: ResultCache, workers: int = 1, desc:
             finally:
                 torch.set_num_threads(threads)
                 close_worlds()
-        elif pending:
-            _run_in_processes(pending, min(workers, len(pending)), take)
+        else:
+            work = Work(run=run_job_safely, setup=init_worker, teardown=close_worlds)
+            with closing(run_episodes(work, pending, backend, describe=EpisodeJob.describe)) as finished:
+                for _job, result in finished:
+                    take(result)
     finally:
         bar.close()
     return results
 
-
-def _run_in_processes(jobs: list[EpisodeJob], workers: int, take) -> None:
-    import multiprocessing
-    from concurrent.futures import ProcessPoolExecutor, as_completed
-    from concurrent.futures.process import BrokenProcessPool
-
-    executor = ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("spawn"), initializer=init_worker)
-    try:
-        futures = [executor.submit(run_job_safely, job) for job in jobs]
-        for future in as_completed(futures):
-            take(future.result())
-    except BrokenProcessPool:
-        raise UserError("a worker process died (SUMO crashed?); finished episodes are cached, rerun the same "
-                        "command to resume (or use --workers 1 to see the error)") from None
-    finally:
-        executor.shutdown(wait=True, cancel_futures=True)
