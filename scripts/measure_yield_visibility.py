@@ -6,7 +6,7 @@ lidar and the vehicle history of the observation?
     python scripts/measure_yield_visibility.py --lidar-range-m 100 --history-vehicles 8   # a candidate config
 
 The scripted `normal` driver drives; every step before the ego enters the junction, the
-junction model (the scripted driver's own, `drivers.junction`) names the foes arriving within
+junction model (the scripted driver's own, `sim.junction`) names the foes arriving within
 the horizon; for each such (step, vehicle) event the script checks:
   BEV      the vehicle's box overlaps the raster (it paints pixels of channel 'vehicles');
   lidar    some beam's reading is this vehicle (the first thing the beam hits);

@@ -148,14 +148,18 @@ class TakeoverConfig:
     The bound is where a policy's state stops being a useful lesson and becomes a lost
     episode: more than `max_lane_offset_m` from its lane's centre (a 3.2 m lane leaves ~0.7 m
     on each side of a 1.8 m car at 0.75 m), a heading error above `max_heading_error_rad`
-    (~17 degrees: it is leaving the lane), off any lane, or a conflict about to happen: the
-    expert brakes hard (`expert_brake_alarm`) while the policy does not (`policy_brake_calm`),
-    i.e. the expert sees a vehicle it must not meet (a refused gap at a junction, a stopping
-    leader) and the policy ignores it.
+    (~17 degrees: it is leaving the lane), off any lane, or a conflict about to happen. The last
+    reads the world's safety measures (`WorldState.safety`, docs/safety.md), at about half the
+    margin that ends an episode as `conflict` (TTC 1.0 s, forced braking 6 m/s²): a TTC below
+    `min_ttc_s`, or a vehicle with the ego in its path braking harder than `max_decel_caused_mps2`;
+    or the expert brakes hard (`expert_brake_alarm`) while the policy does not
+    (`policy_brake_calm`), i.e. the expert refuses a gap the policy is taking.
     """
 
     max_lane_offset_m: float = 0.75
     max_heading_error_rad: float = 0.3
+    min_ttc_s: float = 2.0
+    max_decel_caused_mps2: float = 3.0
     expert_brake_alarm: float = 0.5
     policy_brake_calm: float = 0.2
     takeover_s: float = 2.0
@@ -169,6 +173,10 @@ class TakeoverConfig:
             return "lane_offset"
         if abs(state.heading_error) > self.max_heading_error_rad:
             return "heading_error"
+        safety = getattr(state, "safety", None)
+        if safety is not None and (safety.min_ttc_s < self.min_ttc_s
+                                   or safety.max_decel_caused > self.max_decel_caused_mps2):
+            return "conflict_ahead"
         if expert_action.brake >= self.expert_brake_alarm and policy_action.brake < self.policy_brake_calm:
             return "conflict"
         return None

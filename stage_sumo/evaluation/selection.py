@@ -40,9 +40,10 @@ def lenient_completion(summary: dict) -> float:
 
 
 def strict_completion(summary: dict) -> float:
-    """Strict per-episode completion: 1 only for an episode that ended `completed`; any other
-    outcome (collision, off_road, and the safety outcomes `conflict` / `wrong_way` of issue #10)
-    keeps the route fraction driven before it ended."""
+    """Strict per-episode completion: 1 for an episode that ended `completed`; one that ended in a
+    failure (`sim.world.FAILURE_OUTCOMES`: collision, off_road, off_route and the safety outcomes
+    `conflict` / `wrong_way`, which end the episode where they happen) or a timeout keeps the route
+    fraction driven before it ended, i.e. the safely driven mileage (docs/safety.md)."""
     return 1.0 if summary.get("outcome") == "completed" else float(summary["route_completion"])
 
 
@@ -97,6 +98,7 @@ def closed_loop_scores(candidates: list[Path], config: SelectionConfig, cache_di
     from stage_sumo.evaluation.jobs import EpisodeJob
     from stage_sumo.evaluation.pipeline import resolve_scenarios
     from stage_sumo.evaluation.runner import ResultCache, run_jobs
+    from stage_sumo.parallel import Backend
     from training.inference import load_policy
 
     scenarios = resolve_scenarios(",".join(config.scenarios))
@@ -111,7 +113,8 @@ def closed_loop_scores(candidates: list[Path], config: SelectionConfig, cache_di
                        scenario_sha256=ref.sha256)
             for ref in scenarios for style in config.styles for seed in seeds]
     all_jobs = [job for jobs in jobs_by_candidate.values() for job in jobs]
-    results = run_jobs(all_jobs, ResultCache(cache_dir), workers=config.workers, desc="select", progress=progress)
+    results = run_jobs(all_jobs, ResultCache(cache_dir), Backend(workers=config.workers), desc="select",
+                       progress=progress)
     rows = []
     for path, jobs in jobs_by_candidate.items():
         summaries = [results[job.key]["summary"] for job in jobs]
