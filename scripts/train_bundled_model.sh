@@ -55,7 +55,7 @@ train_round() {  # $1 = round, $2 = init checkpoint or ""
             --max-steps "$steps" ${init:+--init-from "$init"} --no-progress
     fi
     stamp "round $round: closed-loop selection"
-    stage-sumo select "$ckpt" --seeds "$SELECT_SEEDS" --styles -1,0,1 --candidates "$SELECT_CANDIDATES" \
+    stage-sumo select "$ckpt" --seeds "$SELECT_SEEDS" --styles=-1,0,1 --candidates "$SELECT_CANDIDATES" \
         --workers "$WORKERS" --no-progress
 }
 

@@ -10,7 +10,7 @@ from stage_sumo.errors import UserError
 EXAMPLE = """\
 examples:
   stage-sumo select runs/stage_cpu                       # all scenarios, styles -1,0,1, 2 validation seeds
-  stage-sumo select runs/stage_cpu --seeds 3 --styles -1,-0.5,0,0.5,1 --workers 2
+  stage-sumo select runs/stage_cpu --seeds 3 --styles=-1,-0.5,0,0.5,1 --workers 2
 
 Candidates: CKPT_DIR/snapshots/step_*.pt (written at every validation pass) and last.pt. Each is
 driven on the same validation seeds (disjoint from the training data's seeds and from the seeds
