@@ -22,7 +22,8 @@ from scoring.rules import Rules
 from scoring.score import SIGNAL_COLUMNS, TERM_NAMES, score_episode
 
 EPISODES_FORMAT = "stage-sumo-episodes"
-EPISODES_FORMAT_VERSION = 1
+EPISODES_READABLE_VERSIONS = (1, 2)
+"""Version 2 only added columns this reader does not need (per-step safety), so version 1 reads the same."""
 
 
 @dataclass(frozen=True)
@@ -58,9 +59,9 @@ def read_manifest(data_dir: str | Path) -> list[EpisodeEntry]:
         raise ScoringError(f"{manifest_path}: expected a JSON object")
     if manifest.get("format") != EPISODES_FORMAT:
         raise ScoringError(f"{manifest_path}: key 'format' must be {EPISODES_FORMAT!r}, got {manifest.get('format')!r}")
-    if manifest.get("format_version") != EPISODES_FORMAT_VERSION:
+    if manifest.get("format_version") not in EPISODES_READABLE_VERSIONS:
         raise ScoringError(
-            f"{manifest_path}: key 'format_version' must be {EPISODES_FORMAT_VERSION}, "
+            f"{manifest_path}: key 'format_version' must be one of {list(EPISODES_READABLE_VERSIONS)}, "
             f"got {manifest.get('format_version')!r}"
         )
     episodes = manifest.get("episodes")

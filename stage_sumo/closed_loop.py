@@ -2,7 +2,11 @@
 
 The summary's aggressiveness score is the rule scorer's (scoring.score_episode)
 mean over the episode's 1 s windows, so "more aggressive" means the same thing
-in training labels and in evaluation.
+in training labels and in evaluation. Route completion comes twice: strict (up
+to the first failure, conflicts and wrong-way driving included: the headline)
+and lenient (up to where the episode ended; conflicts and wrong way only count
+there when the world was told not to end on them, as `eval` does). The junction
+behaviour and safety numbers are the world's (docs/safety.md).
 """
 
 from __future__ import annotations
@@ -18,6 +22,7 @@ from typing import Callable
 import numpy as np
 import pandas as pd
 
+from stage_sumo.collect.metrics import safety_metrics
 from stage_sumo.sim.world import World, WorldState
 
 BRAKE_USE_THRESHOLD = 0.05
@@ -40,8 +45,19 @@ class EpisodeTrace:
     lane_offset: list[float] = field(default_factory=list)
     lane_id: list[str] = field(default_factory=list)
     style: list[float] = field(default_factory=list)
+    min_ttc_s: list[float] = field(default_factory=list)
+    max_decel_caused: list[float] = field(default_factory=list)
+    conflict: list[bool] = field(default_factory=list)
     outcome: str = ""
+    """How the episode ended (lenient: a recorded conflict or wrong way did not end it)."""
     route_completion: float = 0.0
+    """Fraction of the route driven when the episode ended (lenient)."""
+    strict_outcome: str = ""
+    """The first failure (conflict and wrong way included), else `outcome`."""
+    strict_route_completion: float = 0.0
+    """Fraction of the route driven before the first failure (the strict Average Completion Rate's)."""
+    safety: dict = field(default_factory=dict)
+    """The world's per-episode safety report (`World.safety.report()`)."""
 
     def add(self, state: WorldState, style: float = math.nan) -> None:
         a = state.action
@@ -55,6 +71,12 @@ class EpisodeTrace:
         self.lane_offset.append(state.lane_offset)
         self.lane_id.append(state.lane_id)
         self.style.append(style)
+        self.min_ttc_s.append(state.safety.min_ttc_s)
+        self.max_decel_caused.append(state.safety.max_decel_caused)
+        self.conflict.append(state.safety.conflict is not None)
+        if not self.strict_outcome and state.failure is not None:
+            self.strict_outcome = state.failure
+            self.strict_route_completion = float(state.progress_fraction)
 
     def frame(self) -> pd.DataFrame:
         return pd.DataFrame({"step": np.arange(len(self.speed)), "speed": self.speed, "throttle": self.throttle,
@@ -77,6 +99,9 @@ def run_episode(world: World, driver, seed: int, on_step: Callable[[World], None
             break
     trace.outcome = state.outcome or "stopped"
     trace.route_completion = float(state.progress_fraction)
+    if not trace.strict_outcome:
+        trace.strict_outcome, trace.strict_route_completion = trace.outcome, trace.route_completion
+    trace.safety = world.safety.report()
     return trace
 
 
@@ -112,9 +137,12 @@ def summarize(trace: EpisodeTrace, style: float | None) -> dict:
         "scenario": trace.scenario,
         "seed": trace.seed,
         "style": style,
-        "outcome": trace.outcome,
-        # The fraction of the route driven safely: a failed episode keeps what it drove before failing.
-        "route_completion": trace.route_completion,
+        # Strict: the first failure, conflicts and wrong-way driving included; a failed episode keeps
+        # what it drove before failing. Lenient: as the episode ended (the measure before issue 10).
+        "outcome": trace.strict_outcome or trace.outcome,
+        "route_completion": trace.strict_route_completion if trace.strict_outcome else trace.route_completion,
+        "outcome_lenient": trace.outcome,
+        "route_completion_lenient": trace.route_completion,
         "mean_speed": float(np.mean(trace.speed)) if trace.speed else 0.0,
         "mean_throttle": float(np.mean(trace.throttle)) if trace.throttle else 0.0,
         "brake_fraction": float(np.mean(np.asarray(trace.brake) > BRAKE_USE_THRESHOLD)) if trace.brake else 0.0,
@@ -122,6 +150,7 @@ def summarize(trace: EpisodeTrace, style: float | None) -> dict:
         "lane_changes": lane_changes(trace.lane_id),
         "aggressiveness_score": aggressiveness_score(trace),
         "steps": len(trace.speed),
+        **safety_metrics(trace.safety),
     }
 
 
@@ -129,6 +158,7 @@ def aggregate(episodes: list[dict]) -> dict:
     """Summary over episodes, overall and per scenario."""
     def block(rows: list[dict]) -> dict:
         completion = np.array([r["route_completion"] for r in rows])
+        lenient = np.array([r.get("route_completion_lenient", r["route_completion"]) for r in rows])
         scores = [r["aggressiveness_score"] for r in rows if r["aggressiveness_score"] is not None]
         outcomes: dict[str, int] = {}
         for r in rows:
@@ -137,8 +167,12 @@ def aggregate(episodes: list[dict]) -> dict:
             "episodes": len(rows),
             "route_completion_mean": float(completion.mean()),
             "route_completion_std": float(completion.std()),
+            "route_completion_lenient_mean": float(lenient.mean()),
+            "route_completion_lenient_std": float(lenient.std()),
             "completed_rate": outcomes.get("completed", 0) / len(rows),
             "collision_rate": outcomes.get("collision", 0) / len(rows),
+            "conflict_rate": float(np.mean([bool(r.get("conflicts")) for r in rows])),
+            "wrong_way_rate": outcomes.get("wrong_way", 0) / len(rows),
             "mean_speed": float(np.mean([r["mean_speed"] for r in rows])),
             "mean_throttle": float(np.mean([r["mean_throttle"] for r in rows])),
             "brake_fraction": float(np.mean([r["brake_fraction"] for r in rows])),

@@ -64,15 +64,22 @@ def scenario_names(arg: str) -> list[str]:
 
 
 def format_row(r: dict) -> str:
-    gap = "   -" if r["min_gap"] is None else f"{r['min_gap']:5.1f}"
-    score = "   -" if r["aggressiveness_score"] is None else f"{r['aggressiveness_score']:5.2f}"
+    def num(value, spec: str, width: int) -> str:
+        return f"{'-':>{width}}" if value is None else f"{value:{width}{spec}}"
+
+    stopped = {True: "yes", False: "no", None: "-"}[r["stopped_before_junction"]]
     return (f"{r['scenario']:<11} {r['seed']:>7} {r['style']:>+6.2f} {r['outcome']:<10} {r['route_completion']:>6.0%} "
-            f"{r['mean_speed']:>6.2f} {r['mean_throttle']:>6.2f} {r['brake_fraction']:>6.0%} {gap} "
-            f"{r['lane_changes']:>3} {score} {r['steps']:>5}")
+            f"{r['mean_speed']:>6.2f} {r['mean_throttle']:>6.2f} {r['brake_fraction']:>6.0%} {num(r['min_gap'], '.1f', 5)} "
+            f"{r['lane_changes']:>3} {num(r['aggressiveness_score'], '.2f', 5)} {num(r['entry_speed'], '.1f', 5)} "
+            f"{stopped:>4} {num(r['accepted_gap_s'], '.1f', 5)} {num(r['min_ttc_s'], '.1f', 5)} "
+            f"{r['max_decel_caused']:>5.1f} {r['conflicts']:>4} {r['steps']:>5}")
 
 
 HEADER = (f"{'scenario':<11} {'seed':>7} {'style':>6} {'outcome':<10} {'route':>6} {'v m/s':>6} {'thr':>6} "
-          f"{'brake':>6} {'gap':>5} {'lc':>3} {'aggr':>5} {'steps':>5}")
+          f"{'brake':>6} {'gap':>5} {'lc':>3} {'aggr':>5} {'v in':>5} {'stop':>4} {'acc s':>5} {'ttc s':>5} "
+          f"{'decel':>5} {'conf':>4} {'steps':>5}")
+"""Junction columns (docs/safety.md): entry speed into the first conflict area, stopped before it,
+accepted gap, min TTC, the hardest braking caused (m/s²), conflicts."""
 
 
 def window_hook(window, driver):
@@ -138,6 +145,7 @@ def run(args: argparse.Namespace) -> int:
         summary["policy_step_ms"] = 1000.0 * sum(driver.step_times_s) / len(driver.step_times_s)
     if episodes:
         print(f"route completion {summary['route_completion_mean']:.1%} ± {summary['route_completion_std']:.1%}, "
+              f"episodes with a conflict {summary['conflict_rate']:.0%}, "
               f"mean speed {summary['mean_speed']:.2f} m/s, policy step {summary.get('policy_step_ms', 0):.2f} ms")
     if args.report:
         write_json_atomic(Path(args.report), {"checkpoint": str(args.checkpoint or BUNDLED_MODEL),

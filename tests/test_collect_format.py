@@ -19,7 +19,7 @@ from stage_sumo.observations import observation_spec
 from stage_sumo.sim.geometry import to_ego_frame
 
 DOC_TYPES = {"string": pa.string(), "int32": pa.int32(), "int64": pa.int64(), "int8": pa.int8(), "uint8": pa.uint8(),
-             "float64": pa.float64(), "float32": pa.float32()}
+             "float64": pa.float64(), "float32": pa.float32(), "bool": pa.bool_()}
 
 
 @pytest.fixture(scope="module")
@@ -69,7 +69,7 @@ def test_every_documented_column_has_its_type_and_shape(dataset):
 
 def test_manifest_fields(dataset):
     manifest = json.loads((dataset / "manifest.json").read_text())
-    assert manifest["format"] == "stage-sumo-episodes" and manifest["format_version"] == 1
+    assert manifest["format"] == "stage-sumo-episodes" and manifest["format_version"] == 2
     assert manifest["project_version"] == __version__ and manifest["step_length_s"] == 0.1
     assert manifest["future_steps"] == 10
     assert manifest["observation_spec"] == json.loads(json.dumps(observation_spec()))
@@ -84,6 +84,9 @@ def test_manifest_fields(dataset):
         assert e["file"] == f"episodes/{e['episode_id']}.parquet" and e["human"] is False
         assert e["aggressiveness"] == 0.5 and 0 <= e["seed"] < 1_000_000
         assert {"mean_speed_mps", "mean_throttle", "median_gap_m", "lane_changes", "overtakes"} <= set(e["metrics"])
+        assert {"entry_speed", "stopped_before_junction", "accepted_gap_s", "max_decel_caused", "min_ttc_s",
+                "conflicts"} <= set(e["metrics"])
+        assert (e["metrics"]["entry_speed"] is None) == (e["scenario"] == "straight")  # no junction on it
 
 
 def test_rows_are_consistent_steps_of_one_episode(dataset):
@@ -105,6 +108,25 @@ def test_rows_are_consistent_steps_of_one_episode(dataset):
         assert np.allclose(ego[:, 0], df["speed"], atol=1e-4) and np.allclose(ego[:, 3], df["lane_offset"], atol=1e-4)
         bev = np.stack(df["obs_bev"].to_numpy()).reshape(n, 4, 64, 64)
         assert set(np.unique(bev)) <= {0, 255} and bev[:, 0].any()
+
+
+def test_safety_columns_are_finite_where_defined_and_agree_with_the_metrics(dataset):
+    manifest = json.loads((dataset / "manifest.json").read_text())
+    for e in manifest["episodes"]:
+        table = pq.read_table(dataset / e["file"], columns=["min_ttc_s", "max_decel_caused", "conflict"])
+        ttc = table["min_ttc_s"].to_numpy(zero_copy_only=False)
+        decel = table["max_decel_caused"].to_numpy()
+        conflict = table["conflict"].to_numpy(zero_copy_only=False)
+        defined = ~np.isnan(ttc)  # null (read as NaN) where nobody was on a collision course
+        assert np.isfinite(ttc[defined]).all() and (ttc[defined] >= 0).all()
+        assert np.isfinite(decel).all() and (decel >= 0).all()
+        assert conflict.dtype == bool
+        m = e["metrics"]
+        # The episode numbers are the same measures, over the rows and the terminal state.
+        assert m["max_decel_caused"] >= decel.max() - 1e-3
+        if defined.any():
+            assert m["min_ttc_s"] is not None and m["min_ttc_s"] <= ttc[defined].min() + 1e-3
+        assert bool(conflict.any()) <= bool(m["conflicts"])
 
 
 def test_trajectory_target_is_the_future_in_the_ego_frame(dataset):

@@ -15,7 +15,7 @@ from drive_fixtures import tiny_checkpoint
 from stage_sumo.closed_loop import run_episode
 from stage_sumo.drive import load_policy_or_fail, window_hook
 from stage_sumo.drivers.policy import PolicyDriver
-from stage_sumo.sim.world import World
+from stage_sumo.sim.world import OUTCOMES, World
 from stage_sumo.ui.drive_window import DriveWindow
 
 
@@ -43,12 +43,16 @@ def test_short_closed_loop_run_per_scenario_with_report(checkpoint, tmp_path, ex
     episodes = data["episodes"]
     assert [e["scenario"] for e in episodes] == ["left_turn", "right_turn", "straight"]
     keys = {"scenario", "seed", "style", "outcome", "route_completion", "mean_speed", "mean_throttle",
-            "brake_fraction", "min_gap", "lane_changes", "aggressiveness_score", "steps"}
+            "brake_fraction", "min_gap", "lane_changes", "aggressiveness_score", "steps",
+            "entry_speed", "stopped_before_junction", "accepted_gap_s", "max_decel_caused", "min_ttc_s", "conflicts"}
     for e in episodes:
         assert keys <= set(e)
         assert e["style"] == 0.5 and e["steps"] > 0
-        assert e["outcome"] in ("completed", "collision", "off_road", "off_route", "timeout")
+        assert e["outcome"] in OUTCOMES and e["outcome"] != "sumo_error"
         assert 0.0 <= e["route_completion"] <= 1.0
+        assert e["max_decel_caused"] >= 0.0 and e["conflicts"] >= (e["outcome"] == "conflict")
+        # The junction behaviour is measured on the two junction scenarios, not on the straight road.
+        assert (e["stopped_before_junction"] is None) == (e["scenario"] == "straight")
         assert 0.0 <= e["brake_fraction"] <= 1.0 and e["mean_speed"] >= 0.0
     summary = data["summary"]
     assert summary["episodes"] == 3 and set(summary["by_scenario"]) == {"left_turn", "right_turn", "straight"}

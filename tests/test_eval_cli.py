@@ -57,6 +57,8 @@ def test_tiny_end_to_end_report_with_every_variant(baselines, tmp_path, capsys):
     for name in VARIANTS:
         row = table[name]
         assert row["status"] == "measured" and 0.0 <= row["completion_mean_pct"] <= 100.0
+        # Strict stops at the first conflict or wrong way as well, so it never exceeds lenient.
+        assert row["completion_mean_pct"] <= row["lenient_mean_pct"] + 1e-9 and 0.0 <= row["conflict_pct"] <= 100.0
         assert row["controllability"] in (True, False) and row["continuity"] in (True, False)
     # No style input: crossed without measurement. One seed x 3 styles cannot show significance either.
     assert table["bc"]["controllability"] is False and table["bc"]["controllability_reason"] == "no style input"
@@ -66,6 +68,9 @@ def test_tiny_end_to_end_report_with_every_variant(baselines, tmp_path, capsys):
     assert safety["methods"]["cvae-discrete"]["overall"]["episodes"] == 9    # its classes -1/0/1
     assert safety["methods"]["bc"]["overall"]["episodes"] == 3               # once per scenario
     assert set(safety["scripted"]) == {"conservative", "normal", "aggressive"}
+    for preset in safety["scripted"].values():  # the expert and its presets carry both rates too
+        assert preset["overall"]["lenient_mean_pct"] is not None and preset["overall"]["conflict_pct"] is not None
+    assert table["expert"]["lenient_mean_pct"] is not None
     assert sum(safety["expert"]["throttle_brake"]["fractions"]) == pytest.approx(1.0)
     assert set(results["behaviour"]) == {"left_turn", "right_turn", "straight"}
     assert set(results["behaviour"]["left_turn"]) == {"-1.00", "+0.00", "+1.00"}
@@ -88,7 +93,8 @@ def test_tiny_end_to_end_report_with_every_variant(baselines, tmp_path, capsys):
     assert discrete <= {-1.0, 0.0, 1.0}
 
     report = (out / "report.md").read_text()
-    assert "| Method | Style Controllability | Style Continuity | Average Completion Rate / % |" in report
+    assert ("| Method | Style Controllability | Style Continuity | Average Completion Rate / % (strict) | "
+            "ACR / % (lenient) | episodes with a conflict / % |") in report
     assert "GAIL | absent" in report and "![style behaviour](style_behaviour.png)" in report
 
     # An existing report is not replaced without --overwrite.

@@ -7,6 +7,7 @@ import math
 import pytest
 
 from collect_fixtures import ladder_scenario
+from stage_sumo.closed_loop import aggregate, run_episode, summarize
 from stage_sumo.drivers.control import speed_control, track_path
 from stage_sumo.sim.ego import Action
 from stage_sumo.sim.geometry import Polyline
@@ -34,19 +35,31 @@ def _add_oncoming(world, vid: str, metres_before_junction: float) -> None:
                            departPos=f"{max(0.0, ONCOMING_LANE_M - metres_before_junction):.1f}")
 
 
-def _cut_in_front(world, seed: int, speed_mps: float = 12.0, lead_s: float = 1.0):
-    """Hold `speed_mps` through the left turn; an oncoming car is timed to reach the junction `lead_s` after the ego."""
-    state = world.reset(seed)
-    path, area_s = _left_turn_path(world), _first_area_s(world)
-    s, added, states = None, False, [state]
-    while not state.done:
-        steer, s = track_path(world.ego, path.line, world.params, s_hint=s)
-        throttle, brake = speed_control(world.ego.speed, speed_mps, world.params)
-        if not added and s + world.params.length_m / 2 >= area_s - 3.0 * speed_mps:
-            _add_oncoming(world, "oncoming_car", ONCOMING_SPEED_MPS * (3.0 + lead_s))  # 3 s for the ego to get there
-            added = True
-        state = world.step(Action(steer, throttle, brake))
-        states.append(state)
+class CutInDriver:
+    """Holds `speed_mps` through the left turn; an oncoming car is timed to reach the junction `lead_s` after it."""
+
+    def __init__(self, speed_mps: float = 12.0, lead_s: float = 1.0):
+        self.speed_mps, self.lead_s = speed_mps, lead_s
+
+    def reset(self, world, seed: int) -> None:
+        self.path, self.area_s = _left_turn_path(world), _first_area_s(world)
+        self.s, self.added = None, False
+
+    def act(self, world) -> Action:
+        steer, self.s = track_path(world.ego, self.path.line, world.params, s_hint=self.s)
+        throttle, brake = speed_control(world.ego.speed, self.speed_mps, world.params)
+        if not self.added and self.s + world.params.length_m / 2 >= self.area_s - 3.0 * self.speed_mps:
+            _add_oncoming(world, "oncoming_car", ONCOMING_SPEED_MPS * (3.0 + self.lead_s))  # 3 s for the ego to get there
+            self.added = True
+        return Action(steer, throttle, brake)
+
+
+def _cut_in_front(world, seed: int):
+    driver = CutInDriver()
+    states = [world.reset(seed)]
+    driver.reset(world, seed)
+    while not states[-1].done:
+        states.append(world.step(driver.act(world)))
     return states
 
 
@@ -71,6 +84,20 @@ def test_cutting_in_front_of_a_priority_car_is_a_conflict_without_a_collision():
     assert last.event is not None and last.event.vehicle_id == "oncoming_car"
     assert last.event.measure in ("decel_mps2", "ttc_s") and math.isfinite(last.event.value)
     assert last.event.t == pytest.approx(last.t)
+
+
+def test_strict_completion_stops_at_the_conflict_lenient_does_not():
+    """The evaluation's way: conflicts recorded, not ended on; strict completion is read at the first one."""
+    with World(ladder_scenario(), config=WorldConfig(conflict_ends_episode=False, wrong_way_ends_episode=False)) as world:
+        trace = run_episode(world, CutInDriver(), seed=3)
+    summary = summarize(trace, style=None)
+    assert summary["outcome_lenient"] == "completed" and summary["route_completion_lenient"] == pytest.approx(1.0)
+    assert summary["outcome"] == "conflict" and 0.3 < summary["route_completion"] < 0.9, summary
+    assert summary["conflicts"] == 1 and summary["max_decel_caused"] > 6.0
+    first = trace.conflict.index(True)
+    assert trace.max_decel_caused[first] > 6.0 or trace.min_ttc_s[first] < 1.0
+    assert aggregate([summary])["route_completion_mean"] == pytest.approx(summary["route_completion"])
+    assert aggregate([summary])["route_completion_lenient_mean"] == pytest.approx(1.0)
 
 
 def test_waiting_for_the_oncoming_car_then_turning_records_no_conflict():

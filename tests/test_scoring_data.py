@@ -137,7 +137,7 @@ def test_empty_and_corrupted_parquet_files(tmp_path):
     "change, words",
     [
         ({"format": "other"}, "'format'"),
-        ({"format_version": 2}, "'format_version'"),
+        ({"format_version": 99}, "'format_version'"),
         ({"episodes": []}, "'episodes'"),
         ({"episodes": [{"episode_id": "e1"}]}, "'file'"),
         ({"episodes": [{"episode_id": "e1", "file": "episodes/missing.parquet"}]}, "missing"),
@@ -283,3 +283,13 @@ def test_merge_human_labels_win_in_either_order():
     assert merged["source"].tolist() == ["rule", "rule", "human", "human"]
     assert merged.iloc[2][["a_episode_id", "a_step", "label"]].tolist() == ["e2", 5, 1.0]
     assert drop_ties(merged)["label"].tolist() == [0.0, 1.0, 0.0]
+
+
+@pytest.mark.parametrize("version", [1, 2])
+def test_both_dataset_versions_are_read(tmp_path, version):
+    """Version 2 only added per-step safety columns; a version-1 dataset scores exactly the same."""
+    data = write_dataset(tmp_path / f"v{version}", [episode_table(**BASE)], manifest_overrides={"format_version": version})
+    scored, counts = score_dataset(data)
+    reference, _ = score_dataset(write_dataset(tmp_path / "ref", [episode_table(**BASE)]))
+    assert counts["samples"] > 0
+    pd.testing.assert_frame_equal(scored.reset_index(drop=True), reference.reset_index(drop=True))

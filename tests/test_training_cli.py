@@ -72,6 +72,18 @@ def test_incompatible_dataset_format_version(data_copy, synthetic_data, tmp_path
     assert "manifest.json" in message and "format_version" in message and "99" in message
 
 
+@pytest.mark.parametrize("version", [1, 2])
+def test_both_dataset_format_versions_are_read(data_copy, version):
+    """Version 2 added per-step safety columns the trainer does not use: both versions load the same samples."""
+    from training.data import load_episode_dataset
+
+    manifest = json.loads((data_copy / "manifest.json").read_text())
+    manifest["format_version"] = version
+    (data_copy / "manifest.json").write_text(json.dumps(manifest))
+    dataset = load_episode_dataset(data_copy)
+    assert dataset.num_samples == sum(e["steps"] for e in manifest["episodes"])
+
+
 def test_pairs_referring_to_missing_samples(synthetic_data, tmp_path, capsys):
     frame = pd.read_parquet(synthetic_data.pairs_path)
     frame.loc[3, "b_step"] = 100000

@@ -31,7 +31,8 @@ import pyarrow.parquet as pq
 from training.errors import DatasetError
 
 EPISODES_FORMAT = "stage-sumo-episodes"
-EPISODES_FORMAT_VERSION = 1
+EPISODES_READABLE_VERSIONS = (1, 2)
+"""Version 2 only added columns this reader does not need (per-step safety), so version 1 reads the same."""
 CONTROL_COLUMNS = ("steer", "throttle", "brake")
 PAIR_COLUMNS = ("a_episode_id", "a_step", "b_episode_id", "b_step", "label")
 SCORE_COLUMNS = ("episode_id", "step", "score")
@@ -101,9 +102,9 @@ def read_manifest(data_dir: Path) -> dict:
     if not isinstance(manifest, dict) or manifest.get("format") != EPISODES_FORMAT:
         raise DatasetError(f"{path}: field 'format' must be {EPISODES_FORMAT!r}, got "
                            f"{manifest.get('format') if isinstance(manifest, dict) else None!r}")
-    if manifest.get("format_version") != EPISODES_FORMAT_VERSION:
+    if manifest.get("format_version") not in EPISODES_READABLE_VERSIONS:
         raise DatasetError(f"{path}: field 'format_version' is {manifest.get('format_version')!r}; this trainer "
-                           f"reads version {EPISODES_FORMAT_VERSION} (re-collect the data or update stage-sumo)")
+                           f"reads versions {list(EPISODES_READABLE_VERSIONS)} (re-collect the data or update stage-sumo)")
     for key in ("observation_spec", "target_spec", "episodes"):
         if key not in manifest:
             raise DatasetError(f"{path}: field {key!r} is missing")

@@ -3,13 +3,18 @@
     python -m stage_sumo.collect.bench                      # both parts (a few minutes on 2 cores)
     python -m stage_sumo.collect.bench --skip-competence --episodes 10
     python -m stage_sumo.collect.bench --skip-throughput --seeds 20
+    python -m stage_sumo.collect.bench --skip-throughput --seeds 20 --first-seed 100000   # unseen seeds
 
 Throughput collects `mixed` episodes of every scenario with all observations
 and Parquet writing, exactly as the CLI does, once serially and once with
 `--workers K`; steps/s is recorded steps over wall time (worker start-up
 included). Competence drives each preset on the first `--seeds` collect seeds
-of every scenario (`--seed 0`) without recording, and checks the bar of issue 3:
-completion >= 90 % and collisions <= 5 % per scenario and preset.
+of every scenario (`--seed 0`; or the plain seeds `--first-seed`, `--first-seed` + 1, ...)
+without recording, and checks the bar of issue 3 (completion >= 90 % and
+collisions <= 5 % per scenario and preset) and the safety bar of issue 10: no
+episode with a conflict for the conservative and normal presets, at most 2 % for
+the aggressive one. Conflicts are recorded, not ended on, so one conflict does
+not hide what the rest of the episode would have done.
 """
 
 from __future__ import annotations
@@ -25,6 +30,8 @@ import numpy as np
 
 COMPLETION_BAR = 0.90
 COLLISION_BAR = 0.05
+CONFLICT_BAR = {"conservative": 0.0, "normal": 0.0, "aggressive": 0.02}
+"""Highest share of episodes with a conflict per preset (issue 10); `mixed` is reported, not held to one."""
 PRESETS = ("conservative", "normal", "aggressive", "mixed")
 
 
@@ -47,15 +54,17 @@ def throughput(episodes: int, workers: int, seed: int = 1000) -> list[dict]:
     return rows
 
 
-def _competence_task(task: tuple[str, str, int]) -> dict:
-    scenario, preset, seeds = task
+def _competence_task(task: tuple[str, str, int, int | None]) -> dict:
+    scenario, preset, seeds, first_seed = task
     from stage_sumo.collect.evaluate import collect_seeds, drive_episodes
     from stage_sumo.drivers.scripted import ScriptedDriver
-    from stage_sumo.sim.world import World
+    from stage_sumo.sim.world import World, WorldConfig
 
-    with World(scenario) as world:
-        episodes = drive_episodes(world, ScriptedDriver(preset), collect_seeds(0, scenario, seeds))
+    seed_list = collect_seeds(0, scenario, seeds) if first_seed is None else list(range(first_seed, first_seed + seeds))
+    with World(scenario, config=WorldConfig(conflict_ends_episode=False)) as world:
+        episodes = drive_episodes(world, ScriptedDriver(preset), seed_list)
     outcomes = [e.outcome for e in episodes]
+    conflicted = [e for e in episodes if e.metrics["conflicts"]]
 
     def mean(key, cap=None):
         vals = [e.metrics[key] for e in episodes if e.metrics[key] is not None]
@@ -68,6 +77,8 @@ def _competence_task(task: tuple[str, str, int]) -> dict:
         "collision": outcomes.count("collision") / len(outcomes),
         "other": sorted({o for o in outcomes if o not in ("completed", "collision")}),
         "mean_speed": mean("mean_speed_mps"), "mean_throttle": mean("mean_throttle"),
+        "conflict": len(conflicted) / len(episodes),
+        "conflict_seeds": [e.seed for e in conflicted],
         "accepted_gap": mean("accepted_gap_s", cap=10.0), "wait": mean("wait_s"),
         "overtakes": mean("overtakes"), "lane_changes": mean("lane_changes"),
         "wide_turns": float(np.mean([e.metrics["exit_lane"] == "C2E_1" for e in episodes])),
@@ -75,10 +86,10 @@ def _competence_task(task: tuple[str, str, int]) -> dict:
     }
 
 
-def competence(seeds: int, workers: int) -> list[dict]:
+def competence(seeds: int, workers: int, first_seed: int | None = None, presets=PRESETS) -> list[dict]:
     from stage_sumo.sim.scenario import list_scenarios
 
-    tasks = [(s, p, seeds) for s in list_scenarios() for p in PRESETS]
+    tasks = [(s, p, seeds, first_seed) for s in list_scenarios() for p in presets]
     if workers > 1:
         with multiprocessing.get_context("spawn").Pool(workers) as pool:
             return pool.map(_competence_task, tasks, chunksize=1)
@@ -86,22 +97,29 @@ def competence(seeds: int, workers: int) -> list[dict]:
 
 
 def format_competence(rows: list[dict]) -> str:
-    head = ("scenario", "preset", "n", "completed", "collision", "speed m/s", "throttle", "gap s*", "wait s",
-            "overtakes", "lane chg", "wide turn", "ok")
+    head = ("scenario", "preset", "n", "completed", "collision", "conflict", "speed m/s", "throttle", "gap s*",
+            "wait s", "overtakes", "lane chg", "wide turn", "ok")
     lines = [head]
     for r in rows:
-        ok = r["completion"] >= COMPLETION_BAR and r["collision"] <= COLLISION_BAR
+        ok = _meets_bars(r)
         lines.append((r["scenario"], r["preset"], str(r["episodes"]), f"{100 * r['completion']:.0f}%",
-                      f"{100 * r['collision']:.0f}%", f"{r['mean_speed']:.2f}", f"{r['mean_throttle']:.3f}",
+                      f"{100 * r['collision']:.0f}%", f"{100 * r['conflict']:.0f}%",
+                      f"{r['mean_speed']:.2f}", f"{r['mean_throttle']:.3f}",
                       "-" if np.isnan(r["accepted_gap"]) else f"{r['accepted_gap']:.2f}", f"{r['wait']:.1f}",
                       f"{r['overtakes']:.2f}", f"{r['lane_changes']:.2f}", f"{r['wide_turns']:.2f}",
                       "yes" if ok else "NO"))
     widths = [max(len(row[i]) for row in lines) for i in range(len(head))]
     text = ["  ".join(c.ljust(w) for c, w in zip(row, widths)) for row in lines]
     text.insert(1, "  ".join("-" * w for w in widths))
-    text.append("* accepted gap: foes' time-to-arrival when the ego committed to the junction, capped at 10 s "
-                "(nobody in sight)")
+    text.append("* accepted gap: time to arrival of the nearest priority vehicle at the conflict areas when the ego "
+                "entered the first one, capped at 10 s (nobody coming); conflict: share of episodes with one")
     return "\n".join(text)
+
+
+def _meets_bars(r: dict) -> bool:
+    bar = CONFLICT_BAR.get(r["preset"])
+    return (r["completion"] >= COMPLETION_BAR and r["collision"] <= COLLISION_BAR
+            and (bar is None or r["conflict"] <= bar + 1e-9))
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -110,6 +128,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--episodes", type=int, default=8, help="throughput: episodes per scenario (default 8)")
     parser.add_argument("--workers", type=int, default=2, help="parallel processes to compare with (default 2)")
     parser.add_argument("--seeds", type=int, default=20, help="competence: seeds per scenario and preset (default 20)")
+    parser.add_argument("--first-seed", type=int, help="competence: plain seeds from this one (e.g. 100000, unseen) "
+                        "instead of the collect seeds of --seed 0")
+    parser.add_argument("--presets", default=",".join(PRESETS), help="competence: comma-separated presets")
     parser.add_argument("--skip-throughput", action="store_true")
     parser.add_argument("--skip-competence", action="store_true")
     args = parser.parse_args(argv)
@@ -125,14 +146,19 @@ def main(argv: list[str] | None = None) -> int:
                   f"({multiprocessing.cpu_count()} CPU cores; includes worker start-up)")
     if not args.skip_competence:
         t0 = time.perf_counter()
-        rows = competence(args.seeds, args.workers)
+        presets = tuple(p for p in args.presets.split(",") if p)
+        rows = competence(args.seeds, args.workers, args.first_seed, presets)
         wall = time.perf_counter() - t0
-        print(f"\ncompetence: {args.seeds} collect seeds (--seed 0) per scenario and preset, "
+        which = "collect seeds (--seed 0)" if args.first_seed is None else f"seeds from {args.first_seed}"
+        print(f"\ncompetence: {args.seeds} {which} per scenario and preset, "
               f"{sum(r['steps'] for r in rows)} steps in {wall:.0f} s")
         print(format_competence(rows))
-        failed = [r for r in rows if r["completion"] < COMPLETION_BAR or r["collision"] > COLLISION_BAR]
+        for r in rows:
+            if r["conflict_seeds"]:
+                print(f"  conflicts: {r['preset']}@{r['scenario']} seeds {r['conflict_seeds']}")
+        failed = [r for r in rows if not _meets_bars(r)]
         ok = not failed
-        print("competence bar (completion >= 90 %, collisions <= 5 %): " +
+        print("bars (completion >= 90 %, collisions <= 5 %, conflicts: conservative/normal 0 %, aggressive <= 2 %): " +
               ("met by every preset on every scenario" if ok else
                "MISSED by " + ", ".join(f"{r['preset']}@{r['scenario']}" for r in failed)))
     return 0 if ok else 1

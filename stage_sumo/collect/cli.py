@@ -15,6 +15,7 @@ from pathlib import Path
 from stage_sumo.collect.runner import HUMAN_DRIVERS, CollectConfig, collect
 from stage_sumo.drivers.style import PRESET_AGGRESSIVENESS, SCRIPTED_DRIVERS
 from stage_sumo.errors import UserError
+from stage_sumo.sim.world import WorldConfig
 
 DRIVERS = (*SCRIPTED_DRIVERS, *HUMAN_DRIVERS)
 
@@ -23,6 +24,7 @@ examples:
   stage-sumo collect --driver mixed --scenario all --episodes 60 --seed 0 --out data/
   stage-sumo collect --driver aggressive --scenario left_turn --episodes 20 --out data/ --workers 2
   stage-sumo collect --driver normal --aggressiveness 0.3 --scenario straight --episodes 5 --out data_a03/
+  stage-sumo collect --driver aggressive --scenario all --episodes 20 --out data/ --conflicts record
   stage-sumo collect --driver keyboard --scenario right_turn --episodes 3 --out human/    # a window opens
   stage-sumo collect --driver wheel --wheel-profile my_wheel.yaml --scenario all --episodes 2 --out human/
 
@@ -53,6 +55,9 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
                    help="human drivers: 1 = real time at 10 Hz, 0.5 = half speed, 2 = double, 0 = no waiting (default 1)")
     p.add_argument("--wheel-profile", metavar="YAML", help="wheel driver: axis mapping (default: Logitech G923)")
     p.add_argument("--joystick", default="0", metavar="N", help="wheel driver: joystick index (default 0)")
+    p.add_argument("--conflicts", choices=("end", "record"), default=None,
+                   help="a conflict (docs/safety.md) ends the episode (end) or is only recorded in the data (record); "
+                        "default: each scenario's safety.conflict_ends_episode (end unless it says otherwise)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.set_defaults(func=run)
     p.error = lambda message: _usage_error(p, message)
@@ -119,7 +124,9 @@ def config_from_args(args) -> CollectConfig:
                          aggressiveness=aggressiveness, workers=workers, gui=args.gui, overwrite=args.overwrite,
                          progress=not args.no_progress, realtime_factor=realtime,
                          wheel_profile=Path(args.wheel_profile) if args.wheel_profile else None,
-                         joystick_index=joystick)
+                         joystick_index=joystick,
+                         world=WorldConfig(conflict_ends_episode=None if args.conflicts is None
+                                           else args.conflicts == "end"))
 
 
 def run(args) -> int:

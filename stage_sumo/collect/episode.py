@@ -148,3 +148,7 @@ def _append_scalars(cols: dict[str, list], s, action: Action) -> None:
     cols["gap"].append(s.gap)
     cols["progress"].append(s.progress_m)
     cols["progress_fraction"].append(s.progress_fraction)
+    ttc = s.safety.min_ttc_s
+    cols["min_ttc_s"].append(ttc if math.isfinite(ttc) else None)  # null: nobody on a collision course
+    cols["max_decel_caused"].append(s.safety.max_decel_caused)
+    cols["conflict"].append(s.safety.conflict is not None)

@@ -1,4 +1,4 @@
-"""The episode dataset contract (format `stage-sumo-episodes`, version 1): ids, seeds, schema, manifest.
+"""The episode dataset contract (format `stage-sumo-episodes`, version 2): ids, seeds, schema, manifest.
 
 The single writer-side definition of docs/dataset-format.md; readers
 (`scoring`, `training`) validate against the same document.
@@ -15,7 +15,9 @@ import pyarrow as pa
 from stage_sumo.observations import ObservationConfig, observation_spec
 
 FORMAT = "stage-sumo-episodes"
-FORMAT_VERSION = 1
+FORMAT_VERSION = 2
+"""2 added the per-step safety columns `min_ttc_s`, `max_decel_caused`, `conflict`; readers accept 1 and 2."""
+READABLE_FORMAT_VERSIONS = (1, 2)
 FUTURE_STEPS = 10
 """Length of the trajectory target: the ego's next 10 positions, i.e. 1 s at 10 Hz (as the paper)."""
 EPISODE_METADATA_KEY = b"stage_sumo.episode"
@@ -48,7 +50,12 @@ SCALAR_COLUMNS: tuple[tuple[str, pa.DataType], ...] = (
     ("progress", pa.float64()),
     ("progress_fraction", pa.float64()),
     ("outcome", pa.string()),
+    ("min_ttc_s", pa.float64()),
+    ("max_decel_caused", pa.float64()),
+    ("conflict", pa.bool_()),
 )
+SAFETY_COLUMNS = ("min_ttc_s", "max_decel_caused", "conflict")
+"""Added in version 2 (docs/safety.md); `min_ttc_s` is null where no vehicle is on a collision course."""
 TARGET_COLUMN = "target_traj"
 TARGET_VALID_COLUMN = "target_valid"
 

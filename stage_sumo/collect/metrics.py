@@ -1,7 +1,9 @@
 """Behaviour measured on an episode (for the manifest and the summary), independent of who drove.
 
 Measured from the world's states, not taken from the driver, so scripted and
-human episodes are described the same way and a driver cannot misreport.
+human episodes are described the same way and a driver cannot misreport. The
+junction behaviour and the safety numbers are the world's own (`World.safety`,
+see docs/safety.md): this module adds them to the entry, it does not recompute them.
 """
 
 from __future__ import annotations
@@ -12,19 +14,13 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from stage_sumo.sim.junction import JunctionModel, movement_through, traffic_accel
-from stage_sumo.sim.lanes import LanePath
 from stage_sumo.sim.geometry import to_ego_frame, wrap_angle
+from stage_sumo.sim.safety import REPORT_KEYS
 
-GAP_CAP_S = 30.0
-"""`accepted_gap_s` when no foe was coming at all (JSON has no infinity)."""
 STOPPED_SPEED_MPS = 0.5
 """Slower than this counts as waiting."""
-STANDING_SPEED_MPS = 0.05
 SAME_DIRECTION_RAD = math.radians(30.0)
 OVERTAKE_LATERAL_M = 6.0
-COMMIT_ZONE_M = 12.0
-"""A stop closer than this to a junction entry is a wait for a gap (front bumper to the entry line)."""
 
 
 @dataclass
@@ -38,18 +34,16 @@ class EpisodeMetrics:
     lane_changes: int = 0
     overtakes: int = 0
     wait_s: float = 0.0
-    accepted_gap_s: float | None = None
     exit_lane: str | None = None
     _last_lane: str | None = None
-    _pending_gap: float | None = None
-    _crossed_line: bool = False
     _entered_junction: bool = False
     _ahead: set = field(default_factory=set)
     _passed: set = field(default_factory=set)
-    _junction_cache: dict = field(default_factory=dict)
+    _safety: object = None
 
     def observe(self, world, state, action) -> None:
         """One step: the state the action was chosen in, and the action."""
+        self._safety = world.safety
         self.speeds.append(state.ego.speed)
         self.throttles.append(action.throttle)
         if math.isfinite(state.gap):
@@ -63,57 +57,11 @@ class EpisodeMetrics:
             if self._entered_junction and self.exit_lane is None:
                 self.exit_lane = lane.id
             self._last_lane = lane.id
-            if not self._entered_junction:
-                self._watch_commitment(world, state, lane)
         elif lane is not None and lane.internal and not self._entered_junction and self._last_lane:
             self._entered_junction = True
-            if self._pending_gap is not None:
-                self.accepted_gap_s = self._pending_gap
         if not self._entered_junction and state.ego.speed < STOPPED_SPEED_MPS:
             self.wait_s += self.step_length_s
         self._track_overtakes(world, state)
-
-    def _watch_commitment(self, world, state, lane) -> None:
-        """Remember the foes' time-to-arrival at the moment the ego commits to the junction ahead.
-
-        The moment of commitment, seen from outside: the last step it stood still
-        (held on the brake) close to the junction entry, or else the step its front
-        crosses the entry line. Measured later (e.g. when the centre enters the junction) a slowly
-        starting conservative driver would seem to accept small gaps.
-        """
-        s_lane = lane.line.project(state.ego.x, state.ego.y).s
-        to_entry = lane.line.length - s_lane - world.params.length_m / 2
-        if to_entry > COMMIT_ZONE_M:
-            return
-        successors = [c for e in world.roadmap.route_edges for c in world.roadmap.lane_successors(lane.id, e)]
-        internal = next((c[0] for c in successors if c and c[0] in world.roadmap.lanes
-                         and world.roadmap.lanes[c[0]].internal), None)
-        if internal is None:
-            return
-        if state.ego.speed <= STANDING_SPEED_MPS or (to_entry <= 0 and not self._crossed_line):
-            self._pending_gap = self._gap_at_entry(world, state, lane.id, internal)
-        self._crossed_line = self._crossed_line or to_entry <= 0
-
-    def _gap_at_entry(self, world, state, from_lane: str, internal_lane: str) -> float | None:
-        """Smallest foe time-to-arrival at the conflict zones when the ego entered the junction."""
-        key = (from_lane, internal_lane)
-        if key not in self._junction_cache:
-            rm = world.roadmap
-            chain = movement_through(rm, from_lane, internal_lane)
-            model = None
-            if chain:
-                path = LanePath.build(rm, chain)
-                if path.junctions:
-                    entry, exit_ = path.junctions[0]
-                    model = JunctionModel(rm, path, entry, exit_, world.params.width_m)
-                    model = model if model.conflicts else None
-            self._junction_cache[key] = model
-        model = self._junction_cache[key]
-        if model is None:
-            return None
-        traffic = state.traffic
-        arrivals = model.arrivals(traffic, accel=traffic_accel(world.history, traffic, world.config.step_length_s))
-        return min([a.time_s for a in arrivals] + [GAP_CAP_S])
 
     def _track_overtakes(self, world, state) -> None:
         """A vehicle counts as overtaken once it went from ahead of the ego to behind it, driving the same way."""
@@ -145,13 +93,21 @@ class EpisodeMetrics:
             "lane_changes": int(self.lane_changes),
             "overtakes": int(self.overtakes),
             "wait_s": rounded(self.wait_s, 2),
-            "accepted_gap_s": rounded(self.accepted_gap_s, 3),
             "exit_lane": self.exit_lane,
+            **safety_metrics(self._safety.report() if self._safety is not None else None),
         }
 
 
-SUMMARY_COLUMNS = ("scenario", "driver", "episodes", "completed", "collision", "mean speed", "mean throttle",
-                   "median gap", "overtakes / lane chg")
+def safety_metrics(report: dict | None) -> dict:
+    """The world's per-episode junction behaviour and safety numbers (`REPORT_KEYS`, plus the events)."""
+    report = report or {}
+    out = {key: report.get(key) for key in REPORT_KEYS}
+    out["safety_events"] = report.get("safety_events", [])
+    return out
+
+
+SUMMARY_COLUMNS = ("scenario", "driver", "episodes", "completed", "collision", "conflict", "mean speed",
+                   "mean throttle", "median gap", "overtakes / lane chg")
 
 
 def summary_rows(entries: list[dict]) -> list[dict]:
@@ -172,6 +128,9 @@ def summary_rows(entries: list[dict]) -> list[dict]:
             "scenario": scenario, "driver": driver, "episodes": n,
             "completion_rate": sum(e["outcome"] == "completed" for e in items) / n,
             "collision_rate": sum(e["outcome"] == "collision" for e in items) / n,
+            # Episodes with at least one conflict, ended by it or (record-only) not.
+            "conflict_rate": sum(e["outcome"] == "conflict" or bool((e.get("metrics") or {}).get("conflicts"))
+                                 for e in items) / n,
             "mean_speed_mps": float(np.mean(values("mean_speed_mps"))) if values("mean_speed_mps") else math.nan,
             "mean_throttle": float(np.mean(values("mean_throttle"))) if values("mean_throttle") else math.nan,
             "median_gap_m": float(np.median(gaps)) if gaps else math.nan,
@@ -182,12 +141,16 @@ def summary_rows(entries: list[dict]) -> list[dict]:
 
 
 def format_summary(rows: list[dict]) -> str:
-    """A plain-text table (rates in %, speeds in m/s, gaps in m; overtakes and lane changes per episode)."""
+    """A plain-text table (rates in %, speeds in m/s, gaps in m; overtakes and lane changes per episode).
+
+    `conflict`: share of episodes with at least one conflict (docs/safety.md), whether it ended them or not.
+    """
     lines = []
     cells = [list(SUMMARY_COLUMNS)]
     for r in rows:
         cells.append([r["scenario"], r["driver"], str(r["episodes"]), f"{100 * r['completion_rate']:.0f}%",
-                      f"{100 * r['collision_rate']:.0f}%", _num(r["mean_speed_mps"], "{:.2f} m/s"),
+                      f"{100 * r['collision_rate']:.0f}%", f"{100 * r['conflict_rate']:.0f}%",
+                      _num(r["mean_speed_mps"], "{:.2f} m/s"),
                       _num(r["mean_throttle"], "{:.3f}"), _num(r["median_gap_m"], "{:.1f} m"),
                       f"{r['overtakes']:.2f} / {r['lane_changes']:.2f}"])
     widths = [max(len(row[i]) for row in cells) for i in range(len(SUMMARY_COLUMNS))]

@@ -68,6 +68,12 @@ class ScriptedDriverConfig:
     lane_change_ttc_s: float = 4.0
     """Closing vehicles in the target lane must be at least this far away in time."""
     lane_change_cooldown_s: float = 3.0
+    lane_change_max_rear_decel_mps2: float = 3.0
+    """A lane change must not make the new follower brake harder than this (MOBIL's safety criterion, with the
+    traffic's own IDM parameters); well below the conflict limit (IDM decel + 1.5), since IDM brakes
+    harder than its first reaction while the gap is still short..."""
+    lane_change_cross_s: float = 1.0
+    """...and it is checked on the gap left when the ego is over the line, this long after starting."""
     speed_preview_m: float = 30.0
     """Extra distance beyond the braking distance in which curves and stops are anticipated."""
     noise_correlation_s: float = 1.0
@@ -427,6 +433,11 @@ class ScriptedDriver:
             if gap < sty.min_gap_m + vr * sty.lane_change_rear_headway_s * headway_scale:
                 return False
             if vr > v and gap / (vr - v) < ttc_min:
+                return False
+            idm = world.scenario.traffic.idm
+            gap_over_line = gap - max(vr - v, 0.0) * cfg.lane_change_cross_s
+            follower = interaction_accel(vr, gap_over_line, v, idm.accel, idm.decel, idm.tau, idm.min_gap)
+            if not strict and follower < -cfg.lane_change_max_rear_decel_mps2:
                 return False
         return True
 

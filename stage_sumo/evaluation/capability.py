@@ -71,9 +71,7 @@ def headline_rows(alignment: dict, safety: dict, config: EvalConfig) -> list[dic
             row.update(status="absent", note="not implemented in this project")
         elif name == "expert":
             overall = safety["expert"]["overall"]
-            row.update(status="measured", controllability=None, continuity=None,
-                       completion_mean_pct=overall["mean_pct"], completion_std_pct=overall["std_pct"],
-                       episodes=overall["episodes"])
+            row.update(status="measured", controllability=None, continuity=None, **_completion(overall))
         elif name not in safety["methods"]:
             row.update(status="not evaluated",
                        note="pass --baselines DIR (see `stage-sumo eval --train-baselines`)")
@@ -82,11 +80,16 @@ def headline_rows(alignment: dict, safety: dict, config: EvalConfig) -> list[dic
             cont = continuity(response[name], config)
             overall = safety["methods"][name]["overall"]
             row.update(status="measured", controllability=ctrl.ok, controllability_reason=ctrl.reason,
-                       continuity=cont.ok, continuity_reason=cont.reason,
-                       completion_mean_pct=overall["mean_pct"], completion_std_pct=overall["std_pct"],
-                       episodes=overall["episodes"])
+                       continuity=cont.ok, continuity_reason=cont.reason, **_completion(overall))
         rows.append(row)
     return rows
+
+
+def _completion(overall: dict) -> dict:
+    """Strict completion (the headline), lenient beside it, and the share of episodes with a conflict."""
+    return {"completion_mean_pct": overall["mean_pct"], "completion_std_pct": overall["std_pct"],
+            "lenient_mean_pct": overall.get("lenient_mean_pct"), "lenient_std_pct": overall.get("lenient_std_pct"),
+            "conflict_pct": overall.get("conflict_pct"), "episodes": overall["episodes"]}
 
 
 def targets(alignment: dict, safety: dict, config: EvalConfig) -> list[dict]:
@@ -100,7 +103,7 @@ def targets(alignment: dict, safety: dict, config: EvalConfig) -> list[dict]:
         for scenario, b in block["by_scenario"].items():
             if b["mean_pct"] is not None and (worst is None or b["mean_pct"] < worst[0]):
                 worst = (b["mean_pct"], scenario, style)
-    out.append({"target": "Average Completion Rate ≥ 95 % at every style in every scenario",
+    out.append({"target": "Average Completion Rate (strict) ≥ 95 % at every style in every scenario",
                 "measured": None if worst is None else f"lowest {worst[0]:.1f} % ({worst[1]}, style {worst[2]})",
                 "passed": worst is not None and worst[0] >= 95.0})
     response = alignment["style_response"]["stage"]["by_scenario"]
@@ -111,7 +114,7 @@ def targets(alignment: dict, safety: dict, config: EvalConfig) -> list[dict]:
     expert = safety["expert"]["overall"]["mean_pct"]
     mine = stage["overall"]["mean_pct"]
     gap = None if expert is None or mine is None else expert - mine
-    out.append({"target": "STAGE within 5 points of the scripted expert (Average Completion Rate)",
+    out.append({"target": "STAGE within 5 points of the scripted expert (Average Completion Rate, strict)",
                 "measured": None if gap is None else f"STAGE {mine:.1f} % vs expert {expert:.1f} % ({gap:+.1f} points)",
                 "passed": gap is not None and gap <= 5.0})
     return out

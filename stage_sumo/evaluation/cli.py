@@ -144,6 +144,7 @@ def _evaluate(args: argparse.Namespace) -> int:
         if row["status"] == "measured":
             marks = {True: "yes", False: "no", None: "-"}
             print(f"  {row['label']:<34} controllable {marks[row['controllability']]:<3} continuous "
-                  f"{marks[row['continuity']]:<3} ACR {row['completion_mean_pct']:.1f} % "
-                  f"(±{row['completion_std_pct']:.1f})")
+                  f"{marks[row['continuity']]:<3} ACR strict {row['completion_mean_pct']:.1f} % "
+                  f"(±{row['completion_std_pct']:.1f}), lenient {row['lenient_mean_pct']:.1f} % "
+                  f"(±{row['lenient_std_pct']:.1f}), conflicts in {row['conflict_pct']:.0f} % of episodes")
     return 0

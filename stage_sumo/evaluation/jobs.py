@@ -20,6 +20,9 @@ import numpy as np
 
 ENCODE_BATCH = 256
 """Samples per style-encoder forward pass (bounds memory for long episodes)."""
+MEASURES_VERSION = "safety-1"
+"""Episodes are driven with conflicts and wrong-way driving recorded, not ended on, so that one run gives
+both the strict and the lenient completion (docs/safety.md)."""
 
 
 @dataclass(frozen=True)
@@ -66,6 +69,8 @@ class EpisodeJob:
     plan_every_steps: int = 20
     source: str | None = None
     scenario_sha256: str = ""
+    measures: str = MEASURES_VERSION
+    """What the summary measures (only for the key: results from before strict/lenient completion rerun)."""
 
     @property
     def key(self) -> str:
@@ -104,14 +109,17 @@ def close_worlds() -> None:
 
 
 def _world(scenario: str):
-    from stage_sumo.sim.world import World
+    from stage_sumo.sim.world import World, WorldConfig
 
     world = _WORLDS.get(scenario)
     if _ACTIVE and _ACTIVE[0] is not world:
         _ACTIVE[0].close()  # libsumo holds one simulation per process
         _ACTIVE.clear()
     if world is None:
-        world = _WORLDS[scenario] = World(scenario)
+        # Record, do not end on, conflicts and wrong way: the strict completion is read up to the first
+        # failure, the lenient one (as before they were measured) where the episode ends.
+        world = _WORLDS[scenario] = World(scenario, config=WorldConfig(conflict_ends_episode=False,
+                                                                        wrong_way_ends_episode=False))
     if not _ACTIVE:
         _ACTIVE.append(world)
     return world

@@ -207,7 +207,7 @@ def throttle_brake(path: Path, histograms: dict[str, dict]) -> None:
 
 
 def completion(path: Path, safety: dict, scenarios: list[str]) -> None:
-    """(C) Average Completion Rate per method (bar: all episodes, ± std; dots: per scenario)."""
+    """(C) Average Completion Rate per method (bar: strict, all episodes, ± std; outline: lenient; dots: per scenario)."""
     entries = [(name, e) for name, e in safety["methods"].items()] + [("expert", safety["expert"])]
     fig = Figure(figsize=(1.4 * len(entries) + 2.5, 3.4), dpi=DPI)
     ax = fig.add_subplot(1, 1, 1)
@@ -215,7 +215,11 @@ def completion(path: Path, safety: dict, scenarios: list[str]) -> None:
         overall = entry["overall"]
         if overall["mean_pct"] is None:
             continue
-        ax.bar(k, overall["mean_pct"], yerr=overall["std_pct"], capsize=4, color=METHOD_COLOURS.get(name), alpha=0.8)
+        if overall.get("lenient_mean_pct") is not None:
+            ax.bar(k, overall["lenient_mean_pct"], fill=False, edgecolor="0.4", linestyle="--",
+                   label="lenient" if k == 0 else None)
+        ax.bar(k, overall["mean_pct"], yerr=overall["std_pct"], capsize=4, color=METHOD_COLOURS.get(name), alpha=0.8,
+               label="strict" if k == 0 else None)
         for j, scenario in enumerate(scenarios):
             b = entry["by_scenario"][scenario]
             if b["mean_pct"] is not None:
@@ -224,5 +228,6 @@ def completion(path: Path, safety: dict, scenarios: list[str]) -> None:
                   rotation=15)
     ax.set_ylabel("Average Completion Rate (%)")
     ax.set_ylim(0, 105)
+    ax.legend(fontsize=7, loc="lower right")
     fig.tight_layout()
     fig.savefig(path)

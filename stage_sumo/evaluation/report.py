@@ -20,10 +20,11 @@ def _num(value, spec: str = ".2f", missing: str = "n/a") -> str:
     return format(value, spec)
 
 
-def _acr(block: dict) -> str:
-    if block is None or block.get("mean_pct") is None:
+def _acr(block: dict, lenient: bool = False) -> str:
+    mean, std = ("lenient_mean_pct", "lenient_std_pct") if lenient else ("mean_pct", "std_pct")
+    if block is None or block.get(mean) is None:
         return "n/a"
-    return f"{block['mean_pct']:.1f} (±{block['std_pct']:.1f})"
+    return f"{block[mean]:.1f} (±{block[std]:.1f})"
 
 
 def _table(header: list[str], rows: list[list[str]]) -> list[str]:
@@ -36,14 +37,21 @@ def _headline(results: dict) -> list[str]:
     rows = []
     for row in results["table"]:
         if row["status"] == "absent":
-            rows.append([row["label"], "absent", "absent", f"absent ({row['note']})"])
+            rows.append([row["label"], "absent", "absent", f"absent ({row['note']})", "", ""])
         elif row["status"] == "not evaluated":
-            rows.append([row["label"], "not evaluated", "not evaluated", row["note"]])
+            rows.append([row["label"], "not evaluated", "not evaluated", row["note"], "", ""])
         else:
-            acr = _acr({"mean_pct": row["completion_mean_pct"], "std_pct": row["completion_std_pct"]})
+            block = {"mean_pct": row["completion_mean_pct"], "std_pct": row["completion_std_pct"],
+                     "lenient_mean_pct": row.get("lenient_mean_pct"), "lenient_std_pct": row.get("lenient_std_pct")}
             label = f"**{row['label']}**" if row["method"] == "stage" else row["label"]
-            rows.append([label, MARK[row["controllability"]], MARK[row["continuity"]], f"{acr}, n = {row['episodes']}"])
-    return _table(["Method", "Style Controllability", "Style Continuity", "Average Completion Rate / %"], rows)
+            rows.append([label, MARK[row["controllability"]], MARK[row["continuity"]],
+                         f"{_acr(block)}, n = {row['episodes']}", _acr(block, lenient=True),
+                         _num(row.get("conflict_pct"), ".0f")])
+    lines = _table(["Method", "Style Controllability", "Style Continuity", "Average Completion Rate / % (strict)",
+                    "ACR / % (lenient)", "episodes with a conflict / %"], rows)
+    return lines + ["Strict: the route driven up to the first collision, off-road, off-route, wrong-way driving or "
+                    "conflict (another car forced to brake harder than 6 m/s², or TTC < 1 s; docs/safety.md). "
+                    "Lenient: up to the first collision, off-road or off-route only, as measured before.", ""]
 
 
 def _decisions(results: dict, config: EvalConfig) -> list[str]:
@@ -163,13 +171,16 @@ def _alignment(results: dict) -> list[str]:
 def _safety(results: dict, config: EvalConfig) -> list[str]:
     s = results["safety"]
     scenarios = results["scenarios"]
-    lines = ["![completion](completion.png)", "", "**Average Completion Rate (%) by scenario**", ""]
+    lines = ["![completion](completion.png)", "", "**Average Completion Rate (%) by scenario, strict | lenient**", ""]
     rows = []
     for name, entry in list(s["methods"].items()) + [("expert", s["expert"])]:
         o = entry["overall"]
-        rows.append([LABELS.get(name, name), _acr(o)] + [_acr(entry["by_scenario"][sc]) for sc in scenarios]
-                    + [_num(o["completed_pct"], ".0f"), ", ".join(f"{k} {v}" for k, v in o["outcomes"].items())])
-    lines += _table(["Method", "all"] + scenarios + ["completed %", "outcomes"], rows)
+        rows.append([LABELS.get(name, name), f"{_acr(o)} \\| {_acr(o, lenient=True)}"]
+                    + [f"{_acr(entry['by_scenario'][sc])} \\| {_acr(entry['by_scenario'][sc], lenient=True)}"
+                       for sc in scenarios]
+                    + [_num(o["completed_pct"], ".0f"), _num(o.get("conflict_pct"), ".0f"),
+                       ", ".join(f"{k} {v}" for k, v in o["outcomes"].items())])
+    lines += _table(["Method", "all"] + scenarios + ["completed %", "conflict %", "first failure"], rows)
     for name, entry in s["methods"].items():
         if "by_style" not in entry:
             continue
@@ -179,10 +190,12 @@ def _safety(results: dict, config: EvalConfig) -> list[str]:
                    _num(100 * b["throttle_brake"]["heavy_throttle_fraction"], ".0f")]
                 for style, b in entry["by_style"].items()]
         lines += _table(["style", "all"] + scenarios + ["brake % of steps", "heavy throttle %"], rows)
-    lines += ["**Scripted presets**", ""]
-    rows = [[preset, _acr(e["overall"])] + [_acr(e["by_scenario"][sc]) for sc in scenarios]
+    lines += ["**Scripted presets** (strict \\| lenient; conflict %: episodes with a conflict)", ""]
+    rows = [[preset, f"{_acr(e['overall'])} \\| {_acr(e['overall'], lenient=True)}"]
+            + [f"{_acr(e['by_scenario'][sc])} \\| {_acr(e['by_scenario'][sc], lenient=True)}" for sc in scenarios]
+            + [_num(e["overall"].get("conflict_pct"), ".0f")]
             for preset, e in s["scripted"].items()]
-    lines += _table(["preset", "all"] + scenarios, rows)
+    lines += _table(["preset", "all"] + scenarios + ["conflict %"], rows)
     lines += ["![throttle and brake](throttle_brake.png)", "",
               "Throttle/brake usage: fraction of steps per bin of −brake (braking) / +throttle over all of a "
               "method's episodes (as the paper's Fig. 7).", ""]

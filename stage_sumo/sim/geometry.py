@@ -39,14 +39,15 @@ def to_ego_frame(points: np.ndarray, x: float, y: float, heading: float) -> np.n
 
 def box_corners(x, y, heading, length, width) -> np.ndarray:
     """Corners [N, 4, 2] of oriented boxes centred at (x, y) (counter-clockwise from front-left)."""
-    x, y, heading, length, width = (np.atleast_1d(np.asarray(v, dtype=np.float64)) for v in (x, y, heading, length, width))
+    x, y, heading, length, width = np.broadcast_arrays(*(np.atleast_1d(np.asarray(v, dtype=np.float64))
+                                                         for v in (x, y, heading, length, width)))
     c, s = np.cos(heading), np.sin(heading)
     hl, hw = length / 2, width / 2
-    local = np.stack([np.stack([hl, hw], -1), np.stack([-hl, hw], -1),
-                      np.stack([-hl, -hw], -1), np.stack([hl, -hw], -1)], axis=1)  # [N,4,2]
-    rot_x = local[..., 0] * c[:, None] - local[..., 1] * s[:, None]
-    rot_y = local[..., 0] * s[:, None] + local[..., 1] * c[:, None]
-    return np.stack([rot_x + x[:, None], rot_y + y[:, None]], axis=-1)
+    out = np.empty(x.shape + (4, 2))
+    for k, (a, b) in enumerate(((1.0, 1.0), (-1.0, 1.0), (-1.0, -1.0), (1.0, -1.0))):  # local (±hl, ±hw)
+        out[..., k, 0] = x + a * hl * c - b * hw * s
+        out[..., k, 1] = y + a * hl * s + b * hw * c
+    return out
 
 
 def boxes_overlap(box: np.ndarray, others: np.ndarray) -> np.ndarray:

@@ -118,6 +118,7 @@ class JunctionModel:
         self.conflicts = sorted(conflicts, key=lambda c: c.ego_in_s)
         self.ego_line = path.line
         self.area_reach_m = threshold
+        self._area_points: dict[int, tuple[np.ndarray, np.ndarray]] = {}
         """A vehicle whose axis comes this close to the ego's path inside a conflict's interval is in that area."""
 
     def in_area(self, k: int, traffic, idx: np.ndarray, s: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -133,8 +134,12 @@ class JunctionModel:
             return np.zeros(0, dtype=bool), np.zeros(0)
         half = traffic.length[idx] / 2
         on_foe = (s + half >= c.foe_in_s) & (s - half <= c.foe_out_s)
-        area_s = np.arange(c.ego_in_s, c.ego_out_s + SAMPLE_STEP_M, SAMPLE_STEP_M)
-        area = self.ego_line.sample(area_s)
+        if not on_foe.any():
+            return on_foe, np.zeros(len(idx))
+        if k not in self._area_points:
+            area_s = np.arange(c.ego_in_s, c.ego_out_s + SAMPLE_STEP_M, SAMPLE_STEP_M)
+            self._area_points[k] = (area_s, self.ego_line.sample(area_s))
+        area_s, area = self._area_points[k]
         cos_h, sin_h = np.cos(traffic.heading[idx]), np.sin(traffic.heading[idx])
         best = np.full(len(idx), np.inf)
         where = np.zeros(len(idx))
@@ -163,13 +168,20 @@ class JunctionModel:
         out: dict[int, tuple[np.ndarray, np.ndarray]] = {}
         if len(traffic) == 0:
             return out
+        lane_ids = getattr(traffic, "lane_ids", None)
         for foe_index in sorted({c.foe for c in self.conflicts}):
             foe = self.foe_paths[foe_index]
-            s, lateral, direction, _ = project_points(foe.line, traffic.x, traffic.y)
-            ok = (np.abs(lateral) < match_lateral_m) & (np.abs(wrap_angle(traffic.heading - direction)) < match_heading_rad)
+            if lane_ids is not None and any(lane_ids):  # SUMO says which lane: only those on the foe's lanes
+                pick = np.array([j for j, lane in enumerate(lane_ids) if lane in foe.lane_set], dtype=int)
+            else:
+                pick = np.arange(len(traffic))
+            if not len(pick):
+                out[foe_index] = (pick, np.zeros(0))
+                continue
+            s, lateral, direction, _ = project_points(foe.line, traffic.x[pick], traffic.y[pick])
+            ok = (np.abs(lateral) < match_lateral_m) & (np.abs(wrap_angle(traffic.heading[pick] - direction)) < match_heading_rad)
             ok &= (s > 1e-3) & (s < foe.length - 1e-3)
-            idx = np.flatnonzero(ok)
-            out[foe_index] = (idx, s[idx])
+            out[foe_index] = (pick[ok], s[ok])
         return out
 
     def arrivals(self, traffic, accel: np.ndarray | None = None, stopped_speed_mps: float = 1.0,

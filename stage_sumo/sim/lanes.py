@@ -46,6 +46,10 @@ class LanePath:
     def length(self) -> float:
         return self.line.length
 
+    @cached_property
+    def lane_set(self) -> frozenset[str]:
+        return frozenset(self.lane_ids)
+
     def lane_index_at(self, s: float) -> int:
         """Position in `lane_ids` of the lane that contains arc length s."""
         return int(np.clip(np.searchsorted(self.lane_start_s, s, side="right") - 1, 0, len(self.lane_ids) - 1))

@@ -36,7 +36,7 @@ import numpy as np
 from stage_sumo.sim.ego import EgoParams, EgoState
 from stage_sumo.sim.geometry import box_corners, boxes_overlap, boxes_overlap_pairwise, to_ego_frame, wrap_angle
 from stage_sumo.sim.junction import JunctionModel
-from stage_sumo.sim.lanes import LanePath
+from stage_sumo.sim.lanes import LanePath, project_points
 from stage_sumo.sim.roadmap import Lane, RoadMap
 from stage_sumo.sim.scenario import SafetySpec
 
@@ -51,7 +51,7 @@ FOLLOWER_ANGLE_RAD = math.radians(60.0)
 """A vehicle with the ego in its path and within this angle of the ego's heading is following it."""
 STOP_ZONE_M = 20.0
 """`stopped_before_junction` looks at the last this many metres (ego front) before the first conflict area."""
-JUNCTION_WATCH_BEFORE_M = 80.0
+JUNCTION_WATCH_BEFORE_M = 50.0
 """Foes are placed on the conflict areas' paths (PET, junction braking) from this far before the junction."""
 
 
@@ -240,24 +240,26 @@ class SafetyMonitor:
         lane, angle = hit
         return SafetyEvent("wrong_way", t, "heading_diff_deg", math.degrees(angle), lane_id=lane.id)
 
-    def _lane_paths(self, ego: EgoState, traffic, horizon_s: float) -> dict[int, tuple]:
-        """Vehicle position -> (the polyline of its lane ahead, its arc length on it), for those that may meet the ego.
+    def _lane_paths(self, ego: EgoState, traffic, horizon_s: float) -> dict:
+        """Polyline of the lane ahead -> (vehicle positions on it, their arc lengths), for those that may meet the ego.
 
-        On an internal lane the way on is known (the internal chain into one outgoing lane);
-        on a normal lane it is that lane (which way it turns next is unknown, so straight on).
+        The lane is SUMO's own. On an internal lane the way on is known (the internal chain into
+        one outgoing lane); on a normal lane it is that lane (which way it turns next is unknown,
+        so straight on).
         """
-        out = {}
+        groups: dict[str, list[int]] = {}
         rm = self.roadmap
-        reach = math.hypot(self.params.length_m, self.params.width_m)
-        dist = np.hypot(traffic.x - ego.x, traffic.y - ego.y)
-        for j in np.flatnonzero(dist <= reach + (ego.speed + traffic.speed) * horizon_s):
-            lane = rm.match_lane(float(traffic.x[j]), float(traffic.y[j]), float(traffic.heading[j])).lane
-            if lane is None:
-                continue
-            line = self._lane_lines.get(lane.id)
+        for j in _reachable(ego, self.params, traffic, horizon_s):
+            lane_id = traffic.lane_ids[j]
+            if lane_id in rm.lanes:
+                groups.setdefault(lane_id, []).append(int(j))
+        out = {}
+        for lane_id, idx in groups.items():
+            line = self._lane_lines.get(lane_id)
             if line is None:
-                line = self._lane_lines[lane.id] = rm.lane_path_line(rm.lanes_ahead(lane.id))
-            out[int(j)] = (line, line.project(float(traffic.x[j]), float(traffic.y[j])).s)
+                line = self._lane_lines[lane_id] = rm.lane_path_line(rm.lanes_ahead(lane_id))
+            idx = np.asarray(idx)
+            out[lane_id] = (line, idx, project_points(line, traffic.x[idx], traffic.y[idx])[0])
         return out
 
     def _active_movement(self, ego: EgoState, lane: Lane | None) -> _Movement | None:
@@ -402,7 +404,7 @@ def time_to_collision(ego: EgoState, params: EgoParams, traffic, horizon_s: floa
                       ego_path: tuple | None = None, paths: dict | None = None) -> tuple[np.ndarray, np.ndarray]:
     """Per vehicle: TTC (s, +inf if no contact within the horizon) and DRAC (m/s², 0 without a TTC).
 
-    Everyone keeps its speed. A vehicle follows its lane (`paths[j]` = (polyline, arc length),
+    Everyone keeps its speed. A vehicle follows its lane (`paths`: lane -> (polyline, positions, arc lengths),
     straight on past the lane's end); one without (off any lane) and the ego outside a junction
     keep their heading and turn rate (the ego's yaw rate from its bicycle model); the ego inside
     a junction follows its movement (`ego_path`). The boxes are tested every `TTC_STEP_S`;
@@ -413,24 +415,23 @@ def time_to_collision(ego: EgoState, params: EgoParams, traffic, horizon_s: floa
     drac = np.zeros(n)
     if n == 0:
         return ttc, drac
-    reach_ego = math.hypot(params.length_m, params.width_m) / 2
-    reach = reach_ego + np.hypot(traffic.length, traffic.width) / 2
-    dist = np.hypot(traffic.x - ego.x, traffic.y - ego.y)
-    cand = np.flatnonzero(dist <= reach + (ego.speed + traffic.speed) * horizon_s)
+    reach = math.hypot(params.length_m, params.width_m) / 2 + np.hypot(traffic.length, traffic.width) / 2
+    cand = _reachable(ego, params, traffic, horizon_s)
     if not len(cand):
         return ttc, drac
     times = np.arange(0.0, horizon_s + 1e-9, TTC_STEP_S)
     if ego_path is not None:
-        ex, ey, eh = _along(ego_path[0], ego_path[1], ego.speed, times)
+        ex, ey, eh = _along(ego_path[0], np.array([ego_path[1]]), np.array([ego.speed]), times)
+        ex, ey, eh = ex[:, 0], ey[:, 0], eh[:, 0]
     else:
         ex, ey, eh = _ctrv(ego.x, ego.y, ego.heading, ego.speed, ego.yaw_rate, times)   # [T]
-    ox, oy, oh = (np.empty((len(times), len(cand))) for _ in range(3))
-    for c, j in enumerate(cand):
-        lane = (paths or {}).get(int(j))
-        if lane is not None:
-            ox[:, c], oy[:, c], oh[:, c] = _along(lane[0], lane[1], traffic.speed[j], times)
-        else:
-            ox[:, c], oy[:, c], oh[:, c] = _ctrv(traffic.x[j], traffic.y[j], traffic.heading[j], traffic.speed[j], 0.0, times)
+    # Everyone straight on first; those on a known lane then follow it.
+    ox, oy, oh = (np.array(a, dtype=np.float64) for a in
+                  _ctrv(traffic.x[cand], traffic.y[cand], traffic.heading[cand], traffic.speed[cand], 0.0, times[:, None]))
+    column = {int(j): c for c, j in enumerate(cand)}
+    for line, idx, s0 in (paths or {}).values():
+        cols = [column[int(j)] for j in idx]
+        ox[:, cols], oy[:, cols], oh[:, cols] = _along(line, s0, traffic.speed[idx], times)
     near = np.hypot(ox - ex[:, None], oy - ey[:, None]) <= reach[cand][None, :]
     ti, ci = np.nonzero(near)
     if len(ti):
@@ -450,14 +451,23 @@ def time_to_collision(ego: EgoState, params: EgoParams, traffic, horizon_s: floa
     return ttc, drac
 
 
-def _along(line, s0: float, speed: float, times: np.ndarray):
-    """Poses along a polyline from arc length s0 at constant speed, straight on past its end."""
-    s = s0 + speed * times
+def _reachable(ego: EgoState, params: EgoParams, traffic, horizon_s: float) -> np.ndarray:
+    """Positions of the vehicles that could touch the ego within the horizon, even driving straight at it."""
+    reach = math.hypot(params.length_m, params.width_m) / 2 + np.hypot(traffic.length, traffic.width) / 2
+    dist = np.hypot(traffic.x - ego.x, traffic.y - ego.y)
+    return np.flatnonzero(dist <= reach + (ego.speed + traffic.speed) * horizon_s)
+
+
+def _along(line, s0: np.ndarray, speed: np.ndarray, times: np.ndarray):
+    """Poses [T, N] along a polyline from arc lengths s0 [N] at constant speeds [N], straight on past its end."""
+    s = s0[None, :] + speed[None, :] * times[:, None]
     inside = np.minimum(s, line.length)
-    pts = line.sample(inside)
-    heading = np.array([line.heading_at(min(v, line.length - 1e-6)) for v in inside])
-    beyond = np.maximum(s - line.length, 0.0)
-    return pts[:, 0] + beyond * np.cos(heading), pts[:, 1] + beyond * np.sin(heading), heading
+    x = np.interp(inside, line.cum_s, line.points[:, 0])
+    y = np.interp(inside, line.cum_s, line.points[:, 1])
+    seg = np.clip(np.searchsorted(line.cum_s, inside, side="right") - 1, 0, len(line.seg_len) - 1)
+    heading = line.seg_heading[seg]
+    beyond = s - inside
+    return x + beyond * np.cos(heading), y + beyond * np.sin(heading), heading
 
 
 def _ctrv(x, y, heading, speed, turn_rate, t):
@@ -474,14 +484,23 @@ def _ctrv(x, y, heading, speed, turn_rate, t):
 def _ego_in_corridor(ego: EgoState, params: EgoParams, traffic) -> np.ndarray:
     """Per vehicle: the ego's box is in the corridor ahead of it, with no other vehicle nearer in that corridor."""
     n = len(traffic)
+    hit = np.zeros(n, dtype=bool)
     look = np.maximum(PATH_MIN_LOOKAHEAD_M, traffic.speed * PATH_LOOKAHEAD_S)
     cos_h, sin_h = np.cos(traffic.heading), np.sin(traffic.heading)
     start = traffic.length / 2
-    cx = traffic.x + (start + look / 2) * cos_h
-    cy = traffic.y + (start + look / 2) * sin_h
-    corridors = box_corners(cx, cy, traffic.heading, look, traffic.width + 2 * PATH_MARGIN_M)
+    # Cheap bound first: the ego's centre near the corridor (its half diagonal around it).
+    dx, dy = ego.x - traffic.x, ego.y - traffic.y
+    ahead, across = dx * cos_h + dy * sin_h, -dx * sin_h + dy * cos_h
+    ego_reach = math.hypot(params.length_m, params.width_m) / 2
+    maybe = np.flatnonzero((ahead > start - ego_reach) & (ahead < start + look + ego_reach)
+                           & (np.abs(across) < traffic.width / 2 + PATH_MARGIN_M + ego_reach))
+    if not len(maybe):
+        return hit
+    cx = traffic.x[maybe] + (start[maybe] + look[maybe] / 2) * cos_h[maybe]
+    cy = traffic.y[maybe] + (start[maybe] + look[maybe] / 2) * sin_h[maybe]
+    corridors = box_corners(cx, cy, traffic.heading[maybe], look[maybe], traffic.width[maybe] + 2 * PATH_MARGIN_M)
     ego_box = box_corners(ego.x, ego.y, ego.heading, params.length_m, params.width_m)[0]
-    hit = boxes_overlap(ego_box, corridors)
+    hit[maybe] = boxes_overlap(ego_box, corridors)
     for j in np.flatnonzero(hit):
         # Someone between the vehicle and the ego is the one it brakes for.
         local = to_ego_frame(np.stack([traffic.x, traffic.y], axis=-1), traffic.x[j], traffic.y[j], traffic.heading[j])
@@ -490,7 +509,7 @@ def _ego_in_corridor(ego: EgoState, params: EgoParams, traffic) -> np.ndarray:
         between[j] = False
         if between.any():
             hit[j] = False
-    return hit if n else np.zeros(0, dtype=bool)
+    return hit
 
 
 def _lane_index(lane_id: str) -> int:

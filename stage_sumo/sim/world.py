@@ -41,7 +41,15 @@ FAILURE_OUTCOMES = ("collision", "off_road", "wrong_way", "off_route", "conflict
 LENIENT_FAILURE_OUTCOMES = ("collision", "off_road", "off_route", "sumo_error")
 """The failures counted before safety was measured (the lenient Average Completion Rate)."""
 
-_SUBSCRIBED = (tc.VAR_POSITION, tc.VAR_ANGLE, tc.VAR_SPEED, tc.VAR_LENGTH, tc.VAR_WIDTH, tc.VAR_ACCELERATION)
+SPAWN_CLEAR_M = 12.0
+"""Background vehicles this close to the spawn point are removed when the ego appears..."""
+SPAWN_FOLLOWER_CHECK_M = 80.0
+SPAWN_MIN_GAP_M = 5.0
+SPAWN_FOLLOWER_DECEL_MPS2 = 2.0
+"""...and so is a follower up to 80 m behind in its lane that would need more than this to keep 5 m."""
+
+_SUBSCRIBED = (tc.VAR_POSITION, tc.VAR_ANGLE, tc.VAR_SPEED, tc.VAR_LENGTH, tc.VAR_WIDTH, tc.VAR_ACCELERATION,
+               tc.VAR_LANE_ID)
 
 
 @dataclass(frozen=True)
@@ -58,6 +66,9 @@ class WorldConfig:
     sumo_extra_args: tuple[str, ...] = ()
     conflict_ends_episode: bool | None = None
     """Override of the scenario's `safety.conflict_ends_episode` (None: the scenario's; False: record only)."""
+    wrong_way_ends_episode: bool = True
+    """False: wrong-way driving is only recorded (`WorldState.safety.wrong_way`), as before it was measured;
+    the evaluation uses it for the lenient completion rate."""
 
 
 @dataclass
@@ -73,22 +84,26 @@ class TrafficSnapshot:
     width: np.ndarray
     accel: np.ndarray | None = None
     """SUMO's acceleration of each vehicle over the last step (m/s², < 0 braking); zeros if not given."""
+    lane_ids: list[str] | None = None
+    """The lane SUMO has each vehicle on ("" if not given)."""
 
     def __post_init__(self):
         if self.accel is None:
             self.accel = np.zeros(len(self.ids))
+        if self.lane_ids is None:
+            self.lane_ids = [""] * len(self.ids)
 
     @classmethod
     def empty(cls) -> "TrafficSnapshot":
         z = np.zeros(0)
-        return cls([], z, z, z, z, z, z, z)
+        return cls([], z, z, z, z, z, z, z, [])
 
     def subset(self, index: np.ndarray) -> "TrafficSnapshot":
         """The vehicles at positions `index` (an int array or a boolean mask)."""
         idx = np.flatnonzero(index) if np.asarray(index).dtype == bool else np.asarray(index, dtype=int)
         return TrafficSnapshot(ids=[self.ids[i] for i in idx], x=self.x[idx], y=self.y[idx], heading=self.heading[idx],
                                speed=self.speed[idx], length=self.length[idx], width=self.width[idx],
-                               accel=self.accel[idx])
+                               accel=self.accel[idx], lane_ids=[self.lane_ids[i] for i in idx])
 
     def __len__(self) -> int:
         return len(self.ids)
@@ -128,6 +143,17 @@ class WorldState:
     @property
     def done(self) -> bool:
         return self.outcome is not None
+
+    @property
+    def failure(self) -> str | None:
+        """The failure at this step, recorded or ending: a failing outcome, else `wrong_way` or `conflict`."""
+        if self.outcome in FAILURE_OUTCOMES:
+            return self.outcome
+        if self.safety.wrong_way is not None:
+            return "wrong_way"
+        if self.safety.conflict is not None:
+            return "conflict"
+        return None
 
 
 def _sumo_module(gui: bool):
@@ -225,7 +251,7 @@ class World:
 
         x, y, heading = self.roadmap.spawn_pose()
         speed = float(rng.uniform(*self.scenario.ego.depart_speed_mps))
-        self._remove_blockers(x, y)
+        self._remove_blockers(x, y, heading, speed)
         ego_spec = self.scenario.ego
         veh.add(EGO_ID, route_id(EGO_ID), typeID=EGO_TYPE, depart="now",
                 departLane=str(ego_spec.depart_lane), departPos=f"{ego_spec.depart_pos_m + ego_spec.length_m / 2:.2f}",
@@ -249,12 +275,29 @@ class World:
         self.history.append(self.state)
         return self.state
 
-    def _remove_blockers(self, x: float, y: float) -> None:
-        """Background vehicles overlapping the spawn point would be an unavoidable collision."""
-        for vid in self.sumo.vehicle.getIDList():
-            px, py = self.sumo.vehicle.getPosition(vid)
-            if math.hypot(px - x, py - y) < 12.0:
-                self.sumo.vehicle.remove(vid)
+    def _remove_blockers(self, x: float, y: float, heading: float, speed: float) -> None:
+        """Remove the background vehicles that the ego's appearance would hit or force to brake hard.
+
+        Overlapping the spawn point would be an unavoidable collision; a vehicle close behind in
+        the ego's lane that is faster than the ego would have to brake harder than comfortable
+        (a conflict that no driver of the ego could avoid).
+        """
+        veh = self.sumo.vehicle
+        for vid in veh.getIDList():
+            px, py = veh.getPosition(vid)  # front bumper
+            dx, dy = px - x, py - y
+            if math.hypot(dx, dy) < SPAWN_CLEAR_M:
+                veh.remove(vid)
+                continue
+            behind = -(dx * math.cos(heading) + dy * math.sin(heading)) - self.params.length_m / 2
+            across = abs(-dx * math.sin(heading) + dy * math.cos(heading))
+            same_way = math.cos(math.radians(90.0 - veh.getAngle(vid)) - heading) > math.cos(math.radians(30.0))
+            if not (same_way and across < 2.0 and 0.0 < behind < SPAWN_FOLLOWER_CHECK_M):
+                continue
+            closing = veh.getSpeed(vid) - speed
+            room = behind - SPAWN_MIN_GAP_M
+            if room <= 0.0 or (closing > 0.0 and closing * closing / (2.0 * room) > SPAWN_FOLLOWER_DECEL_MPS2):
+                veh.remove(vid)
 
     def _place_ego_and_step(self, first: bool = False) -> bool:
         """Write the ego pose into SUMO and advance the traffic one step; False if SUMO lost the ego."""
@@ -330,7 +373,7 @@ class World:
         half = data[:, 4] / 2
         return TrafficSnapshot(ids=ids, x=data[:, 0] - half * np.cos(heading), y=data[:, 1] - half * np.sin(heading),
                                heading=heading, speed=data[:, 3], length=data[:, 4], width=data[:, 5],
-                               accel=data[:, 6])
+                               accel=data[:, 6], lane_ids=[results[vid][tc.VAR_LANE_ID] for vid in ids])
 
     def _observe(self, action: Action, outcome: str | None) -> WorldState:
         ego = self.ego
@@ -361,7 +404,7 @@ class World:
                 outcome = "collision"
             elif not rm.on_drivable(ego.x, ego.y):
                 outcome = "off_road"
-            elif safety.wrong_way is not None:
+            elif safety.wrong_way is not None and self.config.wrong_way_ends_episode:
                 outcome, event = "wrong_way", safety.wrong_way
             elif lane is not None and not lane.internal and lane.edge_id not in rm.route_edges:
                 outcome = "off_route"

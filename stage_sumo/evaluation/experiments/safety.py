@@ -1,8 +1,10 @@
-"""(C) Safety: Average Completion Rate and throttle/brake usage, per method.
+"""(C) Safety: Average Completion Rate (strict and lenient), conflicts and throttle/brake usage, per method.
 
 Average Completion Rate (the paper's Table I): mean ± std over episodes of the fraction of the
-route driven before the episode ended (a failed episode keeps what it drove before failing),
-in percent. The episodes of a method: STAGE and BC+Preference at every style of the sweep;
+route driven safely, in percent. Strict (the headline): up to the first collision, off-road,
+off-route, wrong-way driving or conflict (docs/safety.md); lenient: up to the first of the
+failures counted before safety was measured (collision, off-road, off-route), as this
+project reported it first, so the comparison with the paper stays visible. The episodes of a method: STAGE and BC+Preference at every style of the sweep;
 cvae-discrete at its class styles (-1/0/1); BC and CVAE (no style input) once per seed; the
 expert is the scripted `normal` preset, with the other presets reported beside it.
 Throttle/brake usage (the paper's Fig. 7): the fraction of steps in each bin of the signal
@@ -39,13 +41,38 @@ def preset_rows(results: list[dict], preset: str) -> list[dict]:
 
 
 def _block(rows: list[dict]) -> dict:
-    stats = completion_rate([r["summary"]["route_completion"] for r in rows])
-    outcomes: dict[str, int] = {}
-    for r in rows:
-        outcomes[r["summary"]["outcome"]] = outcomes.get(r["summary"]["outcome"], 0) + 1
-    return {"mean_pct": stats.mean_pct if rows else None, "std_pct": stats.std_pct if rows else None,
-            "episodes": stats.episodes, "outcomes": dict(sorted(outcomes.items())),
-            "completed_pct": 100.0 * outcomes.get("completed", 0) / len(rows) if rows else None}
+    """Strict completion as `mean_pct`/`std_pct` (the headline everyone reads), lenient beside it."""
+    summaries = [r["summary"] for r in rows]
+    strict = completion_rate([s["route_completion"] for s in summaries])
+    lenient = completion_rate([s.get("route_completion_lenient", s["route_completion"]) for s in summaries])
+    outcomes = _count(s["outcome"] for s in summaries)
+    lenient_outcomes = _count(s.get("outcome_lenient", s["outcome"]) for s in summaries)
+    n = len(rows)
+    return {"mean_pct": strict.mean_pct if rows else None, "std_pct": strict.std_pct if rows else None,
+            "lenient_mean_pct": lenient.mean_pct if rows else None, "lenient_std_pct": lenient.std_pct if rows else None,
+            "episodes": strict.episodes, "outcomes": outcomes, "outcomes_lenient": lenient_outcomes,
+            "completed_pct": 100.0 * outcomes.get("completed", 0) / n if rows else None,
+            "conflict_pct": 100.0 * sum(bool(s.get("conflicts")) for s in summaries) / n if rows else None,
+            "wrong_way_pct": 100.0 * outcomes.get("wrong_way", 0) / n if rows else None,
+            "max_decel_caused_mean": _mean([s.get("max_decel_caused") for s in summaries]),
+            "min_ttc_s_median": _median([s.get("min_ttc_s") for s in summaries])}
+
+
+def _count(values) -> dict:
+    out: dict[str, int] = {}
+    for v in values:
+        out[v] = out.get(v, 0) + 1
+    return dict(sorted(out.items()))
+
+
+def _mean(values) -> float | None:
+    finite = [v for v in values if v is not None]
+    return float(np.mean(finite)) if finite else None
+
+
+def _median(values) -> float | None:
+    finite = [v for v in values if v is not None]
+    return float(np.median(finite)) if finite else None
 
 
 def _histogram(rows: list[dict]) -> dict:
