@@ -66,12 +66,16 @@ def test_right_turn_wide_turns_rise_with_aggressiveness():
     assert wide[0] <= wide[1] <= wide[2] and wide[0] < wide[2], wide
 
 
-def test_left_turn_gap_in_traffic_shrinks_with_aggressiveness():
-    """In random traffic most drivers meet an empty road sometimes (capped at 10 s): only the mean falls."""
+def test_left_turn_entry_in_traffic_is_bolder_with_aggressiveness():
+    """In random traffic: a bolder driver waits less and enters the conflict area faster.
+
+    The accepted gap (issue 10: priority vehicles' time to arrival when the ego enters the conflict area)
+    is mostly "nobody coming" on six random seeds; its ordering is checked on the gap ladder below.
+    """
     runs = preset_runs("left_turn")
-    gaps = [mean_metric(runs[p], "accepted_gap_s", cap=10.0) for p in PRESETS]
+    entry = [mean_metric(runs[p], "entry_speed") for p in PRESETS]
     waits = [mean_metric(runs[p], "wait_s") for p in PRESETS]
-    assert gaps[0] > gaps[2] and waits[0] > waits[2], (gaps, waits)
+    assert entry[0] < entry[1] < entry[2] and waits[0] > waits[2], (entry, waits)
 
 
 def test_left_turn_accepted_gap_shrinks_on_a_gap_ladder():

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import pytest
@@ -12,6 +13,7 @@ from stage_sumo.drivers.control import speed_control, track_path
 from stage_sumo.sim.ego import Action
 from stage_sumo.sim.geometry import Polyline
 from stage_sumo.sim.lanes import LanePath
+from stage_sumo.sim.scenario import SafetySpec
 from stage_sumo.sim.world import World, WorldConfig
 
 ONCOMING_LANE_M = 193.0
@@ -84,6 +86,16 @@ def test_cutting_in_front_of_a_priority_car_is_a_conflict_without_a_collision():
     assert last.event is not None and last.event.vehicle_id == "oncoming_car"
     assert last.event.measure in ("decel_mps2", "ttc_s") and math.isfinite(last.event.value)
     assert last.event.t == pytest.approx(last.t)
+
+
+def test_the_scenario_thresholds_decide_what_is_a_conflict():
+    """Same cut-in, limits above what SUMO's cars can do (9 m/s² emergency braking): measured, not a conflict."""
+    lax = dataclasses.replace(ladder_scenario(), safety=SafetySpec(conflict_decel_mps2=9.5, conflict_ttc_s=0.0))
+    with World(lax) as world:
+        states = _cut_in_front(world, seed=3)
+        report = world.safety.report()
+    assert states[-1].outcome == "completed" and report["conflicts"] == 0
+    assert report["max_decel_caused"] > 6.0  # the braking itself is still measured and reported
 
 
 def test_strict_completion_stops_at_the_conflict_lenient_does_not():

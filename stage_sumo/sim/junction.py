@@ -270,16 +270,6 @@ def _forbids(roadmap: RoadMap, prohibitor, prohibited) -> bool:
     return bool(node.forbids(prohibitor, prohibited))
 
 
-def movement_through(roadmap: RoadMap, from_lane: str, internal_lane: str) -> list[str] | None:
-    """The lane chain [from_lane, internal lanes..., outgoing lane] that passes `internal_lane`, if any."""
-    edges = sorted({lane.edge_id for lane in roadmap.lanes.values() if not lane.internal})
-    for edge in edges:
-        for chain in roadmap.lane_successors(from_lane, edge):
-            if internal_lane in chain:
-                return [from_lane, *[c for c in chain if c in roadmap.lanes]]
-    return None
-
-
 def traffic_accel(history, traffic, step_length_s: float, window: int = 3) -> np.ndarray:
     """Each vehicle's acceleration (m/s²) over the last `window` steps of a world history; 0 if unseen."""
     accel = np.zeros(len(traffic))
