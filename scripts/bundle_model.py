@@ -3,8 +3,9 @@
     python scripts/bundle_model.py RUN_DIR
 
 RUN_DIR holds data/ (stage-sumo collect), pairs/ (stage-sumo score) and ckpt/ (stage-sumo train).
-The optimiser state is dropped (it is only needed to resume), which keeps the package small;
-stage_cpu.json records what the model was trained on and how well it did.
+The optimiser state is dropped (it is only needed to resume), which keeps the package small; the
+episode ids it was trained and validated on are kept, so `stage-sumo eval` can refuse seeds the
+model has seen. stage_cpu.json records what the model was trained on and how well it did.
 """
 
 from __future__ import annotations
@@ -16,13 +17,16 @@ from pathlib import Path
 from training.checkpoint import DIGEST_KEY, load_checkpoint, save_checkpoint
 
 MODELS = Path(__file__).resolve().parent.parent / "stage_sumo" / "models"
+KEPT_TRAINING_STATE = ("step", "train_episodes", "val_episodes")
+"""What the bundled model keeps of `training_state`: its step and the episodes it saw (the seed guard's input)."""
 
 
 def main(run_dir: str) -> None:
     run = Path(run_dir)
     payload = load_checkpoint(run / "ckpt" / "best.pt")
     payload.pop(DIGEST_KEY)
-    payload["training_state"] = {"step": payload["training_state"].get("step")}
+    state = payload["training_state"]
+    payload["training_state"] = {key: state[key] for key in KEPT_TRAINING_STATE}
     save_checkpoint(MODELS / "stage_cpu.pt", payload)
     manifest = json.loads((run / "data" / "manifest.json").read_text())
     metrics = [json.loads(line) for line in (run / "ckpt" / "metrics.jsonl").read_text().splitlines() if line]

@@ -8,7 +8,8 @@ EPISODES=${EPISODES:-120}
 PAIRS=${PAIRS:-100000}
 WORKERS=${WORKERS:-2}
 mkdir -p "$RUN"
-# Training seeds start at 0; evaluation (stage-sumo drive / eval) uses seeds from 100000 on.
+# --seed 0 is the base of hashed episode seeds (0-999,999); the checkpoint records its episode ids, and
+# stage-sumo eval refuses any evaluation seed among them.
 stage-sumo collect --driver mixed --scenario all --episodes "$EPISODES" --seed 0 --out "$RUN/data" --workers "$WORKERS"
 stage-sumo score "$RUN/data" --pairs "$PAIRS" --out "$RUN/pairs" --seed 0
 stage-sumo train "$RUN/data" --pairs "$RUN/pairs/pairs.parquet" --out "$RUN/ckpt" --config cpu --seed 0 \

@@ -19,7 +19,8 @@ BUNDLED_MODEL = Path(__file__).resolve().parent / "models" / "stage_cpu.pt"
 """The default model shipped in the package, trained by scripts/train_bundled_model.sh."""
 
 FIRST_EVAL_SEED = 100_000
-"""Default seeds start here; the bundled model was trained on seeds below 10,000."""
+"""Default first seed of `drive` and `eval`. Not a guard by itself (training seeds are hashed into
+0-999,999): evaluation checks its seeds against the checkpoint's episode ids (`check_unseen`)."""
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:

@@ -186,14 +186,49 @@ def test_bad_input_is_one_line_and_writes_nothing(baselines, tmp_path, capsys, c
         assert not out.exists()
 
 
-def test_training_seed_overlap_is_refused(baselines, monkeypatch):
+def test_training_seed_overlap_is_refused(baselines, capsys):
+    """The tiny checkpoints were trained on synthetic episodes with seeds 0-5: evaluating seed 0 is refused."""
     from stage_sumo.evaluation import methods
 
-    monkeypatch.setattr(methods, "training_episodes", lambda path: {("left_turn", 100000)})
     stage = methods.resolve_methods(str(baselines / "stage" / "last.pt"), None, None)
+    with pytest.raises(UserError, match="seed 0 of 'left_turn' is in the training data"):
+        methods.check_unseen(stage, ["left_turn"], [0, 100000])
+    methods.check_unseen(stage, ["left_turn"], [100000])
+    out = baselines.parent / "report_on_training_seeds"
+    assert _eval("--checkpoint", str(baselines / "stage" / "last.pt"), "--out", str(out), "--seeds", "2",
+                 "--first-seed", "0", "--max-steps", "5", "--scenario", "left_turn") == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and "in the training data" in err, err
+    assert not out.exists()
+
+
+def test_bundled_model_records_its_training_episodes():
+    """The seed guard has teeth for the bundled model: its episodes (seeds hashed into 0-999,999) are recorded."""
+    from stage_sumo.collect.runner import CollectConfig, plan_jobs
+    from stage_sumo.drive import BUNDLED_MODEL
+    from stage_sumo.evaluation import methods
+
+    seen = methods.training_episodes(BUNDLED_MODEL)
+    assert len(seen) == 360
+    first = plan_jobs(CollectConfig(driver="mixed", scenarios=("straight",), episodes=1, seed=0, out=BUNDLED_MODEL))[0]
+    assert ("straight", first.seed) in seen  # the first episode of scripts/train_bundled_model.sh
+    bundled = methods.resolve_methods(None, None, None)
     with pytest.raises(UserError, match="in the training data"):
+        methods.check_unseen(bundled, ["straight"], [first.seed])
+    methods.check_unseen(bundled, ["left_turn", "right_turn", "straight"], list(range(100000, 100020)))
+
+
+def test_checkpoint_without_episode_record_is_refused(baselines, tmp_path):
+    from stage_sumo.evaluation import methods
+    from training.checkpoint import DIGEST_KEY, load_checkpoint, save_checkpoint
+
+    payload = load_checkpoint(baselines / "stage" / "last.pt")
+    payload.pop(DIGEST_KEY)
+    payload["training_state"] = {"step": payload["training_state"]["step"]}
+    stripped = save_checkpoint(tmp_path / "stripped.pt", payload)
+    stage = methods.resolve_methods(str(stripped), None, None)
+    with pytest.raises(UserError, match="does not record the episodes"):
         methods.check_unseen(stage, ["left_turn"], [100000])
-    methods.check_unseen(stage, ["left_turn"], [100001])
 
 
 def test_prepare_output_checks(tmp_path):

@@ -177,7 +177,8 @@ def test_eval_config_validation():
     assert config.styles == (-1.0, 0.0, 1.0)
     assert config.aggressiveness == (0.15, 0.3, 0.5, 0.85)  # the presets are always there
     assert config.seed_list[:2] == [100000, 100001]
-    for bad in ({"first_seed": 5}, {"styles": (0.0,)}, {"styles": (0.0, 2.0)}, {"styles": (0.5, 0.5)},
+    assert EvalConfig(first_seed=5).seed_list[0] == 5  # no seed range is "training" by itself: check_unseen decides
+    for bad in ({"first_seed": -1}, {"styles": (0.0,)}, {"styles": (0.0, 2.0)}, {"styles": (0.5, 0.5)},
                 {"seeds": 0}, {"workers": 0}, {"aggressiveness": (1.5,)}, {"max_steps": 0}):
         with pytest.raises(ValueError):
             EvalConfig(**bad)

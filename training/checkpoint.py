@@ -9,8 +9,10 @@ only, so it loads with `torch.load(weights_only=True)` (no pickled code runs on 
   style_calibration {"kind": "continuous", "raw_low", "raw_high", "percentiles"} |
                     {"kind": "discrete", "score_thresholds"} | {"kind": "none"}
   model_state       the network's weights (StagePolicyModel.state_dict())
-  training_state    step, optimizer, scheduler, torch RNG, best_val_loss, split episode ids
-                    (what `--resume` needs; the inference API ignores it)
+  training_state    step, optimizer, scheduler, torch RNG, best_val_loss (what `--resume` needs;
+                    the inference API ignores them), and `train_episodes` / `val_episodes`: the
+                    episode ids the model saw. Every checkpoint keeps the ids, the bundled one
+                    included: they are what `stage-sumo eval` checks its seeds against.
   metrics           the validation metrics at the time of writing
   sha256            digest of everything above: a flipped byte is an error, not a wrong weight
 """
@@ -19,7 +21,7 @@ from __future__ import annotations
 
 import hashlib
 import os
-import tempfile
+import uuid
 from pathlib import Path
 from typing import Any
 
@@ -73,7 +75,9 @@ def save_checkpoint(path: str | Path, payload: dict[str, Any]) -> Path:
     path.parent.mkdir(parents=True, exist_ok=True)
     payload = {"format": CHECKPOINT_FORMAT, "format_version": CHECKPOINT_FORMAT_VERSION, **payload}
     payload[DIGEST_KEY] = payload_digest(payload)
-    handle, temporary = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    temporary = path.parent / f".{path.name}.{os.getpid()}.{uuid.uuid4().hex[:8]}.tmp"
+    # os.open with 0o666 (not mkstemp's 0o600): the checkpoint gets the user's umask like any other file.
+    handle = os.open(temporary, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o666)
     try:
         with os.fdopen(handle, "wb") as stream:
             torch.save(payload, stream)

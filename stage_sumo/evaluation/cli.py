@@ -47,8 +47,8 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--out", required=True, metavar="DIR", help="the report directory (with --train-baselines: "
                    "the baselines directory)")
     p.add_argument("--seeds", type=int, default=20, help="episodes per scenario and style (default: 20)")
-    p.add_argument("--first-seed", type=int, default=None, help="first evaluation seed (default: 100000; "
-                   "training data uses seeds below 10000)")
+    p.add_argument("--first-seed", type=int, default=None, help="first evaluation seed (default: 100000); "
+                   "a seed any checkpoint was trained or validated on is refused")
     p.add_argument("--styles", nargs="+", metavar="S", help="style values of the sweep (default: -1 -0.5 0 0.5 1; "
                    "space- or comma-separated)")
     p.add_argument("--aggressiveness", nargs="+", metavar="A", help="scripted aggressiveness values for the "

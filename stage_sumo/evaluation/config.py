@@ -14,9 +14,6 @@ DEFAULT_STYLES = (-1.0, -0.5, 0.0, 0.5, 1.0)
 DEFAULT_AGGRESSIVENESS = (0.0, 0.15, 0.5, 0.85, 1.0)
 """Scripted drivers for (B)(iii) and the expert rows of (C): the presets plus both ends of the scale."""
 
-TRAINING_SEED_LIMIT = 10_000
-"""Training data uses seeds below this (see `stage-sumo drive`); evaluation seeds must not."""
-
 
 @dataclass(frozen=True)
 class CapabilityCriteria:
@@ -49,7 +46,8 @@ class EvalConfig:
     """One evaluation run. Every field has the default `stage-sumo eval` uses.
 
     scenarios: scenario names or folders (every scenario of `networks/` by default).
-    seeds: episodes per scenario; seeds first_seed, first_seed + 1, ... (unseen in training).
+    seeds: episodes per scenario; seeds first_seed, first_seed + 1, ... (checked unseen against every
+        checkpoint's episode ids by `methods.check_unseen` before anything runs).
     styles: the style values of the sweep (A, B-i, C); sorted.
     discrete_styles: the styles at which cvae-discrete's completion rate is reported (its classes).
     aggressiveness: scripted driver aggressiveness values (B-iii; C's expert rows use the presets).
@@ -77,9 +75,8 @@ class EvalConfig:
     def __post_init__(self):
         if self.seeds < 1:
             raise ValueError(f"--seeds must be >= 1, got {self.seeds}")
-        if self.first_seed < TRAINING_SEED_LIMIT:
-            raise ValueError(f"--first-seed must be >= {TRAINING_SEED_LIMIT} (training data uses lower seeds), "
-                             f"got {self.first_seed}")
+        if self.first_seed < 0:
+            raise ValueError(f"--first-seed must be >= 0, got {self.first_seed}")
         if len(self.styles) < 2:
             raise ValueError("--styles needs at least two style values")
         if any(not (math.isfinite(s) and -1.0 <= s <= 1.0) for s in self.styles):

@@ -8,10 +8,10 @@ is found here, up front, as a one-line UserError.
 from __future__ import annotations
 
 import hashlib
-import re
 from dataclasses import dataclass
 from pathlib import Path
 
+from stage_sumo.collect.format import EPISODE_ID_RE
 from stage_sumo.errors import UserError
 
 BASELINE_VARIANTS = ("bc", "cvae", "cvae-discrete", "bc-pref")
@@ -31,8 +31,6 @@ LABELS = {
 """The paper's row names (Table I)."""
 
 TABLE_ORDER = ("bc", "gail", "cvae", "cvae-discrete", "bc-pref", "stage", "expert")
-
-_EPISODE_ID = re.compile(r"^(?P<scenario>.+)__(?P<driver>[^_].*)__s(?P<seed>\d+)$")
 
 
 @dataclass(frozen=True)
@@ -74,13 +72,21 @@ def file_digest(path: Path) -> str:
 
 
 def training_episodes(path: Path) -> set[tuple[str, int]]:
-    """(scenario, seed) of every episode the checkpoint was trained or validated on (from its episode ids)."""
+    """(scenario, seed) of every episode the checkpoint was trained or validated on (from its episode ids).
+
+    Every checkpoint records its episode ids (`training_state.train_episodes` / `val_episodes`, kept
+    by scripts/bundle_model.py too); one that does not cannot be checked, so it is refused rather
+    than trusted.
+    """
     from training.checkpoint import load_checkpoint
 
     state = load_checkpoint(path).get("training_state", {}) or {}
+    if "train_episodes" not in state:
+        raise UserError(f"{path} does not record the episodes it was trained on, so its evaluation seeds cannot be "
+                        "checked as unseen; re-bundle it with scripts/bundle_model.py or retrain it")
     seen = set()
-    for episode_id in list(state.get("train_episodes", []) or []) + list(state.get("val_episodes", []) or []):
-        match = _EPISODE_ID.match(str(episode_id))
+    for episode_id in list(state.get("train_episodes") or []) + list(state.get("val_episodes") or []):
+        match = EPISODE_ID_RE.match(str(episode_id))
         if match:
             seen.add((match["scenario"], int(match["seed"])))
     return seen
@@ -145,7 +151,12 @@ def _bundled() -> Method:
 
 
 def check_unseen(methods: list[Method], scenarios: list[str], seeds: list[int]) -> None:
-    """Fail if an evaluation seed of a scenario was in a checkpoint's training or validation data."""
+    """Fail if an evaluation seed of a scenario was in a checkpoint's training or validation data.
+
+    The one guard against evaluating on training data: episode seeds are hashed into 0-999,999
+    (`collect.format.episode_seed`), so no seed range is safe by itself; the checkpoint's own
+    episode ids decide.
+    """
     wanted = {(s, seed) for s in scenarios for seed in seeds}
     for method in methods:
         overlap = sorted(wanted & training_episodes(Path(method.checkpoint)))
