@@ -121,3 +121,29 @@ def test_a_second_collection_into_the_same_dataset_is_refused(tmp_path):
         DatasetStore(tmp_path / "data", observation_spec(), 0.1)
     first._lock.close()
     DatasetStore(tmp_path / "data", observation_spec(), 0.1)  # free again once the first is gone
+
+
+def test_resume_recollects_an_episode_whose_file_was_damaged(tmp_path):
+    """A file whose body is corrupted (header, footer and schema intact) is not a finished episode."""
+    from training_fixtures import damage_column_body
+
+    out = tmp_path / "data"
+    args = ["collect", "--driver", "aggressive", "--scenario", "straight", "--episodes", "2", "--out", str(out),
+            "--no-progress"]
+    first = run_cli(*args)
+    assert first.returncode == 0, first.stderr
+    recorded = manifest(out)
+    for entry in recorded["episodes"]:
+        assert entry["bytes"] == (out / entry["file"]).stat().st_size and len(entry["sha256"]) == 64
+    victim, intact = episode_files(out)
+    original, intact_mtime = victim.read_bytes(), intact.stat().st_mtime_ns
+    damage_column_body(victim, "obs_lidar")
+    pq.read_schema(victim)  # still looks like a Parquet file
+
+    again = run_cli(*args)
+    assert again.returncode == 0, again.stderr
+    assert victim.stem in again.stderr and "damaged" in again.stderr and "1 of 2 episodes already" in again.stderr
+    assert victim.read_bytes() == original  # re-collected: same seed, same bytes
+    assert (out / "episodes" / (victim.name + ".damaged")).is_file()  # kept aside, not deleted
+    assert intact.stat().st_mtime_ns == intact_mtime
+    assert manifest(out) == recorded

@@ -8,7 +8,7 @@ import shutil
 import pandas as pd
 import pytest
 
-from training_fixtures import synthetic_data  # noqa: F401  (pytest fixture)
+from training_fixtures import damage_column_body, synthetic_data  # noqa: F401  (pytest fixture)
 
 from training.cli import main
 
@@ -174,3 +174,30 @@ def test_recalibrate_switches_a_checkpoint_between_calibration_units(tmp_path, s
         a["style_calibration"]["raw_high"] - a["style_calibration"]["raw_low"]
     for key in a["model_state"]:  # the weights are untouched
         assert (a["model_state"][key] == b["model_state"][key]).all()
+
+
+def test_episode_with_a_corrupted_body(data_copy, synthetic_data, tmp_path, capsys):
+    """An episode file whose schema still reads but whose data pages do not: one line naming the file, no traceback."""
+    import pyarrow.parquet as pq
+
+    episode = sorted((data_copy / "episodes").glob("*.parquet"))[1]
+    damage_column_body(episode, "obs_lidar")
+    pq.read_schema(episode)  # the damage is invisible to a schema-only check
+    message = _one_line_error(capsys, data_copy, "--pairs", synthetic_data.pairs_path, "--out", tmp_path / "o",
+                              "--config", "tiny", "--max-steps", "2")
+    assert episode.name in message and "damaged" in message and "stage-sumo collect" in message
+
+
+def test_cvae_discrete_reads_scores_from_the_named_file(synthetic_data, tmp_path, capsys):
+    """--scores makes the scores file explicit; without it the sibling of --pairs is required, up front."""
+    pairs = tmp_path / "pairs_alone" / "pairs.parquet"
+    pairs.parent.mkdir()
+    shutil.copy(synthetic_data.pairs_path, pairs)
+    message = _one_line_error(capsys, synthetic_data.data_dir, "--pairs", pairs, "--out", tmp_path / "o",
+                              "--config", "tiny", "--variant", "cvae-discrete", "--max-steps", "2")
+    assert str(pairs.parent / "scores.parquet") in message and "--scores" in message
+    assert not (tmp_path / "o").exists()
+    code, stdout, _ = _train(capsys, synthetic_data.data_dir, "--pairs", pairs, "--scores", synthetic_data.scores_path,
+                             "--out", tmp_path / "o", "--config", "tiny", "--variant", "cvae-discrete",
+                             "--max-steps", "2", "--no-progress")
+    assert code == 0 and "trained cvae-discrete to step 2" in stdout

@@ -34,3 +34,17 @@ def synthetic_data(tmp_path_factory) -> SyntheticData:
 
 def tiny_config(**overrides) -> StageConfig:
     return StageConfig.preset("tiny", num_threads=1, **overrides)
+
+
+def damage_column_body(path: Path, column: str) -> None:
+    """Flip 64 bytes inside one column's data pages of a Parquet file: header, footer and schema stay intact."""
+    import pyarrow.parquet as pq
+
+    metadata = pq.ParquetFile(path).metadata
+    group = metadata.row_group(0)
+    chunk = next(group.column(i) for i in range(metadata.num_columns)
+                 if group.column(i).path_in_schema.startswith(column))
+    data = bytearray(path.read_bytes())
+    start = chunk.data_page_offset + chunk.total_compressed_size // 4
+    data[start: start + 64] = bytes(b ^ 0x5A for b in data[start: start + 64])
+    path.write_bytes(bytes(data))

@@ -26,8 +26,10 @@ def build_parser(prog: str) -> argparse.ArgumentParser:
         epilog=EXAMPLES, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("data_dir", metavar="DATA_DIR", help="a `stage-sumo collect` output (manifest.json + episodes/)")
     parser.add_argument("--pairs", metavar="PAIRS",
-                        help="pairs.parquet from `stage-sumo score` (needed by stage, bc-pref, cvae-discrete; "
-                             "cvae-discrete also reads the scores.parquet beside it)")
+                        help="pairs.parquet from `stage-sumo score` (needed by stage, bc-pref, cvae-discrete)")
+    parser.add_argument("--scores", metavar="SCORES",
+                        help="scores.parquet from `stage-sumo score`: cvae-discrete's per-sample rule scores "
+                             "(default: the scores.parquet beside --pairs)")
     parser.add_argument("--out", required=True, metavar="CKPT_DIR", help="output directory for checkpoints and metrics")
     parser.add_argument("--config", metavar="PRESET|FILE",
                         help=f"a preset ({', '.join(PRESETS)}; default cpu) or a YAML file of config fields")
@@ -80,7 +82,7 @@ def _run(args: argparse.Namespace) -> int:
     if overrides:
         config = StageConfig.from_dict({**config.to_dict(), **overrides}, source="command line")
     result = train(args.data_dir, args.pairs, args.out, config, resume=args.resume, overwrite=args.overwrite,
-                   progress=not args.no_progress)
+                   progress=not args.no_progress, scores_path=args.scores)
     import os
 
     if int(os.environ.get("RANK", "0")) == 0:

@@ -150,6 +150,19 @@ def _require_columns(path: Path, columns, format_hint: str) -> None:
         raise DatasetError(f"{path}: column {missing[0]!r} is missing ({format_hint})")
 
 
+RECOLLECT_HINT = "run the same `stage-sumo collect` again: it re-records episode files that fail their checksum"
+RESCORE_HINT = "run `stage-sumo score` again"
+
+
+def _read_columns(path: Path, columns: list[str], remedy: str = RECOLLECT_HINT) -> pa.Table:
+    """The named columns of a Parquet file; a damaged body (intact header and footer) is a one-line DatasetError."""
+    try:
+        return pq.read_table(path, columns=columns)
+    except (pa.ArrowException, OSError, KeyError) as err:
+        reason = str(err).strip().splitlines()[0] if str(err).strip() else type(err).__name__
+        raise DatasetError(f"{path}: the file's data cannot be read, it is damaged ({reason}); {remedy}") from None
+
+
 def load_episode_dataset(data_dir: str | Path) -> EpisodeDataset:
     """Read every episode listed in the manifest into memory (only the columns the trainer uses)."""
     data_dir = Path(data_dir)
@@ -167,7 +180,7 @@ def load_episode_dataset(data_dir: str | Path) -> EpisodeDataset:
         if not file.is_file():
             raise DatasetError(f"{file}: listed in the manifest but missing")
         _require_columns(file, columns, f"dataset format {EPISODES_FORMAT} v1")
-        table = pq.read_table(file, columns=columns)
+        table = _read_columns(file, columns)
         rows = table.num_rows
         if rows == 0:
             continue  # an empty episode contributes nothing; the split checks that enough remain
@@ -234,7 +247,7 @@ def load_pairs(path: str | Path, dataset: EpisodeDataset, include_ties: bool = F
     if not path.is_file():
         raise DatasetError(f"{path}: pairs file not found (make one with `stage-sumo score`)")
     _require_columns(path, PAIR_COLUMNS, f"pairs format: {', '.join(PAIR_COLUMNS)}")
-    frame = pq.read_table(path, columns=list(PAIR_COLUMNS)).to_pandas()
+    frame = _read_columns(path, list(PAIR_COLUMNS), RESCORE_HINT).to_pandas()
     if frame.empty:
         raise DatasetError(f"{path}: the pairs file has no pairs")
     label = pd.to_numeric(frame["label"], errors="coerce").to_numpy(dtype=np.float64)
@@ -267,7 +280,7 @@ def load_sample_scores(path: str | Path, dataset: EpisodeDataset) -> np.ndarray:
     path = Path(path)
     if not path.is_file():
         raise DatasetError(f"{path}: scores file not found; cvae-discrete needs the scores.parquet that "
-                           "`stage-sumo score` writes next to pairs.parquet")
+                           "`stage-sumo score` writes (pass it with --scores)")
     try:
         names = set(pq.read_schema(path).names)
     except (pa.ArrowException, OSError) as err:
@@ -275,7 +288,7 @@ def load_sample_scores(path: str | Path, dataset: EpisodeDataset) -> np.ndarray:
     missing = [c for c in SCORE_COLUMNS if c not in names]
     if missing:
         raise DatasetError(f"{path}: column {missing[0]!r} is missing")
-    frame = pq.read_table(path, columns=list(SCORE_COLUMNS)).to_pandas()
+    frame = _read_columns(path, list(SCORE_COLUMNS), RESCORE_HINT).to_pandas()
     index = dataset.sample_index(frame["episode_id"].astype(str), frame["step"])
     score = pd.to_numeric(frame["score"], errors="coerce").to_numpy(dtype=np.float64)
     ok = (index >= 0) & np.isfinite(score)
@@ -415,10 +428,7 @@ def read_episode_samples(path: str | Path, observation_spec: Mapping[str, Mappin
     """
     path = Path(path)
     columns = ["step", *CONTROL_COLUMNS, "target_traj"] + [e["column"] for e in observation_spec.values()]
-    try:
-        table = pq.read_table(path, columns=columns)
-    except (pa.ArrowException, OSError, KeyError) as err:
-        raise DatasetError(f"{path}: cannot read the episode columns ({err})") from None
+    table = _read_columns(path, columns)
     rows = table.num_rows
     observation = {name: _fixed_list_to_numpy(table.column(e["column"]), rows, tuple(e["shape"]),
                                               e.get("dtype", "float32"), path, e["column"])

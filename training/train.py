@@ -298,11 +298,30 @@ def _restart_metrics(path: Path, resume_step: int | None) -> None:
     path.write_text("".join(line + "\n" for line in kept))
 
 
+SCORES_FILE = "scores.parquet"
+"""Per-sample rule scores (`stage-sumo score` writes them beside pairs.parquet); cvae-discrete's classes."""
+
+
+def default_scores_path(pairs_path: str | Path | None) -> Path | None:
+    """Where the scores are unless `--scores` says otherwise: the sibling of the pairs file."""
+    return Path(pairs_path).parent / SCORES_FILE if pairs_path else None
+
+
 def train(data_dir: str | Path, pairs_path: str | Path | None, out_dir: str | Path, config: StageConfig, *,
-          resume: bool = False, overwrite: bool = False, progress: bool = True) -> TrainResult:
-    """Train (or, with resume, continue) a policy; write metrics.jsonl, best.pt and last.pt into out_dir."""
+          resume: bool = False, overwrite: bool = False, progress: bool = True,
+          scores_path: str | Path | None = None) -> TrainResult:
+    """Train (or, with resume, continue) a policy; write metrics.jsonl, best.pt and last.pt into out_dir.
+
+    `scores_path` (cvae-discrete only; default: scores.parquet beside `pairs_path`) is checked
+    before any data is read, so a missing one is a one-line error, not a failure after loading.
+    """
     out_dir = Path(out_dir)
     _check_output_dir(out_dir, resume, overwrite)
+    scores_path = Path(scores_path) if scores_path else default_scores_path(pairs_path)
+    if variant_uses_discrete_style(config.variant) and (scores_path is None or not scores_path.is_file()):
+        where = f"{scores_path} does not exist" if scores_path else "no --pairs or --scores was given"
+        raise DatasetError(f"variant {config.variant!r} needs the per-sample rule scores (scores.parquet of "
+                           f"`stage-sumo score`) but {where}; pass --scores FILE")
     saved = None
     if resume:
         saved = load_checkpoint(out_dir / LAST_CHECKPOINT)
@@ -310,15 +329,15 @@ def train(data_dir: str | Path, pairs_path: str | Path | None, out_dir: str | Pa
                              out_dir / LAST_CHECKPOINT)
     group = setup_process_group(config)
     try:
-        return _train(Path(data_dir), Path(pairs_path) if pairs_path else None, out_dir, config, saved, group,
-                      progress)
+        return _train(Path(data_dir), Path(pairs_path) if pairs_path else None, scores_path, out_dir, config, saved,
+                      group, progress)
     finally:
         if group.world_size > 1 and dist.is_initialized():
             dist.destroy_process_group()
 
 
-def _train(data_dir: Path, pairs_path: Path | None, out_dir: Path, config: StageConfig, saved: dict | None,
-           group: ProcessGroup, progress: bool) -> TrainResult:
+def _train(data_dir: Path, pairs_path: Path | None, scores_path: Path | None, out_dir: Path, config: StageConfig,
+           saved: dict | None, group: ProcessGroup, progress: bool) -> TrainResult:
     torch.manual_seed(config.seed)
     device = group.device
 
@@ -338,7 +357,7 @@ def _train(data_dir: Path, pairs_path: Path | None, out_dir: Path, config: Stage
                            "differ); resume with the same data")
     style_class = score_thresholds = None
     if variant_uses_discrete_style(config.variant):
-        scores = load_sample_scores(pairs_path.parent / "scores.parquet", dataset)
+        scores = load_sample_scores(scores_path, dataset)
         score_thresholds = style_class_thresholds(scores[split.train_samples])
         style_class = style_classes(scores, score_thresholds)
     train_arrays = dataset.gather(split.train_samples)
@@ -404,6 +423,7 @@ def _train(data_dir: Path, pairs_path: Path | None, out_dir: Path, config: Stage
                 "val_episodes": split.val_episodes,
                 "data_dir": str(data_dir),
                 "pairs_path": str(pairs_path) if pairs_path else None,
+                "scores_path": str(scores_path) if style_class is not None else None,
                 "world_size": group.world_size,
             },
             "metrics": val_metrics,

@@ -6,11 +6,15 @@ Invariants that make collection safe to interrupt:
   leaves a valid manifest of the episodes it finished;
 - every episode file also carries its manifest entry in its Parquet metadata, so
   a file that was renamed into place just before a kill is adopted on resume;
-- nothing is deleted or replaced unless the user asked for `--overwrite`.
+- every manifest entry records its file's size and SHA-256 (`bytes`, `sha256`); a resume verifies
+  them, so a file damaged after it was written is re-collected, not trusted;
+- nothing is deleted or replaced unless the user asked for `--overwrite` (a damaged file is
+  renamed aside to `<name>.damaged`, never deleted).
 """
 
 from __future__ import annotations
 
+import hashlib
 import json
 import math
 import os
@@ -30,6 +34,7 @@ MANIFEST = "manifest.json"
 EPISODES_DIR = "episodes"
 TEMP_MARK = ".tmp-"
 LOCK_FILE = ".collect.lock"
+DAMAGED_SUFFIX = ".damaged"
 
 
 def check_output_dir(out: Path) -> None:
@@ -116,6 +121,24 @@ def episode_entry_from_file(path: Path) -> dict | None:
     return entry if isinstance(entry, dict) and entry.get("episode_id") == path.stem else None
 
 
+def file_stamp(path: Path) -> dict:
+    """What a manifest entry records of its file, to verify it on resume: size in bytes and SHA-256."""
+    digest = hashlib.sha256()
+    with open(path, "rb") as handle:
+        for block in iter(lambda: handle.read(1 << 20), b""):
+            digest.update(block)
+    return {"bytes": path.stat().st_size, "sha256": digest.hexdigest()}
+
+
+def _readable_episode(path: Path) -> bool:
+    """A file from before checksums were recorded: trusted only if all its data decodes."""
+    try:
+        pq.read_table(path)
+    except Exception:  # pyarrow raises OSError / ArrowException subclasses for damaged pages  # noqa: BLE001
+        return False
+    return True
+
+
 class DatasetStore:
     """An open dataset directory: its entries by episode id, and the manifest written after each change."""
 
@@ -156,11 +179,30 @@ class DatasetStore:
         for entry in manifest["episodes"]:
             if not isinstance(entry, dict) or "episode_id" not in entry:
                 raise UserError(f"{where}: an episode entry has no episode_id; use another --out or --overwrite")
-            if (self.out / entry.get("file", "")).is_file():
-                self.entries[entry["episode_id"]] = entry
-            else:
+            path = self.out / entry.get("file", "")
+            if not path.is_file():
                 self.notes.append(f"{entry['episode_id']}: listed in the manifest but its file is missing; "
                                   "it will be collected again if this command asks for it")
+            elif self._verified(entry, path):
+                self.entries[entry["episode_id"]] = entry
+
+    def _verified(self, entry: dict, path: Path) -> bool:
+        """The file is the one the entry describes (size, then SHA-256); a damaged one is moved aside and noted.
+
+        Entries written before checksums existed are checked by decoding the file, then stamped.
+        """
+        if "sha256" in entry:
+            intact = path.stat().st_size == entry.get("bytes") and file_stamp(path)["sha256"] == entry["sha256"]
+        else:
+            intact = _readable_episode(path)
+            if intact:
+                entry.update(file_stamp(path))
+        if not intact:
+            aside = path.with_name(path.name + DAMAGED_SUFFIX)
+            os.replace(path, aside)
+            self.notes.append(f"{entry['episode_id']}: {path} is damaged (its size or checksum differs from the "
+                              f"manifest); moved to {aside.name}, it will be collected again if this command asks for it")
+        return intact
 
     def _remove_temp_files(self) -> None:
         """Temp files of an interrupted run are incomplete by construction."""
@@ -177,17 +219,21 @@ class DatasetStore:
             if p.stem in self.entries or not EPISODE_ID_RE.match(p.stem):
                 continue
             entry = episode_entry_from_file(p)
-            if entry is None:
+            if entry is None or not _readable_episode(p):
                 self.notes.append(f"{p}: not a complete stage-sumo episode file; left alone")
                 continue
-            self.entries[entry["episode_id"]] = entry
+            self.entries[entry["episode_id"]] = {**entry, **file_stamp(p)}
 
     def get(self, episode_id: str) -> dict | None:
         return self.entries.get(episode_id)
 
-    def add(self, entry: dict) -> None:
+    def add(self, entry: dict) -> dict:
+        """Record an episode whose file is in place (stamped with its size and checksum here, in the one process
+        that writes the manifest); returns the entry as the manifest holds it."""
+        entry = {**entry, **file_stamp(self.out / entry["file"])}
         self.entries[entry["episode_id"]] = entry
         self.write_manifest()
+        return entry
 
     def manifest(self) -> dict:
         episodes = sorted(self.entries.values(), key=lambda e: (e["scenario"], e["driver"], e.get("base_seed", 0),
