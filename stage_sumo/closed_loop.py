@@ -105,13 +105,34 @@ def aggressiveness_score(trace: EpisodeTrace) -> float | None:
     return float(scored["score"].mean()) if len(scored) else None
 
 
+def style_sequence(styles: list[float]) -> list[list[float]]:
+    """The style as it was set step by step, compactly: [[step, style], ...] at the first step and every change."""
+    sequence: list[list[float]] = []
+    for step, value in enumerate(styles):
+        if math.isfinite(value) and (not sequence or value != sequence[-1][1]):
+            sequence.append([step, float(value)])
+    return sequence
+
+
+def style_statistics(styles: list[float]) -> dict:
+    """Mean / min / max of the style over the episode's steps and its sequence (None without a style input)."""
+    values = np.asarray([s for s in styles if math.isfinite(s)], dtype=np.float64)
+    if not len(values):
+        return {"style_mean": None, "style_min": None, "style_max": None, "style_sequence": []}
+    return {"style_mean": float(values.mean()), "style_min": float(values.min()), "style_max": float(values.max()),
+            "style_sequence": style_sequence(styles)}
+
+
 def summarize(trace: EpisodeTrace, style: float | None) -> dict:
+    """One episode's row. `style` is the style it started with; when a slider moved it during the episode,
+    `style_mean` / `style_min` / `style_max` and `style_sequence` ([[step, style], ...]) say what was driven."""
     gaps = np.asarray(trace.gap, dtype=np.float64)
     finite = gaps[np.isfinite(gaps)]
     return {
         "scenario": trace.scenario,
         "seed": trace.seed,
         "style": style,
+        **style_statistics(trace.style),
         "outcome": trace.outcome,
         # The fraction of the route driven safely: a failed episode keeps what it drove before failing.
         "route_completion": trace.route_completion,

@@ -13,6 +13,13 @@ examples:
   stage-sumo drive --style 0.8                          # window with a live style slider (headless without a display)
   stage-sumo drive --style -0.5 --scenario left_turn --episodes 5 --headless --report run.json
   stage-sumo drive --style 0 --checkpoint ckpt/best.pt --execute trajectory
+
+the window (opened when a display is available and neither --headless nor --gui is given):
+  style slider     drag or click with the mouse; → or D +0.1, ← or A -0.1, 0 or Home back to 0
+                   (a change applies from the next 0.1 s step; the report records every change)
+  Esc, or close    stop (episodes finished so far are printed and reported)
+  view             top-down, heading up; red: the planned 1 s trajectory at the current style,
+                   blue / orange: the plans at style -1 / +1
 """
 
 BUNDLED_MODEL = Path(__file__).resolve().parent / "models" / "stage_cpu.pt"
@@ -26,14 +33,17 @@ FIRST_EVAL_SEED = 100_000
 def add_parser(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("drive", help="drive the trained policy with a chosen style value", description=__doc__,
                        epilog=EXAMPLE, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--style", default="0.0", help="style value in [-1, 1]: -1 conservative, 0 regular, +1 aggressive")
+    p.add_argument("--style", default="0.0", help="starting style value in [-1, 1]: -1 conservative, 0 regular, "
+                   "+1 aggressive (default: 0)")
     p.add_argument("--checkpoint", help="a checkpoint from `stage-sumo train` (default: the bundled model)")
     p.add_argument("--scenario", default="all", help="left_turn, right_turn, straight or all (default: all)")
     p.add_argument("--episodes", type=int, default=1, help="episodes per scenario (default: 1)")
     p.add_argument("--seed", type=int, default=FIRST_EVAL_SEED, help=f"first episode seed (default: {FIRST_EVAL_SEED})")
     p.add_argument("--headless", action="store_true", help="no window; run as fast as possible")
     p.add_argument("--gui", action="store_true", help="watch in sumo-gui (TraCI) instead of the pygame window")
-    p.add_argument("--report", help="write the per-episode summary and totals to this JSON file")
+    p.add_argument("--report", help="write the per-episode summary and totals to this JSON file (with the style "
+                   "sequence of each episode); an existing file is kept unless --overwrite")
+    p.add_argument("--overwrite", action="store_true", help="replace an existing --report file")
     p.add_argument("--execute", default="controls", choices=("controls", "trajectory"),
                    help="apply the predicted controls (default, as the paper) or track the predicted trajectory")
     p.add_argument("--realtime-factor", type=float, default=1.0, help="window speed: 2 = twice real time")
@@ -65,11 +75,18 @@ def scenario_names(arg: str) -> list[str]:
 
 
 def format_row(r: dict) -> str:
+    """One table line; an episode whose style was moved shows its mean style, marked `~`, and a second line."""
+    moved = r.get("style_min") is not None and r["style_min"] != r["style_max"]
+    style = f"~{r['style_mean']:+.2f}" if moved else f"{r['style']:>+6.2f}"
     gap = "   -" if r["min_gap"] is None else f"{r['min_gap']:5.1f}"
     score = "   -" if r["aggressiveness_score"] is None else f"{r['aggressiveness_score']:5.2f}"
-    return (f"{r['scenario']:<11} {r['seed']:>7} {r['style']:>+6.2f} {r['outcome']:<10} {r['route_completion']:>6.0%} "
+    line = (f"{r['scenario']:<11} {r['seed']:>7} {style:>6} {r['outcome']:<10} {r['route_completion']:>6.0%} "
             f"{r['mean_speed']:>6.2f} {r['mean_throttle']:>6.2f} {r['brake_fraction']:>6.0%} {gap} "
             f"{r['lane_changes']:>3} {score} {r['steps']:>5}")
+    if moved:
+        line += (f"\n{'':<11} style moved {len(r['style_sequence']) - 1} time(s): start {r['style']:+.2f}, "
+                 f"mean {r['style_mean']:+.2f}, min {r['style_min']:+.2f}, max {r['style_max']:+.2f}")
+    return line
 
 
 HEADER = (f"{'scenario':<11} {'seed':>7} {'style':>6} {'outcome':<10} {'route':>6} {'v m/s':>6} {'thr':>6} "
@@ -104,6 +121,9 @@ def run(args: argparse.Namespace) -> int:
     names = scenario_names(args.scenario)
     if args.report and Path(args.report).is_dir():
         raise UserError(f"--report '{args.report}' is a directory; give a file name")
+    if args.report and Path(args.report).exists() and not args.overwrite:
+        raise UserError(f"--report '{args.report}' already exists; pass --overwrite to replace it or choose another "
+                        "file")
     policy = load_policy_or_fail(args.checkpoint)
     windowed = not args.headless and not args.gui
     if windowed and not display_available():

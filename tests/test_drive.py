@@ -145,3 +145,41 @@ def test_the_bundled_model_drives_without_a_checkpoint(tmp_path):
     assert data["checkpoint"].endswith("stage_cpu.pt")
     episode = data["episodes"][0]
     assert episode["steps"] > 50 and episode["mean_speed"] > 3.0  # it drives, not just stands
+
+
+def test_report_records_the_style_sequence_the_slider_set(checkpoint, tmp_path, monkeypatch, capsys):
+    """The slider moved mid-episode: the report and the printed table say what was driven, not the start."""
+    from stage_sumo.cli import main
+
+    monkeypatch.setenv("SDL_VIDEODRIVER", "dummy")
+    original_poll = DriveWindow.poll
+    calls = []
+
+    def poll_with_keys(self):
+        calls.append(1)
+        if len(calls) in (5, 6):  # two presses: +0.1 before step 4's action, +0.1 before step 5's
+            pygame.event.post(pygame.event.Event(pygame.KEYDOWN, key=pygame.K_RIGHT))
+        return original_poll(self)
+
+    monkeypatch.setattr(DriveWindow, "poll", poll_with_keys)
+    report = tmp_path / "run.json"
+    args = ["drive", "--checkpoint", str(checkpoint), "--scenario", "straight", "--style", "0.5",
+            "--realtime-factor", "1000", "--report", str(report)]
+    assert main(args) == 0
+    episode = json.loads(report.read_text())["episodes"][0]
+    assert episode["style"] == 0.5
+    assert episode["style_sequence"] == [[0, 0.5], [4, 0.6], [5, 0.7]]
+    steps = episode["steps"]
+    assert episode["style_min"] == 0.5 and episode["style_max"] == 0.7
+    assert episode["style_mean"] == pytest.approx((4 * 0.5 + 0.6 + 0.7 * (steps - 5)) / steps)
+    out = capsys.readouterr().out
+    assert f"~{episode['style_mean']:+.2f}" in out and "style moved 2 time(s): start +0.50" in out
+
+    before = report.read_bytes()
+    code = main(args)
+    assert code == 2 and "--overwrite" in capsys.readouterr().err
+    assert report.read_bytes() == before  # refused before anything ran: the old report is intact
+    monkeypatch.setattr(DriveWindow, "poll", original_poll)
+    assert main([*args, "--overwrite", "--headless"]) == 0
+    replaced = json.loads(report.read_text())["episodes"][0]
+    assert replaced["style_sequence"] == [[0, 0.5]] and replaced["style_min"] == replaced["style_max"] == 0.5

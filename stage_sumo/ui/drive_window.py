@@ -10,11 +10,19 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from stage_sumo.ui.panel import DIM, TEXT, draw_control_bars, format_gap, open_window
 from stage_sumo.ui.topdown import PLAN, TopDownView
 
 WINDOW_SIZE = (800, 480)
-FAINT_CONSERVATIVE = (110, 170, 255)
-FAINT_AGGRESSIVE = (255, 150, 120)
+PANEL_X = 505
+"""Left edge of the text column (the view is 480 px wide)."""
+EXTREME_CONSERVATIVE = (110, 170, 255)
+EXTREME_AGGRESSIVE = (255, 150, 60)
+"""The plans at style -1 / +1: rings of different sizes drawn over the red plan's dots, so all three stay
+visible where they coincide (nested: blue outside, orange inside, red dot in the middle)."""
+PLAN_DOT_PX = 2
+CONSERVATIVE_RING_PX = 7
+AGGRESSIVE_RING_PX = 4
 
 
 @dataclass
@@ -69,8 +77,12 @@ class StyleSlider:
             pygame.draw.line(surface, (130, 130, 140), (tx, self.y), (tx, self.y + self.height), 1)
         knob_x = self.x + (self.value + 1) / 2 * self.width
         pygame.draw.circle(surface, (255, 215, 0), (int(knob_x), self.y + self.height // 2), 10)
-        label = font.render(f"style {self.value:+.2f}   conservative  ←  →  aggressive", True, (230, 230, 230))
-        surface.blit(label, (self.x, self.y - 24))
+        # The default font has no arrow glyphs; the ends are named instead, each inside the slider's width.
+        surface.blit(font.render(f"style {self.value:+.2f}", True, TEXT), (self.x, self.y - 44))
+        left = font.render("-1 conservative", True, DIM)
+        right = font.render("aggressive +1", True, DIM)
+        surface.blit(left, (self.x, self.y - 22))
+        surface.blit(right, (self.x + self.width - right.get_width(), self.y - 22))
 
 
 class DriveWindow:
@@ -79,14 +91,12 @@ class DriveWindow:
     def __init__(self, style: float, realtime_factor: float = 1.0, title: str = "stage-sumo drive"):
         import pygame
 
-        pygame.init()
-        self.screen = pygame.display.set_mode(WINDOW_SIZE)
-        pygame.display.set_caption(title)
+        self.screen = open_window(WINDOW_SIZE, title)
         self.font = pygame.font.Font(None, 22)
         self.big_font = pygame.font.Font(None, 34)
         self.clock = pygame.time.Clock()
         self.view = TopDownView(size_px=480, span_m=60.0)
-        self.slider = StyleSlider(x=505, y=420, width=270, value=style)
+        self.slider = StyleSlider(x=PANEL_X, y=420, width=270, value=style)
         self.realtime_factor = realtime_factor
         self.closed = False
 
@@ -110,33 +120,42 @@ class DriveWindow:
 
         self.screen.fill((20, 20, 24))
         plans = []
-        if getattr(driver, "extreme_trajectories", None):
-            plans += [(driver.extreme_trajectories[-1.0], FAINT_CONSERVATIVE, 2),
-                      (driver.extreme_trajectories[1.0], FAINT_AGGRESSIVE, 2)]
         if getattr(driver, "last_trajectory", None) is not None:
-            plans.append((driver.last_trajectory, PLAN, 4))
+            plans.append((driver.last_trajectory, PLAN, PLAN_DOT_PX))
+        extremes = getattr(driver, "extreme_trajectories", None) or {}
+        if extremes:
+            plans += [(extremes[-1.0], EXTREME_CONSERVATIVE, CONSERVATIVE_RING_PX, 2),
+                      (extremes[1.0], EXTREME_AGGRESSIVE, AGGRESSIVE_RING_PX, 2)]
         self.view.draw(self.screen, world, plans)
         state = world.state
-        x0 = 505
+        x0 = PANEL_X
         lines = [
             (self.big_font, f"{state.ego.speed * 3.6:5.1f} km/h"),
             (self.font, f"scenario {world.scenario.name}   t {state.t:5.1f} s"),
-            (self.font, f"route {state.progress_fraction:4.0%}   gap {state.gap:5.1f} m"),
+            (self.font, f"route {state.progress_fraction:4.0%}   gap {format_gap(state.gap, world.config.gap_range_m)}"),
             (self.font, f"outcome {state.outcome or 'driving'}"),
         ]
         y = 20
         for font, text in lines:
-            self.screen.blit(font.render(text, True, (235, 235, 235)), (x0, y))
+            self.screen.blit(font.render(text, True, TEXT), (x0, y))
             y += font.get_height() + 8
-        a = state.action
-        for name, value, lo in (("steer", a.steer, -1.0), ("throttle", a.throttle, 0.0), ("brake", a.brake, 0.0)):
-            self.screen.blit(self.font.render(name, True, (200, 200, 200)), (x0, y))
-            pygame.draw.rect(self.screen, (60, 60, 70), (x0 + 80, y + 3, 180, 12))
-            frac = (value - lo) / (1.0 - lo)
-            pygame.draw.rect(self.screen, (250, 200, 60), (x0 + 80, y + 3, int(180 * frac), 12))
-            y += 26
+        y = draw_control_bars(self.screen, self.font, x0, y, state.action, colour=(200, 200, 200), row_px=26) + 8
+        if extremes:
+            y = self._legend(x0, y)
         self.slider.draw(self.screen, self.font)
         pygame.display.flip()
+
+    def _legend(self, x0: int, y: int) -> int:
+        """What the three plans on the view are."""
+        import pygame
+
+        for colour, radius, width, text in ((PLAN, PLAN_DOT_PX, 0, "plan at the current style"),
+                                            (EXTREME_CONSERVATIVE, CONSERVATIVE_RING_PX, 2, "plan at style -1"),
+                                            (EXTREME_AGGRESSIVE, AGGRESSIVE_RING_PX, 2, "plan at style +1")):
+            pygame.draw.circle(self.screen, colour, (x0 + 8, y + 8), radius, width)
+            self.screen.blit(self.font.render(text, True, DIM), (x0 + 24, y))
+            y += 22
+        return y
 
     def tick(self) -> None:
         self.clock.tick(10.0 * self.realtime_factor)

@@ -8,19 +8,17 @@ for practice, 0 = no waiting at all (tests).
 
 from __future__ import annotations
 
-import math
 import time
 
+from stage_sumo.ui.panel import BAR_BG, BAR_WIDTH_PX, DIM, LABEL_WIDTH_PX, TEXT, draw_control_bars, format_gap, open_window
 from stage_sumo.ui.topdown import TopDownView
 
 WINDOW_SIZE = (800, 480)
 VIEW_PX = 480
-TEXT = (235, 235, 235)
-DIM = (160, 160, 170)
-BAR_BG = (60, 60, 70)
-BAR = (250, 200, 60)
+PANEL_X = VIEW_PX + 25
+"""Left edge of the text column; lines must fit between it and the window's right edge."""
 OUTCOME_COLOURS = {"completed": (90, 220, 120), "collision": (255, 90, 80)}
-HELP = ("W/Up throttle   S/Down brake   A/D or Left/Right steer", "Space: full brake   P: pause   Esc: stop")
+HELP = ("W/Up throttle   S/Down brake", "A/D or Left/Right: steer", "Space: full brake   P: pause   Esc: stop")
 
 
 class HumanWindow:
@@ -30,10 +28,7 @@ class HumanWindow:
                  help_lines: tuple[str, ...] = HELP):
         import pygame
 
-        pygame.display.init()
-        pygame.font.init()
-        self.screen = pygame.display.set_mode(WINDOW_SIZE)
-        pygame.display.set_caption(title)
+        self.screen = open_window(WINDOW_SIZE, title)
         self.font = pygame.font.Font(None, 22)
         self.big_font = pygame.font.Font(None, 40)
         self.clock = pygame.time.Clock()
@@ -99,11 +94,11 @@ class HumanWindow:
         self.screen.fill((20, 20, 24))
         self.view.draw(self.screen, world, self._route_plan(world))
         state = world.state
-        x0, y = VIEW_PX + 25, 18
+        x0, y = PANEL_X, 18
         limit = state.speed_limit
         lines = [
             (self.big_font, f"{state.ego.speed * 3.6:5.1f} km/h", TEXT),
-            (self.font, f"limit {limit * 3.6:4.0f} km/h   gap {_gap(state.gap)}", DIM),
+            (self.font, f"limit {limit * 3.6:4.0f} km/h   gap {format_gap(state.gap, world.config.gap_range_m)}", DIM),
             (self.font, f"{world.scenario.name}   {self.label}", DIM),
             (self.font, f"t {state.t:5.1f} s   lane {state.lane_id or '-'}", DIM),
         ]
@@ -112,22 +107,11 @@ class HumanWindow:
             y += font.get_height() + 6
         y += 4
         self.screen.blit(self.font.render("route", True, DIM), (x0, y))
-        pygame.draw.rect(self.screen, BAR_BG, (x0 + 80, y + 3, 180, 12))
-        pygame.draw.rect(self.screen, (90, 200, 120), (x0 + 80, y + 3, int(180 * state.progress_fraction), 12))
+        bar_x = x0 + LABEL_WIDTH_PX
+        pygame.draw.rect(self.screen, BAR_BG, (bar_x, y + 3, BAR_WIDTH_PX, 12))
+        pygame.draw.rect(self.screen, (90, 200, 120), (bar_x, y + 3, int(BAR_WIDTH_PX * state.progress_fraction), 12))
         y += 28
-        shown = action if action is not None else state.action
-        for name, value, lo in (("steer", shown.steer, -1.0), ("throttle", shown.throttle, 0.0),
-                                ("brake", shown.brake, 0.0)):
-            self.screen.blit(self.font.render(name, True, DIM), (x0, y))
-            pygame.draw.rect(self.screen, BAR_BG, (x0 + 80, y + 3, 180, 12))
-            if lo < 0:  # steering: a bar from the centre, + = left (drawn to the left)
-                mid = x0 + 80 + 90
-                w = int(90 * abs(value))
-                pygame.draw.rect(self.screen, BAR, (mid - w if value > 0 else mid, y + 3, w, 12))
-                pygame.draw.line(self.screen, TEXT, (mid, y + 1), (mid, y + 16), 1)
-            else:
-                pygame.draw.rect(self.screen, BAR, (x0 + 80, y + 3, int(180 * value), 12))
-            y += 24
+        draw_control_bars(self.screen, self.font, x0, y, action if action is not None else state.action)
         y = WINDOW_SIZE[1] - 20 - len(self.help_lines) * 22
         for line in self.help_lines:
             self.screen.blit(self.font.render(line, True, DIM), (x0, y))
@@ -154,7 +138,3 @@ class HumanWindow:
         import pygame
 
         pygame.display.quit()
-
-
-def _gap(gap: float) -> str:
-    return "-" if not math.isfinite(gap) else f"{gap:4.1f} m"

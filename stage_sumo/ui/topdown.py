@@ -55,7 +55,11 @@ class TopDownView:
         return img
 
     def draw(self, surface, world: World, plans: list[tuple[np.ndarray, tuple, int]] = ()) -> None:
-        """Paint the view onto a pygame surface; `plans` = [(trajectory [T, 2] ego frame, colour, width)]."""
+        """Paint the view onto a pygame surface.
+
+        `plans` = [(trajectory [T, 2] ego frame, colour, radius_px[, ring_width_px])], drawn in order:
+        a dot per point, or a ring of that line width (so a plan drawn later stays visible over one below).
+        """
         import pygame
 
         img = self.background(world)
@@ -69,7 +73,7 @@ class TopDownView:
                 pygame.draw.polygon(surface, TRAFFIC, px.tolist())
         ego_box = box_corners(0.0, 0.0, 0.0, world.params.length_m, world.params.width_m)[0]
         pygame.draw.polygon(surface, EGO, self.to_px(ego_box).tolist())
-        for trajectory, colour, width in plans:
+        for trajectory, colour, radius, *ring in plans:
             pts = self.to_px(np.vstack([[0.0, 0.0], trajectory]))
             for p in pts[1:]:
-                pygame.draw.circle(surface, colour, (int(p[0]), int(p[1])), width)
+                pygame.draw.circle(surface, colour, (int(p[0]), int(p[1])), radius, *ring)
