@@ -64,8 +64,11 @@ def read_manifest(data_dir: str | Path) -> list[EpisodeEntry]:
             f"got {manifest.get('format_version')!r}"
         )
     episodes = manifest.get("episodes")
-    if not isinstance(episodes, list) or not episodes:
-        raise ScoringError(f"{manifest_path}: key 'episodes' must be a non-empty list")
+    if not isinstance(episodes, list):
+        raise ScoringError(f"{manifest_path}: key 'episodes' must be a list")
+    if not episodes:
+        raise ScoringError(f"{manifest_path}: the dataset has no episodes; collect some with `stage-sumo collect` "
+                           "(or check that DATA_DIR is the collect --out directory)")
     entries, seen = [], set()
     for i, item in enumerate(episodes):
         where = f"{manifest_path}: episodes[{i}]"

@@ -53,19 +53,15 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
 def load_policy_or_fail(checkpoint: str | None):
     """The checkpoint (or the bundled model) as a Policy, with a one-line error if it cannot be used."""
     path = Path(checkpoint) if checkpoint else BUNDLED_MODEL
-    if not path.is_file():
-        if checkpoint:
-            raise UserError(f"checkpoint '{path}' does not exist")
+    if not checkpoint and not path.is_file():
         raise UserError(f"no bundled model at {path}: pass --checkpoint CKPT (see scripts/train_bundled_model.sh)")
     from training import load_policy
     from training.errors import TrainingError
 
     try:
-        return load_policy(path)
+        return load_policy(path)  # missing, directory, truncated, foreign: one line each (training.checkpoint)
     except TrainingError as err:
         raise UserError(str(err).strip().splitlines()[0]) from None
-    except Exception as err:  # a file torch cannot read at all
-        raise UserError(f"{path}: not a stage-sumo checkpoint ({type(err).__name__})") from None
 
 
 def scenario_names(arg: str) -> list[str]:

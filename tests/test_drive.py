@@ -109,14 +109,23 @@ def test_bad_style_is_one_line(style, message):
 
 
 def test_bad_checkpoints_are_one_line(tmp_path, checkpoint):
-    corrupt = tmp_path / "corrupt.pt"
-    corrupt.write_bytes(b"not a checkpoint")
+    """Each way a checkpoint can be wrong gets its own complete sentence (no torch internals, no cut-off)."""
+    text = tmp_path / "notes.pt"
+    text.write_text("hello, not a checkpoint\n" * 5)
     truncated = tmp_path / "truncated.pt"
     truncated.write_bytes(checkpoint.read_bytes()[: checkpoint.stat().st_size // 2])
-    for path, message in ((tmp_path / "missing.pt", "does not exist"), (corrupt, "corrupt"), (truncated, "")):
+    run_dir = tmp_path / "run"
+    run_dir.mkdir()
+    (run_dir / "best.pt").write_bytes(checkpoint.read_bytes())
+    cases = ((tmp_path / "missing.pt", "checkpoint does not exist"),
+             (text, "not a checkpoint: it is not a PyTorch file"),
+             (truncated, f"truncated: the archive's end is missing ({truncated.stat().st_size} bytes)"),
+             (run_dir, f"is a directory, not a checkpoint file (did you mean {run_dir / 'best.pt'}?)"))
+    for path, message in cases:
         proc = _cli("--checkpoint", str(path), "--headless")
         assert proc.returncode == 2 and "Traceback" not in proc.stderr, proc.stderr
-        assert str(path) in proc.stderr and message in proc.stderr
+        assert proc.stderr.startswith(f"stage-sumo drive: error: {path}: {message}"), proc.stderr
+        assert "miniz" not in proc.stderr and "(101)" not in proc.stderr
         assert proc.stderr.strip().count("\n") == 0
 
 

@@ -112,6 +112,15 @@ def test_bad_dataset_is_reported_with_the_file(tmp_path, capsys):
     assert not (tmp_path / "out" / "pairs.parquet").exists()
 
 
+def test_a_dataset_without_episodes_says_what_to_do(tmp_path, capsys):
+    data = random_dataset(tmp_path / "data", n_per_scenario=(1, 0, 0), steps=20)
+    manifest = json.loads((data / "manifest.json").read_text())
+    (data / "manifest.json").write_text(json.dumps({**manifest, "episodes": []}))
+    code, _, err = run([data, "--pairs", 10, "--out", tmp_path / "out"], capsys)
+    assert code == 2 and len(err.strip().splitlines()) == 1
+    assert "manifest.json: the dataset has no episodes; collect some with `stage-sumo collect`" in err
+
+
 def test_a_failed_write_leaves_nothing_behind(data, tmp_path, capsys, monkeypatch):
     import scoring.io
 

@@ -138,7 +138,8 @@ def test_empty_and_corrupted_parquet_files(tmp_path):
     [
         ({"format": "other"}, "'format'"),
         ({"format_version": 2}, "'format_version'"),
-        ({"episodes": []}, "'episodes'"),
+        ({"episodes": []}, "no episodes"),
+        ({"episodes": {}}, "'episodes'"),
         ({"episodes": [{"episode_id": "e1"}]}, "'file'"),
         ({"episodes": [{"episode_id": "e1", "file": "episodes/missing.parquet"}]}, "missing"),
         ({"episodes": [{"episode_id": "e1", "file": "episodes/e1.parquet"}] * 2}, "duplicate"),

@@ -22,6 +22,7 @@ from __future__ import annotations
 import hashlib
 import os
 import uuid
+import zipfile
 from pathlib import Path
 from typing import Any
 
@@ -91,16 +92,34 @@ def save_checkpoint(path: str | Path, payload: dict[str, Any]) -> Path:
     return path
 
 
+ZIP_MAGIC = b"PK\x03\x04"
+"""torch.save writes a zip archive; a file that does not start with this was never a checkpoint."""
+
+
+def _unreadable_reason(path: Path) -> str:
+    """Why torch could not read `path`, in words a user can act on (torch's own messages are internal)."""
+    with open(path, "rb") as handle:
+        head = handle.read(len(ZIP_MAGIC))
+    if head != ZIP_MAGIC:
+        return "not a checkpoint: it is not a PyTorch file (a checkpoint is the best.pt or last.pt of `stage-sumo train`)"
+    if not zipfile.is_zipfile(path):
+        return (f"truncated: the archive's end is missing ({path.stat().st_size} bytes); copy it again, "
+                "or use the other checkpoint of its run")
+    return "corrupted: the archive's content cannot be read; copy it again, or use the other checkpoint of its run"
+
+
 def load_checkpoint(path: str | Path) -> dict[str, Any]:
     """Read and validate a checkpoint; any problem is a CheckpointError naming the file."""
     path = Path(path)
+    if path.is_dir():
+        hint = next((f" (did you mean {path / name}?)" for name in ("best.pt", "last.pt") if (path / name).is_file()), "")
+        raise CheckpointError(f"{path}: is a directory, not a checkpoint file{hint}")
     if not path.is_file():
-        raise CheckpointError(f"{path}: checkpoint not found")
+        raise CheckpointError(f"{path}: checkpoint does not exist")
     try:
         payload = torch.load(path, map_location="cpu", weights_only=True)
-    except Exception as err:  # torch raises many types for a damaged zip/pickle  # noqa: BLE001
-        reason = str(err).strip().splitlines()[0] if str(err).strip() else type(err).__name__
-        raise CheckpointError(f"{path}: not a readable checkpoint, truncated or corrupted ({reason[:160]})") from None
+    except Exception:  # torch raises many types for a damaged zip/pickle  # noqa: BLE001
+        raise CheckpointError(f"{path}: {_unreadable_reason(path)}") from None
     if not isinstance(payload, dict) or payload.get("format") != CHECKPOINT_FORMAT:
         raise CheckpointError(f"{path}: not a stage-sumo checkpoint (field 'format' should be {CHECKPOINT_FORMAT!r})")
     if payload.get("format_version") != CHECKPOINT_FORMAT_VERSION:

@@ -30,7 +30,7 @@ Episode i of a scenario gets a seed derived from (--seed, scenario, i), the same
 drivers meet the same traffic. Re-running the same command resumes: finished episodes are skipped.
 Several drivers may share one --out; --overwrite deletes the dataset in --out first. Episode ids keep the
 preset's name with --aggressiveness, so collect different values into different --out directories.
-Details: docs/collect.md; the file format: docs/dataset-format.md.
+Details: the README, sections "Collecting data" and "File formats".
 """
 
 
