@@ -61,6 +61,15 @@ class EpisodeTrace:
                              "brake": self.brake, "gap": self.gap, "lane_offset": self.lane_offset})
 
 
+def style_value(driver) -> float:
+    """The style value in [-1, 1] the driver acts with (the policy's knob); NaN for drivers without one.
+
+    ScriptedDriver.style is its DriverStyle parameters, not a style value: it records NaN too.
+    """
+    value = getattr(driver, "style", None)
+    return float(value) if isinstance(value, (int, float)) and not isinstance(value, bool) else math.nan
+
+
 def run_episode(world: World, driver, seed: int, on_step: Callable[[World], None] | None = None,
                 max_steps: int | None = None) -> EpisodeTrace:
     """Drive one episode to its end; `on_step` runs after every step (windows, live style)."""
@@ -72,7 +81,7 @@ def run_episode(world: World, driver, seed: int, on_step: Callable[[World], None
             on_step(world)
         action = driver.act(world)
         state = world.step(action)
-        trace.add(state, getattr(driver, "style", math.nan))
+        trace.add(state, style_value(driver))
         if max_steps is not None and state.step >= max_steps:
             break
     trace.outcome = state.outcome or "stopped"
@@ -173,17 +182,3 @@ def aggregate(episodes: list[dict]) -> dict:
                           for name in sorted({r["scenario"] for r in episodes})}
     return out
 
-
-def write_json_atomic(path: Path, payload: dict) -> None:
-    """Write JSON through a temporary file + rename, so a report is never half-written."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "w") as handle:
-            json.dump(payload, handle, indent=2, allow_nan=False)
-            handle.write("\n")
-        os.replace(tmp, path)
-    finally:
-        if os.path.exists(tmp):
-            os.unlink(tmp)

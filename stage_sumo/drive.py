@@ -104,7 +104,8 @@ def window_hook(window, driver):
 
 
 def run(args: argparse.Namespace) -> int:
-    from stage_sumo.closed_loop import aggregate, run_episode, summarize, write_json_atomic
+    from stage_sumo.closed_loop import aggregate, run_episode, summarize
+    from stage_sumo.files import write_json_atomic
     from stage_sumo.drivers.policy import PolicyDriver, check_style
     from stage_sumo.sim.world import World
     from stage_sumo.ui.display import display_available

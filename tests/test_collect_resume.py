@@ -66,6 +66,7 @@ def test_killed_run_leaves_a_valid_dataset_and_resumes(tmp_path):
     third = run_cli(*args)
     assert third.returncode == 0 and "6 of 6 episodes already" in third.stderr
     assert manifest(out) == final
+    assert sorted(p.name for p in out.iterdir()) == ["episodes", "manifest.json"]  # no lock file left
 
 
 def test_two_workers_write_what_one_writes(tmp_path):
@@ -99,6 +100,7 @@ def test_drivers_share_a_dataset_and_meet_the_same_traffic(tmp_path):
                       "--episodes", "2", "--out", str(out), "--no-progress")
     assert refused.returncode == 2 and "aggressiveness" in refused.stderr
     assert len(refused.stderr.strip().splitlines()) == 1 and manifest(out) == m
+    assert not (out / ".collect.lock").exists()
 
     before = {p.name: p.stat().st_mtime_ns for p in episode_files(out)}
     redo = run_cli("collect", "--driver", "aggressive", "--aggressiveness", "0.6", "--scenario", "straight",
@@ -119,7 +121,8 @@ def test_a_second_collection_into_the_same_dataset_is_refused(tmp_path):
     first = DatasetStore(tmp_path / "data", observation_spec(), 0.1)
     with pytest.raises(UserError, match="another `stage-sumo collect`"):
         DatasetStore(tmp_path / "data", observation_spec(), 0.1)
-    first._lock.close()
+    first.close()
+    assert not (tmp_path / "data" / ".collect.lock").exists()  # a finished collection leaves no lock file
     DatasetStore(tmp_path / "data", observation_spec(), 0.1)  # free again once the first is gone
 
 

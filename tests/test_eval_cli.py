@@ -51,6 +51,10 @@ def test_tiny_end_to_end_report_with_every_variant(baselines, tmp_path, capsys):
     results = json.loads((out / "results.json").read_text())
     assert results["format"] == "stage-sumo-eval" and results["scenarios"] == ["left_turn", "right_turn", "straight"]
     assert results["seeds"] == [100000]
+    for method in results["methods"]:  # no absolute paths of the machine it ran on
+        assert not method["checkpoint"].startswith("/")
+        assert (out / method["checkpoint"]).resolve() == (baselines / method["name"] / "last.pt").resolve()
+        assert f"`{method['checkpoint']}`" in (out / "report.md").read_text()
     table = {row["method"]: row for row in results["table"]}
     assert list(table) == ["bc", "gail", "cvae", "cvae-discrete", "bc-pref", "stage", "expert"]
     assert table["gail"]["status"] == "absent"

@@ -184,7 +184,11 @@ def collect(config: CollectConfig, driver=None, stream=sys.stderr) -> CollectRes
         if existing is None:
             pending.append(job)
         else:
-            _check_same_job(existing, job)
+            try:
+                _check_same_job(existing, job)
+            except UserError:
+                store.close()
+                raise
     skipped = len(jobs) - len(pending)
     if skipped:
         print(f"stage-sumo collect: {skipped} of {len(jobs)} episodes already in {config.out}, skipping them",
@@ -221,6 +225,7 @@ def collect(config: CollectConfig, driver=None, stream=sys.stderr) -> CollectRes
                 collector.close()
     finally:
         progress.close()
+        store.close()
     return CollectResult(collected=collected, skipped=skipped, entries=list(store.manifest()["episodes"]),
                          stopped_by_user=stopped)
 

@@ -29,10 +29,10 @@ import pyarrow.parquet as pq
 from stage_sumo import __version__
 from stage_sumo.collect.format import EPISODE_ID_RE, EPISODE_METADATA_KEY, FORMAT, FORMAT_VERSION, FUTURE_STEPS, target_spec
 from stage_sumo.errors import UserError
+from stage_sumo.files import TEMP_MARK, atomic_write
 
 MANIFEST = "manifest.json"
 EPISODES_DIR = "episodes"
-TEMP_MARK = ".tmp-"
 LOCK_FILE = ".collect.lock"
 DAMAGED_SUFFIX = ".damaged"
 
@@ -90,24 +90,13 @@ def read_manifest(path: Path) -> dict:
     return manifest
 
 
-def atomic_write_bytes(path: Path, writer) -> None:
-    """Call `writer(temp_path)`, then move the temp file onto `path`; no partial file survives an error."""
-    tmp = path.with_name(f".{path.name}{TEMP_MARK}{os.getpid()}")
-    try:
-        writer(tmp)
-        os.replace(tmp, path)
-    finally:
-        if tmp.exists():
-            tmp.unlink()
-
-
 def write_episode_file(out: Path, relative_file: str, table) -> None:
     """zstd; dictionary pages and statistics only for the scalar columns (for the observation lists they
     cost more time than they save: a 400-step episode writes in ~0.07 s instead of ~0.12 s, ~20% larger)."""
     path = out / relative_file
     scalars = [f.name for f in table.schema if not pa.types.is_fixed_size_list(f.type)]
     strings = [f.name for f in table.schema if pa.types.is_string(f.type)]
-    atomic_write_bytes(path, lambda tmp: pq.write_table(table, tmp, compression="zstd", use_dictionary=strings,
+    atomic_write(path, lambda tmp: pq.write_table(table, tmp, compression="zstd", use_dictionary=strings,
                                                         write_statistics=scalars))
 
 
@@ -149,16 +138,20 @@ class DatasetStore:
         self.notes: list[str] = []
         self.out.mkdir(parents=True, exist_ok=True)
         self._lock = _lock_directory(self.out)
-        if overwrite:
-            self._clear()
-        (self.out / EPISODES_DIR).mkdir(parents=True, exist_ok=True)
         self.entries: dict[str, dict] = {}
-        manifest = self.out / MANIFEST
-        if manifest.exists():
-            self._load(read_manifest(manifest))
-        self._remove_temp_files()
-        self._adopt_orphans()
-        self.write_manifest()
+        try:
+            if overwrite:
+                self._clear()
+            (self.out / EPISODES_DIR).mkdir(parents=True, exist_ok=True)
+            manifest = self.out / MANIFEST
+            if manifest.exists():
+                self._load(read_manifest(manifest))
+            self._remove_temp_files()
+            self._adopt_orphans()
+            self.write_manifest()
+        except BaseException:
+            self.close()
+            raise
 
     def _clear(self) -> None:
         """--overwrite: remove this dataset's manifest and episode files (and nothing else)."""
@@ -259,7 +252,15 @@ class DatasetStore:
 
     def write_manifest(self) -> None:
         text = json.dumps(_json_safe(self.manifest()), indent=1, allow_nan=False) + "\n"
-        atomic_write_bytes(self.out / MANIFEST, lambda tmp: tmp.write_text(text, encoding="utf-8"))
+        atomic_write(self.out / MANIFEST, lambda tmp: tmp.write_text(text, encoding="utf-8"))
+
+    def close(self) -> None:
+        """Release the dataset: remove the lock file (while still holding the lock), then unlock."""
+        if self._lock is None:
+            return
+        (self.out / LOCK_FILE).unlink(missing_ok=True)
+        self._lock.close()
+        self._lock = None
 
     def warn(self, stream=sys.stderr) -> None:
         for note in self.notes:
@@ -269,21 +270,29 @@ class DatasetStore:
 def _lock_directory(out: Path):
     """Hold an exclusive lock on the dataset for as long as this process collects into it.
 
-    Two collections writing one manifest would lose each other's entries; the
-    second one is refused instead. The lock goes away with the process.
+    Two collections writing one manifest would lose each other's entries; the second one is
+    refused instead. `DatasetStore.close` removes the lock file (a kill leaves it, harmlessly:
+    the lock itself goes away with the process). Because the holder unlinks the file, a lock
+    taken on a file that is no longer the one at LOCK_FILE is stale and is taken again.
     """
-    handle = open(out / LOCK_FILE, "a")
     try:
         import fcntl
     except ImportError:  # pragma: no cover - not POSIX: no protection, as before
-        return handle
-    try:
-        fcntl.flock(handle, fcntl.LOCK_EX | fcntl.LOCK_NB)
-    except OSError:
-        handle.close()
-        raise UserError(f"--out {out}: another `stage-sumo collect` is writing to it; wait for it or use "
-                        "another --out") from None
-    return handle
+        return open(out / LOCK_FILE, "a")
+    while True:
+        handle = open(out / LOCK_FILE, "a")
+        try:
+            fcntl.flock(handle, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except OSError:
+            handle.close()
+            raise UserError(f"--out {out}: another `stage-sumo collect` is writing to it; wait for it or use "
+                            "another --out") from None
+        try:
+            if os.stat(out / LOCK_FILE).st_ino == os.fstat(handle.fileno()).st_ino:
+                return handle
+        except FileNotFoundError:
+            pass
+        handle.close()  # the previous holder removed the file between our open and our lock
 
 
 def _shapes(spec: dict) -> dict:

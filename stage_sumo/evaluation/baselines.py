@@ -13,7 +13,7 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
-from stage_sumo.closed_loop import write_json_atomic
+from stage_sumo.files import write_json_atomic
 from stage_sumo.errors import UserError
 from stage_sumo.evaluation.methods import ALL_VARIANTS
 

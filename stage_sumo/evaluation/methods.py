@@ -8,6 +8,7 @@ is found here, up front, as a one-line UserError.
 from __future__ import annotations
 
 import hashlib
+import os
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -61,6 +62,20 @@ class Method:
     @property
     def label(self) -> str:
         return LABELS.get(self.name, self.name)
+
+
+def portable_checkpoint_path(checkpoint: str | Path, report_dir: Path) -> str:
+    """How a report names a checkpoint: `bundled:stage_cpu.pt`, or the path relative to the report directory.
+
+    Never the absolute path: a committed report must not carry the machine it ran on (the sha256
+    beside it identifies the weights).
+    """
+    from stage_sumo.drive import BUNDLED_MODEL
+
+    path = Path(checkpoint).resolve()
+    if path == BUNDLED_MODEL.resolve():
+        return f"bundled:{BUNDLED_MODEL.name}"
+    return Path(os.path.relpath(path, Path(report_dir).resolve())).as_posix()
 
 
 def file_digest(path: Path) -> str:

@@ -20,7 +20,7 @@ from stage_sumo.errors import UserError
 from stage_sumo.evaluation import capability, plots, report
 from stage_sumo.evaluation.config import EvalConfig
 from stage_sumo.evaluation.experiments import alignment, behaviour, plan, safety
-from stage_sumo.evaluation.methods import Method, check_unseen
+from stage_sumo.evaluation.methods import Method, check_unseen, portable_checkpoint_path
 from stage_sumo.evaluation.runner import ResultCache, run_jobs
 
 RESULTS_FORMAT = "stage-sumo-eval"
@@ -176,7 +176,8 @@ def evaluate(config: EvalConfig, methods: list[Method], scenarios: list[Scenario
         "run": {"command": command, "episodes": len(results), "episodes_cached": cached,
                 "wall_s": round(time.perf_counter() - started, 1), "workers": config.workers},
         "config": clean(dataclasses.asdict(config)),
-        "methods": [{k: v for k, v in dataclasses.asdict(m).items() if k != "observation_shapes"} for m in methods],
+        "methods": [{**{k: v for k, v in dataclasses.asdict(m).items() if k != "observation_shapes"},
+                     "checkpoint": portable_checkpoint_path(m.checkpoint, out)} for m in methods],
         "scenarios": names, "seeds": config.seed_list,
         "table": clean(capability.headline_rows(analysed["alignment"], analysed["safety"], config)),
         "targets": clean(capability.targets(analysed["alignment"], analysed["safety"], config)),

@@ -80,7 +80,7 @@ def _setup(results: dict, config: EvalConfig) -> list[str]:
              f"wall time {run['wall_s'] / 60:.1f} min with {config.workers} worker(s)", ""]
     rows = [[LABELS.get(m["name"], m["name"]), m["name"], f"`{m['checkpoint']}`", m["sha256"][:12], m["style_kind"]]
             for m in results["methods"]]
-    return lines + _table(["Method", "variant", "checkpoint", "sha256", "style input"], rows)
+    return lines + _table(["Method", "variant", "checkpoint (relative to this report)", "sha256", "style input"], rows)
 
 
 def _targets(results: dict) -> list[str]:

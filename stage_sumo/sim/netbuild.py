@@ -10,10 +10,10 @@ from __future__ import annotations
 import hashlib
 import os
 import subprocess
-import tempfile
 from pathlib import Path
 
 from stage_sumo.errors import UserError
+from stage_sumo.files import atomic_write
 from stage_sumo.sim.scenario import Scenario
 from stage_sumo.sim.sumo_home import sumo_binary, sumo_home
 
@@ -76,18 +76,14 @@ def build_network(scenario: Scenario) -> Path:
     if target.is_file():
         return target
     target.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp_name = tempfile.mkstemp(prefix=target.stem, suffix=".net.xml.tmp", dir=target.parent)
-    os.close(fd)
-    tmp = Path(tmp_name)
-    try:
-        cmd = netconvert_command(scenario, tmp)
+
+    def run_netconvert(tmp: Path) -> None:
         env = dict(os.environ, SUMO_HOME=str(sumo_home()))
-        proc = subprocess.run(cmd, capture_output=True, text=True, env=env)
+        proc = subprocess.run(netconvert_command(scenario, tmp), capture_output=True, text=True, env=env)
         if proc.returncode != 0:
             lines = [ln for ln in (proc.stderr + proc.stdout).splitlines() if ln.strip() and "Warning" not in ln]
             msg = lines[0] if lines else f"exit code {proc.returncode}"
             raise UserError(f"netconvert failed on scenario '{scenario.name}' ({scenario.folder}): {msg}")
-        os.replace(tmp, target)
-    finally:
-        tmp.unlink(missing_ok=True)
+
+    atomic_write(target, run_netconvert)  # netconvert creates the file itself: the umask's mode
     return target
