@@ -45,9 +45,9 @@ def test_bad_arguments(tmp_path, capsys, args, needle):
 
 def test_missing_required_argument_is_one_line(capsys):
     with pytest.raises(SystemExit) as exit_:
-        main(["collect", "--driver", "normal"])
+        main(["collect", "--scenario", "straight"])
     err = capsys.readouterr().err.strip()
-    assert exit_.value.code == 2 and len(err.splitlines()) == 1 and "--out" in err
+    assert exit_.value.code == 2 and len(err.splitlines()) == 1 and "--driver" in err
 
 
 def test_out_is_a_file(tmp_path, capsys):

@@ -150,3 +150,19 @@ def test_resume_recollects_an_episode_whose_file_was_damaged(tmp_path):
     assert (out / "episodes" / (victim.name + ".damaged")).is_file()  # kept aside, not deleted
     assert intact.stat().st_mtime_ns == intact_mtime
     assert manifest(out) == recorded
+
+
+def test_out_defaults_to_data_slash_driver_and_resumes_there(tmp_path):
+    """`stage-sumo collect --driver aggressive` (no --out) works, says where the data went, and resumes there."""
+    import os
+
+    env = dict(os.environ, SDL_VIDEODRIVER="dummy", PYTHONPATH=os.pathsep.join([str(REPO), os.environ.get("PYTHONPATH", "")]))
+    args = [sys.executable, "-m", "stage_sumo.cli", "collect", "--driver", "aggressive", "--scenario", "straight",
+            "--episodes", "1", "--no-progress"]
+    first = subprocess.run(args, cwd=tmp_path, env=env, capture_output=True, text=True, timeout=240)
+    assert first.returncode == 0, first.stderr
+    out = tmp_path / "data" / "aggressive"
+    assert manifest(out)["drivers"] == ["aggressive"] and len(episode_files(out)) == 1
+    assert f"dataset: {os.path.join('data', 'aggressive')}" in first.stdout
+    again = subprocess.run(args, cwd=tmp_path, env=env, capture_output=True, text=True, timeout=240)
+    assert again.returncode == 0 and "1 of 1 episodes already in data/aggressive" in again.stderr

@@ -17,10 +17,13 @@ from stage_sumo.drivers.style import PRESET_AGGRESSIVENESS, SCRIPTED_DRIVERS
 from stage_sumo.errors import UserError
 
 DRIVERS = (*SCRIPTED_DRIVERS, *HUMAN_DRIVERS)
+DEFAULT_OUT_ROOT = Path("data")
+"""Without --out, a driver's episodes go to data/<driver> (relative to the current directory)."""
 
 EXAMPLE = """\
 examples:
   stage-sumo collect --driver mixed --scenario all --episodes 60 --seed 0 --out data/
+  stage-sumo collect --driver aggressive                      # 10 episodes per scenario into data/aggressive
   stage-sumo collect --driver aggressive --scenario left_turn --episodes 20 --out data/ --workers 2
   stage-sumo collect --driver normal --aggressiveness 0.3 --scenario straight --episodes 5 --out data_a03/
   stage-sumo collect --driver keyboard --scenario right_turn --episodes 3 --out human/    # a window opens
@@ -45,7 +48,8 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
                    help="left_turn, right_turn, straight, all (default), or a scenario folder")
     p.add_argument("--episodes", default="10", metavar="N", help="episodes per scenario (default 10)")
     p.add_argument("--seed", default="0", metavar="S", help="base seed of the episode seeds (default 0)")
-    p.add_argument("--out", required=True, metavar="DIR", help="dataset directory (created; resumed if it exists)")
+    p.add_argument("--out", metavar="DIR", help=f"dataset directory (created; resumed if it exists; default: "
+                   f"{DEFAULT_OUT_ROOT}/DRIVER, e.g. {DEFAULT_OUT_ROOT}/aggressive)")
     p.add_argument("--workers", default="1", metavar="K", help="parallel processes, one SUMO each (default 1)")
     p.add_argument("--gui", action="store_true", help="watch in sumo-gui through TraCI (one worker)")
     p.add_argument("--overwrite", action="store_true", help="delete the dataset in --out before collecting")
@@ -115,7 +119,8 @@ def config_from_args(args) -> CollectConfig:
         raise UserError("--workers > 1 works for scripted drivers without --gui (one person, one window)")
     if args.wheel_profile and driver != "wheel":
         raise UserError("--wheel-profile applies to --driver wheel")
-    return CollectConfig(driver=driver, scenarios=scenarios, scenario_sources=sources, episodes=episodes, seed=seed, out=Path(args.out),
+    out = Path(args.out) if args.out else DEFAULT_OUT_ROOT / driver
+    return CollectConfig(driver=driver, scenarios=scenarios, scenario_sources=sources, episodes=episodes, seed=seed, out=out,
                          aggressiveness=aggressiveness, workers=workers, gui=args.gui, overwrite=args.overwrite,
                          progress=not args.no_progress, realtime_factor=realtime,
                          wheel_profile=Path(args.wheel_profile) if args.wheel_profile else None,
