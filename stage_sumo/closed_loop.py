@@ -7,17 +7,14 @@ in training labels and in evaluation.
 
 from __future__ import annotations
 
-import json
 import math
-import os
-import tempfile
-from dataclasses import asdict, dataclass, field
-from pathlib import Path
+from dataclasses import dataclass, field
 from typing import Callable
 
 import numpy as np
 import pandas as pd
 
+from stage_sumo.drivers.base import Driver
 from stage_sumo.sim.world import World, WorldState
 
 BRAKE_USE_THRESHOLD = 0.05
@@ -70,7 +67,7 @@ def style_value(driver) -> float:
     return float(value) if isinstance(value, (int, float)) and not isinstance(value, bool) else math.nan
 
 
-def run_episode(world: World, driver, seed: int, on_step: Callable[[World], None] | None = None,
+def run_episode(world: World, driver: Driver, seed: int, on_step: Callable[[World], None] | None = None,
                 max_steps: int | None = None) -> EpisodeTrace:
     """Drive one episode to its end; `on_step` runs after every step (windows, live style)."""
     state = world.reset(seed)

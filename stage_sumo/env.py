@@ -19,8 +19,6 @@ from stage_sumo.sim.world import World, WorldConfig, WorldState
 FAILURE_PENALTY = 10.0
 """Reward subtracted when an episode ends in collision, off_road, off_route or sumo_error."""
 
-from stage_sumo import ENV_IDS  # noqa: E402  (registered with gymnasium on `import stage_sumo`)
-
 
 def _box(spec: dict) -> spaces.Box:
     if spec["dtype"] == "uint8":

@@ -252,10 +252,6 @@ class _Progress:
             self.bar.set_postfix_str(f"{rate:.0f} steps/s {outcomes}", refresh=False)
             self.bar.update(1)
 
-    @property
-    def steps_per_s(self) -> float:
-        return self.steps / max(time.perf_counter() - self.t0, 1e-9)
-
     def close(self) -> None:
         if self.bar is not None:
             self.bar.close()

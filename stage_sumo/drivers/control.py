@@ -12,7 +12,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from stage_sumo.sim.ego import Action, EgoParams, EgoState
-from stage_sumo.sim.geometry import Polyline, to_ego_frame
+from stage_sumo.sim.geometry import Polyline
 
 
 @dataclass(frozen=True)

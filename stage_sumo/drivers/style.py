@@ -10,7 +10,6 @@ change and never plans past the car's braking limit.
 
 from __future__ import annotations
 
-import dataclasses
 import math
 from dataclasses import dataclass
 
@@ -110,6 +109,3 @@ def style_for(aggressiveness: float, rng: np.random.Generator | None = None) -> 
     values["wide_turn"] = bool(rng.random() < p_wide) if rng is not None else a >= 0.5
     return DriverStyle(aggressiveness=a, **values)
 
-
-def style_fields() -> list[str]:
-    return [f.name for f in dataclasses.fields(DriverStyle)]

@@ -8,7 +8,7 @@ its progress along the route, and the static bird's-eye layers.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from functools import cached_property
 from pathlib import Path
 

@@ -14,7 +14,7 @@ from __future__ import annotations
 
 import math
 from collections import deque
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from functools import cached_property
 
 import numpy as np
@@ -22,7 +22,7 @@ import traci.constants as tc
 
 from stage_sumo.errors import UserError
 from stage_sumo.sim.ego import Action, EgoParams, EgoState, step_bicycle
-from stage_sumo.sim.geometry import box_corners, boxes_overlap, heading_to_sumo_angle, sumo_angle_to_heading
+from stage_sumo.sim.geometry import box_corners, boxes_overlap, heading_to_sumo_angle
 from stage_sumo.sim.netbuild import build_network
 from stage_sumo.sim.roadmap import RoadMap
 from stage_sumo.sim.scenario import Scenario, load_scenario
@@ -177,7 +177,6 @@ class World:
         self._start(seed)
         rng = np.random.default_rng([int(seed), 0xE90])
         plan = plan_traffic(self.scenario, seed)
-        self.plan = plan
         veh = self.sumo.vehicle
         for pv in plan.vehicles:
             # A fixed departure speed above the vehicle's desired speed is a fatal SUMO error.
@@ -189,7 +188,6 @@ class World:
         warmup_s = self.scenario.traffic.warmup_s
         if warmup_s > 0:
             self.sumo.simulationStep(warmup_s)
-        self._t0 = self.sumo.simulation.getTime()
 
         x, y, heading = self.roadmap.spawn_pose()
         speed = float(rng.uniform(*self.scenario.ego.depart_speed_mps))
