@@ -221,3 +221,20 @@ def test_route_progress_and_lane_measures():
         if state.outcome == "completed":
             assert state.progress_fraction == pytest.approx(1.0, abs=0.01)
         assert any(l.startswith(":") for l in lanes) and lanes[-1].startswith("C2E")
+
+
+def test_history_and_time_limit_follow_the_world_not_fixed_numbers():
+    """The history holds the whole episode, so an observation with a longer history than the old default (10)
+    gets real past states, not zero padding; the time limit counts steps of the configured step length."""
+    from stage_sumo.observations import ObservationBuilder, ObservationConfig
+    from stage_sumo.sim.world import WorldConfig
+
+    builder = ObservationBuilder(ObservationConfig(history_steps=25))
+    with World("straight", config=WorldConfig(step_length_s=0.2)) as world:
+        assert world.max_steps == round(world.scenario.episode_length_s / 0.2)
+        world.reset(seed=5)
+        for _ in range(30):
+            world.step(Action(steer=0.0, throttle=0.3, brake=0.0))
+        history = builder.build(world)["history"]
+        assert history.shape[1] == 25
+        assert (history[0, :, 3] > 0).all()  # the ego's speed is known at every one of the 25 past steps

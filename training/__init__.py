@@ -16,7 +16,8 @@ from __future__ import annotations
 
 from typing import TYPE_CHECKING, Any
 
-__all__ = ["load_policy", "Policy", "PolicyOutput", "PolicyBatchOutput", "StageConfig", "load_config", "TrainingError"]
+__all__ = ["load_policy", "Policy", "PolicyOutput", "PolicyBatchOutput", "StageConfig", "load_config", "TrainingError",
+           "control_window"]
 
 _LAZY = {
     "load_policy": "training.inference",
@@ -26,10 +27,12 @@ _LAZY = {
     "StageConfig": "training.configuration",
     "load_config": "training.configuration",
     "TrainingError": "training.errors",
+    "control_window": "training.data",
 }
 
 if TYPE_CHECKING:  # pragma: no cover
     from training.configuration import StageConfig, load_config
+    from training.data import control_window
     from training.errors import TrainingError
     from training.inference import Policy, PolicyBatchOutput, PolicyOutput, load_policy
 

@@ -123,6 +123,15 @@ def read_manifest(data_dir: Path) -> dict:
     return manifest
 
 
+def control_window(controls: np.ndarray, steps: int) -> np.ndarray:
+    """[N, steps, 3]: the controls at t .. t+steps-1 for every step t of one episode, the last row repeated past
+    its end. The style encoder's control input (the rule scores the same window); the one definition, used by
+    the trainer, `read_episode_samples` and the evaluation's in-memory rollouts alike."""
+    controls = np.asarray(controls)
+    rows = len(controls)
+    return controls[np.minimum(np.arange(rows)[:, None] + np.arange(steps)[None, :], rows - 1)]
+
+
 def _fixed_list_to_numpy(column: pa.ChunkedArray, rows: int, shape: tuple[int, ...], dtype: str,
                          file: Path, name: str) -> np.ndarray:
     array = column.combine_chunks()
@@ -204,8 +213,7 @@ def load_episode_dataset(data_dir: str | Path) -> EpisodeDataset:
         if not np.isfinite(control).all():
             raise DatasetError(f"{file}: columns steer/throttle/brake have NaN or infinite values")
         controls.append(control)
-        window_rows = np.minimum(np.arange(rows)[:, None] + np.arange(steps_ahead)[None, :], rows - 1)
-        windows.append(control[window_rows])
+        windows.append(control_window(control, steps_ahead))
         episode_ids.append(str(entry["episode_id"]))
         lengths.append(rows)
     if not episode_ids:
@@ -436,5 +444,4 @@ def read_episode_samples(path: str | Path, observation_spec: Mapping[str, Mappin
     trajectory = _fixed_list_to_numpy(table.column("target_traj"), rows, (chunk_size, 2), "float32", path,
                                       "target_traj")
     control = np.stack([table.column(c).to_numpy().astype(np.float32) for c in CONTROL_COLUMNS], axis=1)
-    window_rows = np.minimum(np.arange(rows)[:, None] + np.arange(chunk_size)[None, :], rows - 1)
-    return observation, {"trajectory": trajectory, "controls": control[window_rows]}
+    return observation, {"trajectory": trajectory, "controls": control_window(control, chunk_size)}

@@ -73,7 +73,7 @@ def record_episode(world, driver, builder: ObservationBuilder, job: EpisodeJob, 
     state = world.reset(job.seed)
     driver.reset(world, job.seed)
     spec = builder.spec
-    capacity = world.scenario.max_steps + 1
+    capacity = world.max_steps + 1
     obs_buffers = {name: np.empty((capacity, int(np.prod(e["shape"]))), dtype=e["dtype"]) for name, e in spec.items()}
     scalars: dict[str, list] = {name: [] for name, _ in SCALAR_COLUMNS}
     poses = [(state.ego.x, state.ego.y, state.ego.heading)]

@@ -25,7 +25,6 @@ from stage_sumo.evaluation.runner import ResultCache, run_jobs
 
 RESULTS_FORMAT = "stage-sumo-eval"
 RESULTS_FORMAT_VERSION = 1
-STEP_LENGTH_S = 0.1
 REPORT_FILES = ("report.md", "results.json", "episodes.jsonl", "style_behaviour.png", "style_response.png",
                 "imitation.png", "scripted_encoding.png", "throttle_brake.png", "completion.png")
 
@@ -211,6 +210,7 @@ def write_figures(directory: Path, rows: list[dict], payload: dict, config: Eval
     from stage_sumo.sim.netbuild import build_network
     from stage_sumo.sim.roadmap import RoadMap
     from stage_sumo.sim.scenario import load_scenario
+    from stage_sumo.sim.world import WorldConfig
 
     names = [s.name for s in scenarios]
     roadmaps = {}
@@ -219,9 +219,10 @@ def write_figures(directory: Path, rows: list[dict], payload: dict, config: Eval
         roadmaps[ref.name] = RoadMap(build_network(scenario), scenario)
     runs = behaviour.figure_runs(rows, config)
     by_key = {r["key"]: r for r in rows}
-    plots.behaviour_grid(directory / "style_behaviour.png", runs, roadmaps, STEP_LENGTH_S)
+    step_length_s = WorldConfig().step_length_s  # the worlds the evaluation's jobs drive in
+    plots.behaviour_grid(directory / "style_behaviour.png", runs, roadmaps, step_length_s)
     plots.style_response(directory / "style_response.png", payload["alignment"]["style_response"], names)
-    plots.imitation(directory / "imitation.png", by_key, payload["alignment"]["imitation"], STEP_LENGTH_S)
+    plots.imitation(directory / "imitation.png", by_key, payload["alignment"]["imitation"], step_length_s)
     plots.scripted_encoding(directory / "scripted_encoding.png", payload["alignment"]["scripted_encoding"], names)
     histograms = {name: e["throttle_brake"] for name, e in payload["safety"]["methods"].items()}
     histograms["expert"] = payload["safety"]["expert"]["throttle_brake"]

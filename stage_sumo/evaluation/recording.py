@@ -2,7 +2,7 @@
 
 The style encoder reads (observation at t, action window): the ego positions at t+1..t+10 in
 the ego frame at t and the controls at t..t+9, exactly as the dataset defines `target_traj` and
-as `training.data.read_episode_samples` builds the controls window. Recording that during the
+as `training.control_window` defines the controls window (one definition for both). Recording that during the
 rollout (instead of writing an episode file and reading it back) keeps a worker's evaluation
 in memory; `future_trajectories` is tested against the dataset's own `target_traj`.
 """
@@ -29,11 +29,11 @@ def future_trajectories(x, y, heading, future_steps: int = 10) -> np.ndarray:
 
 
 def control_windows(steer, throttle, brake, window: int = 10) -> np.ndarray:
-    """[N, window, 3] float32: (steer, throttle, brake) at t..t+window-1, the last row repeated past the end."""
+    """[N, window, 3] float32: (steer, throttle, brake) at t..t+window-1 (`training.control_window`'s definition)."""
+    from training import control_window
+
     controls = np.stack([np.asarray(v, dtype=np.float32) for v in (steer, throttle, brake)], axis=1)
-    n = len(controls)
-    rows = np.minimum(np.arange(n)[:, None] + np.arange(window)[None, :], n - 1)
-    return controls[rows]
+    return control_window(controls, window)
 
 
 class InstrumentedDriver:

@@ -109,10 +109,6 @@ class Scenario:
     episode_length_s: float = 45.0
     netconvert_options: tuple[str, ...] = ()
 
-    @property
-    def max_steps(self) -> int:
-        return int(round(self.episode_length_s / 0.1))
-
 
 def list_scenarios(root: Path = NETWORKS_DIR) -> list[str]:
     """Names of the scenario folders (those with a scenario.yaml)."""

@@ -45,7 +45,6 @@ class WorldConfig:
     """`gap` is +inf when no vehicle ahead is closer than this."""
     context_range_m: float = 100.0
     """Radius of the traffic subscription around the ego."""
-    history_steps: int = 10
     sumo_extra_args: tuple[str, ...] = ()
 
 
@@ -127,7 +126,9 @@ class World:
         self._fatal_error = getattr(self.sumo, "FatalTraCIError", RuntimeError)
         self._started = False
         self.state: WorldState | None = None
-        self.history: deque[WorldState] = deque(maxlen=self.config.history_steps)
+        # The whole episode (cleared at reset): each reader takes the steps it needs (the observations'
+        # history_steps, a driver's acceleration window), so no second history length can disagree with them.
+        self.history: deque[WorldState] = deque()
         self._sumo_road = ""
 
     # -- life cycle -----------------------------------------------------------
@@ -164,6 +165,11 @@ class World:
             except Exception:
                 pass
             self._started = False
+
+    @property
+    def max_steps(self) -> int:
+        """The scenario's time limit in steps of this world's step length."""
+        return int(round(self.scenario.episode_length_s / self.config.step_length_s))
 
     def __enter__(self) -> "World":
         return self
@@ -326,7 +332,7 @@ class World:
                 outcome = "off_route"
             elif self._s_last >= rm.goal_s:
                 outcome = "completed"
-            elif self._step >= self.scenario.max_steps:
+            elif self._step >= self.max_steps:
                 outcome = "timeout"
         return WorldState(
             step=self._step, t=round(self._step * self.config.step_length_s, 6), ego=ego, action=action,
