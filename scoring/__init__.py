@@ -7,7 +7,7 @@ so labels can be made, checked and served anywhere. See scoring/README.md.
     from scoring import Rules, score_episode, sample_pairs, read_pairs
 """
 
-from scoring.dataset import read_manifest, score_dataset
+from scoring.dataset import load_manifest, read_manifest, score_dataset
 from scoring.errors import ScoringError
 from scoring.io import PAIR_COLUMNS, SCORE_COLUMNS, read_pairs, read_scores, validate_pairs, write_pairs
 from scoring.pairs import drop_ties, merge_pairs, sample_pairs
@@ -38,6 +38,7 @@ __all__ = [
     "default_rules_path",
     "drop_ties",
     "label_pairs",
+    "load_manifest",
     "merge_pairs",
     "read_manifest",
     "read_pairs",

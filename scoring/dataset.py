@@ -45,6 +45,16 @@ class EpisodeEntry:
 def read_manifest(data_dir: str | Path) -> list[EpisodeEntry]:
     """Validate `DATA_DIR/manifest.json` (format, version, episode entries) and list its episodes."""
     data_dir = Path(data_dir)
+    manifest = load_manifest(data_dir)
+    return [EpisodeEntry(item["episode_id"], data_dir / item["file"], item.get("scenario"), item.get("driver"))
+            for item in manifest["episodes"]]
+
+
+def load_manifest(data_dir: str | Path) -> dict:
+    """`DATA_DIR/manifest.json` as a dict, validated: format, version and every episode entry (id, relative
+    file that exists, unique ids, string labels). The one reader of the episode manifest: `training` builds
+    on it (adding the observation and target specs it needs); errors are one-line ScoringErrors."""
+    data_dir = Path(data_dir)
     manifest_path = data_dir / "manifest.json"
     if not data_dir.is_dir():
         raise ScoringError(f"{data_dir}: dataset directory not found (collect one with `stage-sumo collect`)")
@@ -69,7 +79,7 @@ def read_manifest(data_dir: str | Path) -> list[EpisodeEntry]:
     if not episodes:
         raise ScoringError(f"{manifest_path}: the dataset has no episodes; collect some with `stage-sumo collect` "
                            "(or check that DATA_DIR is the collect --out directory)")
-    entries, seen = [], set()
+    seen = set()
     for i, item in enumerate(episodes):
         where = f"{manifest_path}: episodes[{i}]"
         if not isinstance(item, dict):
@@ -86,14 +96,11 @@ def read_manifest(data_dir: str | Path) -> list[EpisodeEntry]:
         path = data_dir / item["file"]
         if not path.is_file():
             raise ScoringError(f"{path}: episode file listed in the manifest is missing")
-        labels = {}
         for key in ("scenario", "driver"):
             value = item.get(key)
             if value is not None and not isinstance(value, str):
                 raise ScoringError(f"{where}: key {key!r} must be a string")
-            labels[key] = value
-        entries.append(EpisodeEntry(episode_id, path, labels["scenario"], labels["driver"]))
-    return entries
+    return manifest
 
 
 def read_episode_signals(entry: EpisodeEntry) -> tuple[pd.DataFrame, str | None, str | None]:

@@ -1,6 +1,7 @@
 """The episode dataset in memory, the preference pairs, the split and the batch sampler.
 
-Reads the contract in docs/dataset-format.md (format `stage-sumo-episodes`, version 1) with
+Reads the contract in docs/dataset-format.md (format `stage-sumo-episodes`, version 1; the manifest,
+pairs and scores through `scoring`'s readers, which own those formats) with
 pyarrow column projection; the whole dataset is held in memory (the BEV as uint8).
 
 Per sample (one episode row, step t) the trainer uses:
@@ -17,7 +18,6 @@ and keeps its own shard, and a resumed run draws exactly the batches it would ha
 
 from __future__ import annotations
 
-import json
 import math
 from dataclasses import dataclass
 from pathlib import Path
@@ -31,10 +31,8 @@ import pyarrow.parquet as pq
 from training.errors import DatasetError
 
 EPISODES_FORMAT = "stage-sumo-episodes"
-EPISODES_FORMAT_VERSION = 1
+"""For messages; the manifest's format and version are checked by `scoring.load_manifest`."""
 CONTROL_COLUMNS = ("steer", "throttle", "brake")
-PAIR_COLUMNS = ("a_episode_id", "a_step", "b_episode_id", "b_step", "label")
-SCORE_COLUMNS = ("episode_id", "step", "score")
 TIE_LABEL = 0.5
 
 
@@ -88,23 +86,17 @@ class EpisodeDataset:
 
 
 def read_manifest(data_dir: Path) -> dict:
-    """manifest.json, validated: format name, version, observation and target specs, episodes."""
+    """manifest.json, read by `scoring.load_manifest` (format, version, episodes), plus what the trainer needs:
+    the observation and target specs."""
+    from scoring import ScoringError
+    from scoring.dataset import load_manifest
+
     path = data_dir / "manifest.json"
-    if not data_dir.is_dir():
-        raise DatasetError(f"{data_dir}: data directory not found")
-    if not path.is_file():
-        raise DatasetError(f"{path}: not found; is {data_dir} a `stage-sumo collect` output directory?")
     try:
-        manifest = json.loads(path.read_text())
-    except (json.JSONDecodeError, UnicodeDecodeError) as err:
-        raise DatasetError(f"{path}: not valid JSON ({err})") from None
-    if not isinstance(manifest, dict) or manifest.get("format") != EPISODES_FORMAT:
-        raise DatasetError(f"{path}: field 'format' must be {EPISODES_FORMAT!r}, got "
-                           f"{manifest.get('format') if isinstance(manifest, dict) else None!r}")
-    if manifest.get("format_version") != EPISODES_FORMAT_VERSION:
-        raise DatasetError(f"{path}: field 'format_version' is {manifest.get('format_version')!r}; this trainer "
-                           f"reads version {EPISODES_FORMAT_VERSION} (re-collect the data or update stage-sumo)")
-    for key in ("observation_spec", "target_spec", "episodes"):
+        manifest = load_manifest(data_dir)
+    except ScoringError as err:
+        raise DatasetError(str(err).strip().splitlines()[0]) from None
+    for key in ("observation_spec", "target_spec"):
         if key not in manifest:
             raise DatasetError(f"{path}: field {key!r} is missing")
     spec = manifest["observation_spec"]
@@ -118,8 +110,6 @@ def read_manifest(data_dir: Path) -> dict:
     target_shape = manifest["target_spec"]["shape"]
     if len(target_shape) != 2 or target_shape[1] != 2:
         raise DatasetError(f"{path}: field 'target_spec.shape' must be [T, 2], got {target_shape!r}")
-    if not isinstance(manifest["episodes"], list) or not manifest["episodes"]:
-        raise DatasetError(f"{path}: the dataset has no episodes; collect some with `stage-sumo collect`")
     return manifest
 
 
@@ -163,13 +153,13 @@ RECOLLECT_HINT = "run the same `stage-sumo collect` again: it re-records episode
 RESCORE_HINT = "run `stage-sumo score` again"
 
 
-def _read_columns(path: Path, columns: list[str], remedy: str = RECOLLECT_HINT) -> pa.Table:
+def _read_columns(path: Path, columns: list[str]) -> pa.Table:
     """The named columns of a Parquet file; a damaged body (intact header and footer) is a one-line DatasetError."""
     try:
         return pq.read_table(path, columns=columns)
     except (pa.ArrowException, OSError, KeyError) as err:
         reason = str(err).strip().splitlines()[0] if str(err).strip() else type(err).__name__
-        raise DatasetError(f"{path}: the file's data cannot be read, it is damaged ({reason}); {remedy}") from None
+        raise DatasetError(f"{path}: the file's data cannot be read, it is damaged ({reason}); {RECOLLECT_HINT}") from None
 
 
 def load_episode_dataset(data_dir: str | Path) -> EpisodeDataset:
@@ -188,7 +178,7 @@ def load_episode_dataset(data_dir: str | Path) -> EpisodeDataset:
         file = data_dir / entry["file"]
         if not file.is_file():
             raise DatasetError(f"{file}: listed in the manifest but missing")
-        _require_columns(file, columns, f"dataset format {EPISODES_FORMAT} v1")
+        _require_columns(file, columns, f"dataset format {EPISODES_FORMAT}")
         table = _read_columns(file, columns)
         rows = table.num_rows
         if rows == 0:
@@ -249,22 +239,34 @@ class PreferencePairs:
         return PreferencePairs(self.a[keep], self.b[keep], self.label[keep])
 
 
+def _scoring_reader(reader, path: Path) -> pd.DataFrame:
+    """A file in a format `scoring` owns, read by scoring's own reader (one reader per format); its errors
+    become DatasetErrors. A body damaged behind an intact footer is a one-line error here too."""
+    from scoring import ScoringError
+
+    try:
+        return reader(path)
+    except ScoringError as err:
+        raise DatasetError(str(err).strip().splitlines()[0]) from None
+    except (pa.ArrowException, OSError) as err:
+        reason = str(err).strip().splitlines()[0] if str(err).strip() else type(err).__name__
+        raise DatasetError(f"{path}: the file's data cannot be read, it is damaged ({reason}); {RESCORE_HINT}") from None
+
+
 def load_pairs(path: str | Path, dataset: EpisodeDataset, include_ties: bool = False) -> PreferencePairs:
-    """pairs.parquet (format `stage-sumo-pairs` v1) -> sample indices; every pair must exist in the dataset."""
+    """pairs.parquet (format `stage-sumo-pairs` v1, read by `scoring.read_pairs`) -> sample indices; every pair
+    must exist in the dataset."""
+    from scoring import read_pairs
+
     path = Path(path)
     if not path.is_file():
         raise DatasetError(f"{path}: pairs file not found (make one with `stage-sumo score`)")
-    _require_columns(path, PAIR_COLUMNS, f"pairs format: {', '.join(PAIR_COLUMNS)}")
-    frame = _read_columns(path, list(PAIR_COLUMNS), RESCORE_HINT).to_pandas()
+    frame = _scoring_reader(read_pairs, path)
     if frame.empty:
         raise DatasetError(f"{path}: the pairs file has no pairs")
-    label = pd.to_numeric(frame["label"], errors="coerce").to_numpy(dtype=np.float64)
-    bad_label = ~np.isin(label, (0.0, TIE_LABEL, 1.0))
-    if bad_label.any():
-        row = int(np.flatnonzero(bad_label)[0])
-        raise DatasetError(f"{path}: column 'label' must be 0.0, 0.5 or 1.0; row {row} has {frame['label'].iloc[row]!r}")
-    a = dataset.sample_index(frame["a_episode_id"].astype(str), frame["a_step"])
-    b = dataset.sample_index(frame["b_episode_id"].astype(str), frame["b_step"])
+    label = frame["label"].to_numpy(dtype=np.float64)
+    a = dataset.sample_index(frame["a_episode_id"], frame["a_step"])
+    b = dataset.sample_index(frame["b_episode_id"], frame["b_step"])
     absent = (a < 0) | (b < 0)
     if absent.any():
         row = int(np.flatnonzero(absent)[0])
@@ -280,23 +282,18 @@ def load_pairs(path: str | Path, dataset: EpisodeDataset, include_ties: bool = F
 
 
 def load_sample_scores(path: str | Path, dataset: EpisodeDataset) -> np.ndarray:
-    """scores.parquet -> [N] aggressiveness score per sample.
+    """scores.parquet (read by `scoring.read_scores`) -> [N] aggressiveness score per sample.
 
     Steps the scorer left out (e.g. the last steps, without a full rule window) take the
     nearest scored step of their episode; an episode with no score at all is an error.
     """
+    from scoring import read_scores
+
     path = Path(path)
     if not path.is_file():
         raise DatasetError(f"{path}: scores file not found; cvae-discrete needs the scores.parquet that "
                            "`stage-sumo score` writes (pass it with --scores)")
-    try:
-        names = set(pq.read_schema(path).names)
-    except (pa.ArrowException, OSError) as err:
-        raise DatasetError(f"{path}: not a readable Parquet file ({err})") from None
-    missing = [c for c in SCORE_COLUMNS if c not in names]
-    if missing:
-        raise DatasetError(f"{path}: column {missing[0]!r} is missing")
-    frame = _read_columns(path, list(SCORE_COLUMNS), RESCORE_HINT).to_pandas()
+    frame = _scoring_reader(read_scores, path)
     index = dataset.sample_index(frame["episode_id"].astype(str), frame["step"])
     score = pd.to_numeric(frame["score"], errors="coerce").to_numpy(dtype=np.float64)
     ok = (index >= 0) & np.isfinite(score)

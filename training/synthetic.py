@@ -211,6 +211,7 @@ def write_synthetic_data(root: str | Path, *, episodes: int = 6, steps: int = 40
     scores.to_parquet(scores_path, index=False)
     a_rows = rng.integers(0, len(scores), pairs)
     b_rows = rng.integers(0, len(scores), pairs)
+    b_rows = np.where(b_rows == a_rows, (b_rows + 1) % len(scores), b_rows)  # the pairs format forbids self-pairs
     score_a, score_b = scores["score"].to_numpy()[a_rows], scores["score"].to_numpy()[b_rows]
     label = np.where(score_a > score_b + tie_margin, 1.0, np.where(score_b > score_a + tie_margin, 0.0, 0.5))
     pairs_frame = pd.DataFrame({
