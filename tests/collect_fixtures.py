@@ -32,7 +32,7 @@ def run_cli(*args: str, env: dict | None = None, timeout: float = 240) -> subpro
 @lru_cache(maxsize=None)
 def preset_runs(scenario: str) -> dict[str, list]:
     """Each preset on the same `ORDERING_SEEDS` collect seeds of a scenario (no observations: fast)."""
-    from stage_sumo.collect.evaluate import collect_seeds, drive_episodes
+    from stage_sumo.collect.competence import collect_seeds, drive_episodes
     from stage_sumo.drivers.scripted import ScriptedDriver
     from stage_sumo.sim.world import World
 

@@ -49,7 +49,7 @@ def throughput(episodes: int, workers: int, seed: int = 1000) -> list[dict]:
 
 def _competence_task(task: tuple[str, str, int]) -> dict:
     scenario, preset, seeds = task
-    from stage_sumo.collect.evaluate import collect_seeds, drive_episodes
+    from stage_sumo.collect.competence import collect_seeds, drive_episodes
     from stage_sumo.drivers.scripted import ScriptedDriver
     from stage_sumo.sim.world import World
 

@@ -311,7 +311,7 @@ class ScriptedDriver:
         cfg, sty, p = self.config, self.style, world.params
         traffic = world.state.traffic
         if near is not None and len(traffic):
-            traffic = _subset(traffic, near)
+            traffic = _traffic_subset(traffic, near)
         accel = traffic_accel(world.history, traffic, world.config.step_length_s, cfg.accel_window_steps)
         arrivals = jm.arrivals(traffic, accel=accel, stopped_speed_mps=cfg.stopped_foe_speed_mps)
         impatience = min(1.0 - cfg.impatience_floor, max(0.0, self._wait_s - sty.patience_s) * cfg.impatience_per_s)
@@ -430,7 +430,7 @@ class ScriptedDriver:
         return True
 
 
-def _subset(traffic: TrafficSnapshot, mask: np.ndarray) -> TrafficSnapshot:
+def _traffic_subset(traffic: TrafficSnapshot, mask: np.ndarray) -> TrafficSnapshot:
     """The part of a traffic snapshot selected by a boolean mask."""
     idx = np.flatnonzero(mask)
     return TrafficSnapshot(ids=[traffic.ids[i] for i in idx], x=traffic.x[idx], y=traffic.y[idx],

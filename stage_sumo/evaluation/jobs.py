@@ -12,7 +12,6 @@ from __future__ import annotations
 
 import hashlib
 import json
-import math
 import time
 from dataclasses import asdict, dataclass
 
@@ -156,7 +155,7 @@ def run_job(job: EpisodeJob) -> dict:
     """Drive the episode, summarise it, run the encoders: a JSON-ready dict (see `EpisodeJob`)."""
     from stage_sumo.closed_loop import run_episode, summarize
     from stage_sumo.evaluation.metrics import throttle_brake_counts
-    from stage_sumo.evaluation.recording import InstrumentedDriver
+    from stage_sumo.evaluation.recording import InstrumentedDriver, round_values
 
     started = time.perf_counter()
     world = _world(job.scenario)
@@ -187,8 +186,8 @@ def run_job(job: EpisodeJob) -> dict:
         encoded[encoder.name] = [float(v) for v in np.concatenate(values)]
     result["encoded"] = encoded
     if job.record_path:
-        result["path"] = {"x": _round(trace.x), "y": _round(trace.y), "speed": _round(trace.speed),
-                          "start": _round(driver.poses[0]) if driver.poses else None}
+        result["path"] = {"x": round_values(trace.x), "y": round_values(trace.y), "speed": round_values(trace.speed),
+                          "start": round_values(driver.poses[0]) if driver.poses else None}
         result["plans"] = driver.plans
         result["snapshots"] = driver.snapshots
     result["wall_s"] = round(time.perf_counter() - started, 3)
@@ -203,6 +202,3 @@ def run_job_safely(job: EpisodeJob) -> dict:
         reason = str(err).strip().splitlines()[0] if str(err).strip() else ""
         return {"key": job.key, "error": f"{type(err).__name__}: {reason}"[:300]}
 
-
-def _round(values, digits: int = 3) -> list[float]:
-    return [round(float(v), digits) if math.isfinite(float(v)) else None for v in values]

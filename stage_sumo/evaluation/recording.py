@@ -87,12 +87,12 @@ class InstrumentedDriver:
             local = np.asarray(plan, dtype=np.float64)
             wx = ego.x + local[:, 0] * c - local[:, 1] * s
             wy = ego.y + local[:, 0] * s + local[:, 1] * c
-            self.plans.append({"step": step, "x": _round(wx), "y": _round(wy)})
+            self.plans.append({"step": step, "x": round_values(wx), "y": round_values(wy)})
         traffic = state.traffic
         self.snapshots.append({
             "step": step,
-            "ego": _round([ego.x, ego.y, ego.heading, world.params.length_m, world.params.width_m]),
-            "traffic": [_round(v) for v in zip(traffic.x, traffic.y, traffic.heading, traffic.length, traffic.width)],
+            "ego": round_values([ego.x, ego.y, ego.heading, world.params.length_m, world.params.width_m]),
+            "traffic": [round_values(v) for v in zip(traffic.x, traffic.y, traffic.heading, traffic.length, traffic.width)],
         })
 
     def encoder_inputs(self, trace, key, future_steps: int = 10) -> tuple[dict, dict]:
@@ -108,6 +108,7 @@ class InstrumentedDriver:
         return obs, {"trajectory": trajectory, "controls": controls}
 
 
-def _round(values, digits: int = 3) -> list[float]:
-    return [round(float(v), digits) for v in values]
+def round_values(values, digits: int = 3) -> list[float | None]:
+    """Values for results.json: rounded (3 digits: mm, mm/s), non-finite ones as null (JSON has no NaN)."""
+    return [round(float(v), digits) if math.isfinite(float(v)) else None for v in values]
 
