@@ -121,3 +121,31 @@ def test_a_second_collection_into_the_same_dataset_is_refused(tmp_path):
         DatasetStore(tmp_path / "data", observation_spec(), 0.1)
     first._lock.close()
     DatasetStore(tmp_path / "data", observation_spec(), 0.1)  # free again once the first is gone
+
+
+def test_workers_drive_the_preset_and_aggressiveness_asked_for(tmp_path):
+    """--workers 2 with a preset and --aggressiveness: the workers drive exactly what a serial run drives,
+    at the asked aggressiveness (not the preset's default), and a different aggressiveness drives differently."""
+    common = ["collect", "--driver", "aggressive", "--aggressiveness", "0.9", "--scenario", "left_turn",
+              "--episodes", "2", "--seed", "5", "--no-progress"]
+    serial = run_cli(*common, "--out", str(tmp_path / "serial"), "--workers", "1")
+    parallel = run_cli(*common, "--out", str(tmp_path / "parallel"), "--workers", "2")
+    assert serial.returncode == 0, serial.stderr
+    assert parallel.returncode == 0, parallel.stderr
+    a, b = episode_files(tmp_path / "serial"), episode_files(tmp_path / "parallel")
+    assert [p.name for p in a] == [p.name for p in b] and len(a) == 2
+    for pa_, pb in zip(a, b):
+        assert pa_.read_bytes() == pb.read_bytes(), pa_.name
+    m = manifest(tmp_path / "parallel")
+    assert m == manifest(tmp_path / "serial")
+    assert {(e["driver"], e["aggressiveness"]) for e in m["episodes"]} == {("aggressive", 0.9)}
+    for path in b:
+        rows = pd.read_parquet(path, columns=["driver", "aggressiveness"])
+        assert set(rows["driver"]) == {"aggressive"} and set(rows["aggressiveness"]) == {0.9}
+    # The knob is live: the same traffic at another aggressiveness gives other actions.
+    low = run_cli("collect", "--driver", "aggressive", "--aggressiveness", "0.2", "--scenario", "left_turn",
+                  "--episodes", "1", "--seed", "5", "--no-progress", "--out", str(tmp_path / "low"), "--workers", "1")
+    assert low.returncode == 0, low.stderr
+    high_first = pd.read_parquet(a[0], columns=["throttle", "brake"])
+    low_first = pd.read_parquet(episode_files(tmp_path / "low")[0], columns=["throttle", "brake"])
+    assert not high_first.equals(low_first)

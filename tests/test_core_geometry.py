@@ -169,3 +169,52 @@ def test_polyline_offset_keeps_the_distance_at_corners():
     np.testing.assert_allclose(right, [[0, -2], [12, -2], [12, 10]], atol=1e-9)
     straight = Polyline(np.array([[0.0, 0.0], [5.0, 0.0]])).offset(0.5)
     np.testing.assert_allclose(straight, [[0, 0.5], [5, 0.5]], atol=1e-12)
+
+
+# -- edge cases the mutation run found unguarded ---------------------------------------------
+def test_boxes_that_just_touch_are_in_contact():
+    ego = box_corners(0.0, 0.0, 0.0, CAR_L, CAR_W)[0]
+    bumper_to_bumper = box_corners([CAR_L, -CAR_L], [0.0, 0.0], [0.0, 0.0], CAR_L, CAR_W)
+    assert boxes_overlap(ego, bumper_to_bumper).tolist() == [True, True]
+
+
+def test_to_ego_frame_at_an_oblique_heading_and_on_integer_input():
+    # Heading 30 degrees: the unit point along the heading is (1, 0); the one 90 degrees left of it is (0, 1).
+    h = math.radians(30.0)
+    pts = to_ego_frame(np.array([[2 + math.cos(h), 1 + math.sin(h)], [2 - math.sin(h), 1 + math.cos(h)]]), 2, 1, h)
+    np.testing.assert_allclose(pts, [[1, 0], [0, 1]], atol=1e-12)
+    ints = to_ego_frame(np.array([[3, 1]]), 2, 1, h)  # integer input still gives exact metres
+    np.testing.assert_allclose(ints, [[math.cos(h), -math.sin(h)]], atol=1e-12)
+
+
+def test_polyline_with_short_segments_and_its_error_message():
+    line = Polyline(np.array([[0.0, 0.0], [0.5, 0.0], [0.5, 0.3]]))
+    assert len(line.points) == 3 and line.length == pytest.approx(0.8)
+    with pytest.raises(ValueError, match="a polyline needs two distinct points"):
+        Polyline(np.array([[0.0, 0.0]]))
+
+
+def test_polyline_projection_beyond_the_end_and_with_one_sided_windows():
+    line = Polyline(L_SHAPE)
+    beyond = line.project(10.0, 15.0)  # past the end: the foot point is the last point
+    assert beyond.s == pytest.approx(20.0) and beyond.distance == pytest.approx(5.0)
+    u_turn = Polyline(np.array([[0.0, 0.0], [20.0, 0.0], [20.0, 4.0], [0.0, 4.0]]))
+    # Nearest to the return leg, but the window ends on the first leg.
+    assert u_turn.project(5.0, 3.0, s_max=10.0).s == pytest.approx(5.0)
+    assert u_turn.project(5.0, 3.0).s == pytest.approx(39.0)
+    # Nearest to the first leg, but the window starts on the return leg.
+    assert u_turn.project(5.0, 1.0, s_min=30.0).s == pytest.approx(39.0)
+
+
+def test_polyline_heading_at_a_vertex_is_the_next_segments():
+    assert Polyline(L_SHAPE).heading_at(10.0) == pytest.approx(math.pi / 2)
+
+
+def test_polyline_offset_with_left_and_right_corners_and_a_hairpin():
+    zigzag = Polyline(np.array([[0.0, 0.0], [10.0, 0.0], [10.0, 10.0], [20.0, 10.0]]))  # left, then right
+    np.testing.assert_allclose(zigzag.offset(1.0), [[0, 1], [9, 1], [9, 11], [20, 11]], atol=1e-9)
+    # A hairpin (a 174 degree turn): the mitre is capped at distance / 0.3 instead of running off.
+    hairpin = Polyline(np.array([[0.0, 0.0], [10.0, 0.0], [0.0, 1.0]]))
+    corner = hairpin.offset(1.0)[1]
+    assert math.hypot(corner[0] - 10.0, corner[1]) == pytest.approx(1.0 / 0.3, rel=1e-6)
+    assert corner[0] < 10.0  # pulled back along the inside of the bend

@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 from scoring_fixtures import subprocess_env
 
-from scoring import Rules, TermWeights, label_pairs, score_windows
+from scoring import Rules, TermWeights, score_windows
 from scoring.service import background_server
 
 MAX_BODY = 200_000
@@ -168,7 +168,7 @@ def test_serve_refuses_bad_rules_before_listening(tmp_path, capsys):
     assert "weights.gap" in capsys.readouterr().err
 
 
-def test_labels_over_http_equal_label_pairs(client):
+def test_labels_over_http_follow_the_tie_margin_rule(client):
     rng = np.random.default_rng(0)
     pairs = []
     for _ in range(64):
@@ -176,4 +176,10 @@ def test_labels_over_http_equal_label_pairs(client):
                                    gap=float(rng.uniform(1, 30)), lane_offset=float(rng.normal()))
                       for side in ("a", "b")})
     body = client.post("/compare", json={"pairs": pairs}).json()
-    assert body["labels"] == label_pairs(body["scores_a"], body["scores_b"], 0.05).tolist()
+    # The documented rule, written out: 1 if a is more aggressive by more than the 0.05 margin, 0 if b is, else a tie.
+    margin = Rules.default().tie_margin
+    assert margin == 0.05
+    expected = [1.0 if a - b > margin else 0.0 if b - a > margin else 0.5
+                for a, b in zip(body["scores_a"], body["scores_b"])]
+    assert body["labels"] == expected
+    assert {0.0, 1.0} <= set(body["labels"])

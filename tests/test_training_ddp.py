@@ -2,11 +2,13 @@
 
 from __future__ import annotations
 
+import json
 import os
 import subprocess
 import sys
 
 import numpy as np
+import pytest
 import torch
 
 from training_fixtures import REPO_ROOT, synthetic_data  # noqa: F401  (pytest fixture)
@@ -56,5 +58,14 @@ def test_two_gloo_processes_agree_with_one_process(synthetic_data, tmp_path):
     initial = StagePolicyModel(StageConfig.from_dict(single["config"]), single["observation_spec"]).state_dict()
     moved = max((single["model_state"][n] - initial[n]).abs().max().item() for n in initial)
     assert moved > 1e-4
-    assert (tmp_path / "ddp" / "metrics.jsonl").read_text().count('"split": "train"') == \
-        (tmp_path / "single" / "metrics.jsonl").read_text().count('"split": "train"')
+    # The logged losses are the global batch's, whatever the split: the same numbers in both runs
+    # (a rank training on the whole global batch would log twice the loss and push twice the gradient,
+    # which Adam's scale invariance hides from the weights).
+    records = {run: [json.loads(line) for line in (tmp_path / run / "metrics.jsonl").read_text().splitlines()]
+               for run in ("single", "ddp")}
+    assert [(r["split"], r["step"]) for r in records["ddp"]] == [(r["split"], r["step"]) for r in records["single"]]
+    train = {run: [r for r in rs if r["split"] == "train"] for run, rs in records.items()}
+    assert train["single"], "no training record was logged"
+    for one, two in zip(train["single"], train["ddp"]):
+        for name in ("loss", "mae", "trajectory_mae", "control_mae", "kl", "pref_loss", "pref_accuracy"):
+            assert two[name] == pytest.approx(one[name], rel=1e-4, abs=1e-6), (name, one["step"])
