@@ -21,14 +21,14 @@ repo=$(cd "$(dirname "$0")/.." && pwd)
 
 # The tests that claim each module's behaviour (fast ones; world/builder need real SUMO).
 case "$module" in
-  stage_sumo/sim/geometry.py)        tests="tests/test_core_geometry.py" ;;
-  scoring/score.py)                  tests="tests/test_scoring_rule.py tests/test_scoring_data.py" ;;
-  training/losses.py)                tests="tests/test_training_losses.py tests/test_training_model.py" ;;
-  stage_sumo/collect/store.py)       tests="tests/test_collect_store.py" ;;
-  training/data.py)                  tests="tests/test_training_data.py tests/test_training_model.py" ;;
-  stage_sumo/drivers/policy.py)      tests="tests/test_drive_policy.py" ;;
-  stage_sumo/sim/world.py)           tests="tests/test_core_world.py tests/test_core_junctions.py" ;;
-  stage_sumo/observations/builder.py) tests="tests/test_core_observations.py" ;;
+  stage_sumo/sim/geometry.py)         tests=(tests/test_core_geometry.py) ;;
+  scoring/score.py)                   tests=(tests/test_scoring_rule.py tests/test_scoring_data.py) ;;
+  training/losses.py)                 tests=(tests/test_training_losses.py tests/test_training_model.py) ;;
+  stage_sumo/collect/store.py)        tests=(tests/test_collect_store.py -k "not kill") ;;
+  training/data.py)                   tests=(tests/test_training_data.py tests/test_training_model.py) ;;
+  stage_sumo/drivers/policy.py)       tests=(tests/test_drive_policy.py) ;;
+  stage_sumo/sim/world.py)            tests=(tests/test_core_world.py tests/test_core_junctions.py) ;;
+  stage_sumo/observations/builder.py) tests=(tests/test_core_observations.py) ;;
   *) echo "mutation_test.sh: no test list for '$module' (add one to this script)" >&2; exit 2 ;;
 esac
 [[ -f "$repo/$module" ]] || { echo "mutation_test.sh: $module does not exist" >&2; exit 2; }
@@ -39,14 +39,13 @@ work=$(mktemp -d "${TMPDIR:-/tmp}/stage-sumo-mutation.XXXXXX")
 (cd "$repo" && git ls-files -co --exclude-standard -z | xargs -0 cp --parents -t "$work")
 
 toml_list() { local out="" x; for x in "$@"; do out+="\"$x\", "; done; echo "[${out%, }]"; }
-# shellcheck disable=SC2086
 cat >> "$work/pyproject.toml" <<TOML
 
 [tool.mutmut]
 source_paths = ["stage_sumo", "scoring", "training", "networks"]
 only_mutate = ["$module"]
 also_copy = ["tests", "networks", "stage_sumo/models", "scoring/default_rules.yaml"]
-pytest_add_cli_args_test_selection = $(toml_list $tests "$@")
+pytest_add_cli_args_test_selection = $(toml_list "${tests[@]}" "$@")
 pytest_add_cli_args = ["-p", "no:cacheprovider", "-q"]
 TOML
 
@@ -54,7 +53,7 @@ cd "$work"
 # The scratch copy must be what the tests import, not the editable install or a PYTHONPATH.
 unset PYTHONPATH
 export SDL_VIDEODRIVER=dummy SDL_AUDIODRIVER=dummy OMP_NUM_THREADS=1 MKL_NUM_THREADS=1
-echo "mutation_test.sh: $module against $tests (scratch: $work)"
+echo "mutation_test.sh: $module against ${tests[*]} (scratch: $work)"
 mutmut run --max-children "${MUTATION_WORKERS:-2}" > "$work/mutmut-run.log" 2>&1 || { tail -30 "$work/mutmut-run.log"; exit 1; }
 mutmut export-cicd-stats > /dev/null
 mutmut results > "$work/mutmut-results.txt"

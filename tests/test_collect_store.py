@@ -101,3 +101,120 @@ def test_an_episode_written_just_before_a_kill_is_adopted_not_redone(tmp_path):
         assert (out / "episodes" / name).stat().st_mtime_ns == mtime, name
     listed = {e["file"].split("/")[-1] for e in final["episodes"]}
     assert set(mtimes) <= listed
+
+
+# -- the store in this process (fast; also what the mutation tester links to store.py) -------------------
+import pyarrow as pa  # noqa: E402
+import pytest  # noqa: E402
+
+from stage_sumo.collect.format import EPISODE_METADATA_KEY  # noqa: E402
+from stage_sumo.collect.store import DatasetStore, atomic_write_bytes, read_manifest, write_episode_file  # noqa: E402
+from stage_sumo.errors import UserError  # noqa: E402
+from stage_sumo.observations import observation_spec  # noqa: E402
+
+EPISODE_ID = "straight__normal__s000123"
+
+
+def _entry(episode_id=EPISODE_ID, **extra):
+    return {"episode_id": episode_id, "file": f"episodes/{episode_id}.parquet", "scenario": "straight",
+            "driver": "normal", "seed": 123, "steps": 3, "outcome": "completed", **extra}
+
+
+def _episode_table(entry):
+    table = pa.table({"step": [0, 1, 2], "speed": [1.0, 2.0, 3.0]})
+    return table.replace_schema_metadata({EPISODE_METADATA_KEY: json.dumps(entry).encode()})
+
+
+def test_atomic_write_leaves_the_old_file_when_the_writer_fails(tmp_path):
+    target = tmp_path / "manifest.json"
+    target.write_text("old")
+
+    def failing(tmp):
+        tmp.write_text("half")
+        raise OSError("disk full")
+
+    with pytest.raises(OSError):
+        atomic_write_bytes(target, failing)
+    assert target.read_text() == "old" and [p.name for p in tmp_path.iterdir()] == ["manifest.json"]
+    atomic_write_bytes(target, lambda tmp: tmp.write_text("new"))
+    assert target.read_text() == "new" and [p.name for p in tmp_path.iterdir()] == ["manifest.json"]
+
+
+def test_store_adopts_complete_orphans_and_drops_temp_files(tmp_path):
+    out = tmp_path / "data"
+    store = DatasetStore(out, observation_spec(), 0.1)
+    store.add(_entry("straight__normal__s000001"))
+    write_episode_file(out, "episodes/straight__normal__s000001.parquet", _episode_table(_entry("straight__normal__s000001")))
+    write_episode_file(out, f"episodes/{EPISODE_ID}.parquet", _episode_table(_entry()))  # never added: an orphan
+    (out / "episodes" / "straight__normal__s000009.parquet").write_bytes(b"PAR1 cut short")  # not complete
+    (out / "episodes" / f".{EPISODE_ID}.parquet.tmp-99").write_bytes(b"partial")
+    store._lock.close()
+
+    again = DatasetStore(out, observation_spec(), 0.1)
+    assert again.get(EPISODE_ID) == _entry()  # adopted from the file's own metadata
+    assert again.get("straight__normal__s000001") is not None
+    assert again.get("straight__normal__s000009") is None
+    assert any("straight__normal__s000009" in note and "left alone" in note for note in again.notes)
+    assert not [p for p in (out / "episodes").iterdir() if ".tmp-" in p.name]
+    manifest = read_manifest(out / "manifest.json")
+    assert sorted(e["episode_id"] for e in manifest["episodes"]) == ["straight__normal__s000001", EPISODE_ID]
+    assert manifest["counts"] == {"episodes": 2, "steps": 6, "outcomes": {"completed": 2}}
+    assert manifest["seeds"] == [123] and manifest["drivers"] == ["normal"] and manifest["scenarios"] == ["straight"]
+    again._lock.close()
+
+
+def test_store_notes_listed_episodes_whose_file_is_gone(tmp_path):
+    out = tmp_path / "data"
+    store = DatasetStore(out, observation_spec(), 0.1)
+    store.add(_entry())
+    store._lock.close()
+    again = DatasetStore(out, observation_spec(), 0.1)
+    assert again.get(EPISODE_ID) is None
+    assert any(EPISODE_ID in n and "file is missing" in n for n in again.notes)
+    again._lock.close()
+
+
+def test_store_refuses_a_dataset_of_other_settings(tmp_path):
+    out = tmp_path / "data"
+    DatasetStore(out, observation_spec(), 0.1)._lock.close()
+    with pytest.raises(UserError, match="step_length_s=0.1"):
+        DatasetStore(out, observation_spec(), 0.2)
+    from stage_sumo.observations import ObservationConfig
+
+    with pytest.raises(UserError, match="other observation shapes"):
+        DatasetStore(out, observation_spec(ObservationConfig(bev_size_px=32)), 0.1)
+
+
+def test_overwrite_removes_this_datasets_files_only(tmp_path):
+    out = tmp_path / "data"
+    store = DatasetStore(out, observation_spec(), 0.1)
+    write_episode_file(out, f"episodes/{EPISODE_ID}.parquet", _episode_table(_entry()))
+    store.add(_entry())
+    (out / "episodes" / "notes.txt").write_text("mine")
+    store._lock.close()
+    fresh = DatasetStore(out, observation_spec(), 0.1, overwrite=True)
+    assert fresh.entries == {} and (out / "episodes" / "notes.txt").read_text() == "mine"
+    assert not list((out / "episodes").glob("*.parquet"))
+    assert read_manifest(out / "manifest.json")["episodes"] == []
+    fresh._lock.close()
+
+
+@pytest.mark.parametrize("text, needle", [("{", "not a readable manifest"), ('{"format": "other"}', "not a"),
+                                          ('{"format": "stage-sumo-episodes", "format_version": 999}', "version 999")])
+def test_broken_manifests_are_one_line_errors(tmp_path, text, needle):
+    from stage_sumo.collect.format import FORMAT
+
+    path = tmp_path / "manifest.json"
+    path.write_text(text.replace("stage-sumo-episodes", FORMAT))
+    with pytest.raises(UserError, match=needle) as err:
+        read_manifest(path)
+    assert "\n" not in str(err.value)
+
+
+def test_non_finite_numbers_are_written_as_null(tmp_path):
+    out = tmp_path / "data"
+    store = DatasetStore(out, observation_spec(), 0.1)
+    store.add(_entry(min_gap=float("inf"), mean=float("nan")))
+    text = (out / "manifest.json").read_text()
+    assert '"min_gap": null' in text and '"mean": null' in text
+    store._lock.close()
