@@ -17,23 +17,22 @@ ARGS = ["collect", "--driver", "normal", "--scenario", "straight", "--episodes",
 
 # Runs the real CLI; the N-th call of HOOK kills the process (SIGKILL: no clean-up runs).
 KILLER = textwrap.dedent("""
-    import os, signal, sys
-    import pyarrow.parquet as pq
+    import os, pathlib, signal, sys
     from stage_sumo.collect import store
     from stage_sumo.cli import main
 
     hook, n = sys.argv[1], int(sys.argv[2])
     calls = [0]
-    if hook == "write":        # the kill lands in the middle of writing an episode file
-        real_write = pq.write_table
-        def write_table(table, where, **kw):
-            calls[0] += 1
-            real_write(table, where, **kw)
-            if calls[0] == n:
-                with open(where, "r+b") as f:
-                    f.truncate(os.path.getsize(where) // 2)
-                os.kill(os.getpid(), signal.SIGKILL)
-        pq.write_table = write_table
+    if hook == "write":        # the kill lands in the middle of writing an episode file to disk
+        real_write = pathlib.Path.write_bytes
+        def write_bytes(self, data):
+            if ".parquet" in self.name:
+                calls[0] += 1
+                if calls[0] == n:
+                    real_write(self, data[: len(data) // 2])
+                    os.kill(os.getpid(), signal.SIGKILL)
+            return real_write(self, data)
+        pathlib.Path.write_bytes = write_bytes
     else:                      # the episode file is in place, the manifest not yet rewritten
         real_add = store.DatasetStore.add
         def add(self, entry):
@@ -108,11 +107,17 @@ import pyarrow as pa  # noqa: E402
 import pytest  # noqa: E402
 
 from stage_sumo.collect.format import EPISODE_METADATA_KEY  # noqa: E402
-from stage_sumo.collect.store import DatasetStore, atomic_write_bytes, read_manifest, write_episode_file  # noqa: E402
+from stage_sumo.collect.store import (  # noqa: E402
+    DatasetStore, atomic_write_bytes, episode_file_bytes, read_manifest, write_episode_bytes,
+)
 from stage_sumo.errors import UserError  # noqa: E402
 from stage_sumo.observations import observation_spec  # noqa: E402
 
 EPISODE_ID = "straight__normal__s000123"
+
+
+def write_episode_file(out, relative_file, table):
+    write_episode_bytes(out, relative_file, episode_file_bytes(table))
 
 
 def _entry(episode_id=EPISODE_ID, **extra):
