@@ -190,7 +190,7 @@ def test_to_ego_frame_at_an_oblique_heading_and_on_integer_input():
 def test_polyline_with_short_segments_and_its_error_message():
     line = Polyline(np.array([[0.0, 0.0], [0.5, 0.0], [0.5, 0.3]]))
     assert len(line.points) == 3 and line.length == pytest.approx(0.8)
-    with pytest.raises(ValueError, match="a polyline needs two distinct points"):
+    with pytest.raises(ValueError, match="^a polyline needs two distinct points$"):
         Polyline(np.array([[0.0, 0.0]]))
 
 
@@ -211,10 +211,16 @@ def test_polyline_heading_at_a_vertex_is_the_next_segments():
 
 
 def test_polyline_offset_with_left_and_right_corners_and_a_hairpin():
-    zigzag = Polyline(np.array([[0.0, 0.0], [10.0, 0.0], [10.0, 10.0], [20.0, 10.0]]))  # left, then right
-    np.testing.assert_allclose(zigzag.offset(1.0), [[0, 1], [9, 1], [9, 11], [20, 11]], atol=1e-9)
-    # A hairpin (a 174 degree turn): the mitre is capped at distance / 0.3 instead of running off.
-    hairpin = Polyline(np.array([[0.0, 0.0], [10.0, 0.0], [0.0, 1.0]]))
-    corner = hairpin.offset(1.0)[1]
-    assert math.hypot(corner[0] - 10.0, corner[1]) == pytest.approx(1.0 / 0.3, rel=1e-6)
-    assert corner[0] < 10.0  # pulled back along the inside of the bend
+    # East, north, then north-east: a 90 degree left corner and a 45 degree right one. One metre to the
+    # left: x = 9 along the northbound leg meets the north-east leg's offset line at y = 10 + sqrt(2) - 1.
+    bends = Polyline(np.array([[0.0, 0.0], [10.0, 0.0], [10.0, 10.0], [20.0, 20.0]]))
+    r = 1.0 / math.sqrt(2.0)
+    np.testing.assert_allclose(bends.offset(1.0), [[0, 1], [9, 1], [9, 10 + math.sqrt(2) - 1], [20 - r, 20 + r]],
+                               atol=1e-9)
+    # A 90 degree corner, then a hairpin (174 degrees): the hairpin's mitre is capped at distance / 0.3
+    # instead of running off to infinity; the ordinary corner is unaffected by it.
+    hairpin = Polyline(np.array([[0.0, 0.0], [10.0, 0.0], [10.0, 10.0], [9.0, 0.0]]))
+    offset = hairpin.offset(1.0)
+    np.testing.assert_allclose(offset[1], [9, 1], atol=1e-9)
+    assert math.hypot(offset[2][0] - 10.0, offset[2][1] - 10.0) == pytest.approx(1.0 / 0.3, rel=1e-6)
+    assert offset[2][1] < 10.0  # pulled back inside the bend
