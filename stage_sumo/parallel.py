@@ -58,7 +58,8 @@ class Backend:
 
     workers: local processes, one SUMO each (ignored with Ray: the cluster's CPUs decide).
     ray_address: None = local processes; "auto" = the running cluster (`ray start`, or RAY_ADDRESS);
-        "local" = a throw-away single-machine cluster started for this run; else HOST:PORT or ray://...
+        "local" = a throw-away cluster on this machine, for this process; else the HOST:PORT of a cluster
+        this machine is a node of.
     reruns: how often an episode whose worker died is run again before the run stops.
     """
 
@@ -268,12 +269,17 @@ def _ray_task(work: Work, job):
 
 
 def connect_ray(address: str):
-    """`ray.init` for `address` (see `Backend.ray_address`); returns (ray, whether we started it)."""
+    """`ray.init` for `address` (see `Backend.ray_address`) unless this process is connected already.
+
+    The connection stays until the process ends (Ray closes it at exit): a command that runs episodes
+    in rounds (eval's imitation replays) keeps the cluster's warm worker processes, which belong to
+    one connection; a new connection starts new ones (seconds each: they import the project).
+    """
     import logging
 
     ray = require_ray()
     if ray.is_initialized():
-        return ray, False
+        return ray
     options = {"logging_level": logging.WARNING, "log_to_driver": False}
     try:
         if address == "local":
@@ -284,11 +290,11 @@ def connect_ray(address: str):
         first = str(err).strip().splitlines()[0] if str(err).strip() else type(err).__name__
         raise UserError(f"--ray {address}: no Ray cluster reachable ({first}); start one with "
                         "`ray start --head` (see README, Running on a cluster) or use --ray local") from None
-    return ray, True
+    return ray
 
 
 def _run_on_ray(work: Work, jobs: list, backend: Backend, describe) -> Iterator:
-    ray, started_here = connect_ray(backend.ray_address)
+    ray = connect_ray(backend.ray_address)
     from ray.exceptions import RayError, RayTaskError
 
     task = ray.remote(_ray_task).options(num_cpus=1, max_retries=backend.reruns, retry_exceptions=False)
@@ -319,5 +325,3 @@ def _run_on_ray(work: Work, jobs: list, backend: Backend, describe) -> Iterator:
             except Exception:  # noqa: BLE001 - already finished or its worker is gone
                 pass
         job_of.clear()
-        if started_here:
-            ray.shutdown()

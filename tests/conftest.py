@@ -2,5 +2,18 @@
 
 import os
 
+import pytest
+
 os.environ.setdefault("SDL_VIDEODRIVER", "dummy")
 os.environ.setdefault("SDL_AUDIODRIVER", "dummy")
+
+
+@pytest.fixture(scope="session")
+def serial_dataset(tmp_path_factory) -> dict[str, bytes]:
+    """The files of the parallel tests' small collection, collected serially here: what every backend must write."""
+    from parallel_fixtures import collect_config, dataset_bytes
+    from stage_sumo.collect.runner import collect
+
+    out = tmp_path_factory.mktemp("serial") / "data"
+    collect(collect_config(out))
+    return dataset_bytes(out)

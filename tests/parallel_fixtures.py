@@ -18,8 +18,8 @@ SEED = 21
 
 def collect_config(out: Path, **overrides) -> CollectConfig:
     """`stage-sumo collect --driver mixed --scenario right_turn --episodes 6 --seed 21 --no-progress`."""
-    return CollectConfig(driver="mixed", scenarios=(SCENARIO,), episodes=EPISODES, seed=SEED, out=out,
-                         progress=False, **overrides)
+    options = {"driver": "mixed", "scenarios": (SCENARIO,), "episodes": EPISODES, "seed": SEED, "progress": False}
+    return CollectConfig(out=out, **{**options, **overrides})
 
 
 def dataset_bytes(out: Path) -> dict[str, bytes]:
@@ -61,8 +61,3 @@ class WorkerKiller(threading.Thread):
     def stop(self) -> None:
         self._stop_event.set()
         self.join(10)
-
-
-def serial_reference(out: Path) -> dict[str, bytes]:
-    collect(collect_config(out))
-    return dataset_bytes(out)

@@ -11,14 +11,14 @@ import sys
 
 import pytest
 
-from parallel_fixtures import WorkerKiller, collect_config, dataset_bytes, serial_reference
+from parallel_fixtures import WorkerKiller, collect_config, dataset_bytes
 from stage_sumo.collect.runner import collect
 from stage_sumo.errors import UserError
 from stage_sumo.parallel import Backend, Work, run_episodes
 
 
-def test_collect_with_a_worker_killed_midway_writes_what_a_serial_run_writes(tmp_path):
-    expected = serial_reference(tmp_path / "serial")
+def test_collect_with_a_worker_killed_midway_writes_what_a_serial_run_writes(serial_dataset, tmp_path):
+    expected = serial_dataset
     out = tmp_path / "pool"
     killer = WorkerKiller(out, lambda: [p.pid for p in multiprocessing.active_children()])
     killer.start()

@@ -3,6 +3,7 @@
     python -m stage_sumo.collect.bench                      # both parts (a few minutes on 2 cores)
     python -m stage_sumo.collect.bench --skip-competence --episodes 10
     python -m stage_sumo.collect.bench --skip-throughput --seeds 20
+    python -m stage_sumo.collect.bench --backends --episodes 4 --rounds 3   # local pool vs Ray (needs [ray])
 
 Throughput collects `mixed` episodes of every scenario with all observations
 and Parquet writing, exactly as the CLI does, once serially and once with
@@ -10,6 +11,8 @@ and Parquet writing, exactly as the CLI does, once serially and once with
 included). Competence drives each preset on the first `--seeds` collect seeds
 of every scenario (`--seed 0`) without recording, and checks the bar of issue 3:
 completion >= 90 % and collisions <= 5 % per scenario and preset.
+`--backends` compares episodes/s of `--workers K` with `--ray` on a Ray cluster of K CPUs on this
+machine, in alternating (paired) rounds, and measures Ray's overhead per task (see `backends`).
 """
 
 from __future__ import annotations
@@ -45,6 +48,84 @@ def throughput(episodes: int, workers: int, seed: int = 1000) -> list[dict]:
             rows.append({"workers": k, "episodes": len(result.collected), "steps": steps, "wall_s": wall,
                          "steps_per_s": steps / wall})
     return rows
+
+
+def backends(episodes: int, workers: int, rounds: int, seed: int = 2000) -> dict:
+    """Episodes/s of the same collection on the local pool and on Ray, alternating, same cores.
+
+    The Ray cluster (one node, `workers` CPUs, no dashboard) is started once before timing, as a user's
+    running cluster would be; each Ray run is a new connection, as each `collect --ray` command is, so
+    both backends pay their worker start-up (spawn + imports) in every run. Ray's overhead per task is
+    then measured apart: the round trip of an empty task, one at a time, on warm workers.
+    """
+    import ray
+    from ray.cluster_utils import Cluster
+
+    from stage_sumo.collect.runner import CollectConfig, collect
+    from stage_sumo.sim.scenario import list_scenarios
+
+    cluster = Cluster(initialize_head=True, head_node_args={"num_cpus": workers, "include_dashboard": False,
+                                                            "object_store_memory": 200 * 2**20})
+    runs: list[dict] = []
+    try:
+        with tempfile.TemporaryDirectory(prefix="stage-sumo-bench-") as tmp:
+            for r in range(rounds):
+                for name in ("local", "ray"):
+                    config = CollectConfig(driver="mixed", scenarios=tuple(list_scenarios()), episodes=episodes,
+                                           seed=seed, out=Path(tmp) / f"{name}{r}", progress=False,
+                                           workers=workers if name == "local" else 1,
+                                           ray_address=cluster.address if name == "ray" else None)
+                    t0 = time.perf_counter()
+                    result = collect(config)
+                    wall = time.perf_counter() - t0
+                    if name == "ray":
+                        ray.shutdown()
+                    runs.append({"backend": name, "round": r, "episodes": len(result.collected), "wall_s": wall,
+                                 "episodes_per_s": len(result.collected) / wall})
+            same = all(_files(Path(tmp) / f"local{r}") == _files(Path(tmp) / f"ray{r}") for r in range(rounds))
+        ray.init(address=cluster.address, logging_level="WARNING", log_to_driver=False)
+        noop = ray.remote(num_cpus=1)(_noop)
+        ray.get([noop.remote() for _ in range(workers * 4)])  # warm the workers
+        latencies = []
+        for _ in range(100):
+            t0 = time.perf_counter()
+            ray.get(noop.remote())
+            latencies.append(time.perf_counter() - t0)
+        ray.shutdown()
+    finally:
+        if ray.is_initialized():
+            ray.shutdown()
+        cluster.shutdown()
+    return {"runs": runs, "identical": same, "task_round_trip_s": float(np.median(latencies))}
+
+
+def _noop() -> None:
+    return None
+
+
+def _files(out: Path) -> dict[str, bytes]:
+    return {p.name: p.read_bytes() for p in sorted((out / "episodes").glob("*.parquet"))}
+
+
+def format_backends(report: dict, episodes: int, workers: int) -> str:
+    runs = report["runs"]
+    lines = [f"backends: driver mixed, all scenarios, {episodes} episodes each, {workers} local workers vs Ray "
+             f"with {workers} CPUs ({multiprocessing.cpu_count()} CPU cores; worker start-up included)"]
+    for r in runs:
+        lines.append(f"  round {r['round']} {r['backend']:<5}: {r['episodes']} episodes in {r['wall_s']:.1f} s "
+                     f"= {r['episodes_per_s']:.3f} episodes/s")
+    ratios = [ray_run["episodes_per_s"] / local["episodes_per_s"]
+              for local, ray_run in zip(runs[0::2], runs[1::2])]
+    local_rate = float(np.median([r["episodes_per_s"] for r in runs if r["backend"] == "local"]))
+    ray_rate = float(np.median([r["episodes_per_s"] for r in runs if r["backend"] == "ray"]))
+    per_episode_s = float(np.median([(b["wall_s"] - a["wall_s"]) / a["episodes"]
+                                     for a, b in zip(runs[0::2], runs[1::2])]))
+    lines.append(f"  median: local {local_rate:.3f} episodes/s, Ray {ray_rate:.3f} episodes/s; Ray / local per round: "
+                 + ", ".join(f"{x:.2f}" for x in ratios) + f" (median {np.median(ratios):.2f}; target >= 0.85)")
+    lines.append(f"  Ray overhead: {1000 * report['task_round_trip_s']:.1f} ms per empty task (round trip, warm "
+                 f"workers); {per_episode_s:+.2f} s per episode against the local pool (median of paired rounds)")
+    lines.append(f"  episode files identical between the backends: {'yes' if report['identical'] else 'NO'}")
+    return "\n".join(lines)
 
 
 def _competence_task(task: tuple[str, str, int]) -> dict:
@@ -112,7 +193,14 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--seeds", type=int, default=20, help="competence: seeds per scenario and preset (default 20)")
     parser.add_argument("--skip-throughput", action="store_true")
     parser.add_argument("--skip-competence", action="store_true")
+    parser.add_argument("--backends", action="store_true", help="only compare the local pool with Ray (needs the "
+                        "[ray] extra): episodes/s and Ray's overhead per task")
+    parser.add_argument("--rounds", type=int, default=3, help="--backends: paired rounds (default 3)")
     args = parser.parse_args(argv)
+    if args.backends:
+        report = backends(args.episodes, args.workers, args.rounds)
+        print(format_backends(report, args.episodes, args.workers))
+        return 0 if report["identical"] else 1
     ok = True
     if not args.skip_throughput:
         rows = throughput(args.episodes, args.workers)
