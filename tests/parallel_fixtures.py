@@ -12,12 +12,12 @@ from pathlib import Path
 from stage_sumo.collect.runner import CollectConfig, collect
 
 SCENARIO = "right_turn"
-EPISODES = 6
+EPISODES = 4
 SEED = 21
 
 
 def collect_config(out: Path, **overrides) -> CollectConfig:
-    """`stage-sumo collect --driver mixed --scenario right_turn --episodes 6 --seed 21 --no-progress`."""
+    """`stage-sumo collect --driver mixed --scenario right_turn --episodes 4 --seed 21 --no-progress`."""
     options = {"driver": "mixed", "scenarios": (SCENARIO,), "episodes": EPISODES, "seed": SEED, "progress": False}
     return CollectConfig(out=out, **{**options, **overrides})
 

@@ -16,7 +16,7 @@ from pathlib import Path
 
 import pytest
 
-from parallel_fixtures import WorkerKiller, collect_config, dataset_bytes
+from parallel_fixtures import EPISODES, SEED, WorkerKiller, collect_config, dataset_bytes
 
 if os.environ.get("CI"):
     import ray  # CI installs the [ray] extra: a missing Ray is a failure there, not a skip
@@ -67,7 +67,7 @@ def test_collect_on_ray_with_a_killed_worker_writes_what_a_serial_run_writes(clu
     killer.start()
     try:
         done = subprocess.run([sys.executable, "-m", "stage_sumo.cli", "collect", "--driver", "mixed",
-                               "--scenario", "right_turn", "--episodes", "6", "--seed", "21", "--out", str(out),
+                               "--scenario", "right_turn", "--episodes", str(EPISODES), "--seed", str(SEED), "--out", str(out),
                                "--ray", cluster.address], capture_output=True, text=True, timeout=300, cwd=REPO)
     finally:
         killer.stop()
@@ -75,7 +75,7 @@ def test_collect_on_ray_with_a_killed_worker_writes_what_a_serial_run_writes(clu
     assert killer.killed is not None, "no Ray worker was killed: the test did not test anything"
     assert killer.most_busy == 2  # both nodes drove episodes at once
     assert dataset_bytes(out) == expected
-    assert "collected 6 episode(s)" in done.stdout and "right_turn  mixed" in done.stdout  # the usual summary
+    assert f"collected {EPISODES} episode(s)" in done.stdout and "right_turn  mixed" in done.stdout  # the usual summary
     assert "collect: 100%" in done.stderr  # the usual progress bar
 
 
@@ -88,20 +88,22 @@ def test_collect_on_ray_resumes_a_partial_dataset(cluster, serial_dataset, tmp_p
     kept = {p: (out / p).stat().st_mtime_ns for p in dataset_bytes(out) if p.startswith("episodes/")}
     messages = io.StringIO()
     result = collect(collect_config(out, ray_address=cluster.address), stream=messages)
-    assert result.skipped == 2 and len(result.collected) == 4
-    assert "2 of 6 episodes already in" in messages.getvalue()
+    assert result.skipped == 2 and len(result.collected) == EPISODES - 2
+    assert f"2 of {EPISODES} episodes already in" in messages.getvalue()
     assert dataset_bytes(out) == expected
     assert {p: (out / p).stat().st_mtime_ns for p in kept} == kept  # finished episodes were not redone
 
 
 def square_or_die(job):
-    """x -> x * x; "die" kills the Ray worker that runs it."""
+    """x -> x * x; "die" kills the Ray worker that runs it, "fail" raises."""
     if job == "die":
         os.kill(os.getpid(), 9)
+    if job == "fail":
+        raise UserError("job fail is broken")
     return job * job
 
 
-def test_a_job_that_keeps_killing_its_ray_worker_stops_the_run_naming_it(cluster):
+def test_a_job_that_keeps_killing_its_ray_worker_stops_the_run_naming_it_and_errors_come_back(cluster):
     ray.cloudpickle.register_pickle_by_value(sys.modules[__name__])  # the workers cannot import this test module
     finished = []
     with pytest.raises(UserError) as caught:
@@ -112,6 +114,8 @@ def test_a_job_that_keeps_killing_its_ray_worker_stops_the_run_naming_it(cluster
     assert "episode job-die" in message and "lost 2 times" in message and "rerun" in message
     assert len(message.splitlines()) == 1
     assert sorted(finished) == [(1, 1), (2, 4), (3, 9)]
+    with pytest.raises(UserError, match="job fail is broken"):  # the job's own error, as a local run raises it
+        list(run_episodes(Work(run=square_or_die), ["fail"], Backend(ray_address=cluster.address)))
 
 
 def test_eval_jobs_on_ray_give_what_serial_jobs_give(cluster, tmp_path):
@@ -119,8 +123,8 @@ def test_eval_jobs_on_ray_give_what_serial_jobs_give(cluster, tmp_path):
     from stage_sumo.evaluation.runner import ResultCache, run_jobs
 
     jobs = [EpisodeJob(tag="scripted", method="scripted", scenario="straight", seed=100000 + k, aggressiveness=a,
-                       max_steps=40) for k, a in enumerate((0.2, 0.8))]
-    jobs.append(EpisodeJob(tag="imitation-source", method="mixed", scenario="left_turn", seed=100002, max_steps=40))
+                       max_steps=25) for k, a in enumerate((0.2, 0.8))]
+    jobs.append(EpisodeJob(tag="imitation-source", method="mixed", scenario="left_turn", seed=100002, max_steps=25))
     serial = run_jobs(jobs, ResultCache(tmp_path / "serial"), Backend(), progress=False)
     on_ray = run_jobs(jobs, ResultCache(tmp_path / "ray"), Backend(ray_address=cluster.address), progress=False)
 

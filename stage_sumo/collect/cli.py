@@ -15,7 +15,7 @@ from pathlib import Path
 from stage_sumo.collect.runner import HUMAN_DRIVERS, CollectConfig, collect
 from stage_sumo.drivers.style import PRESET_AGGRESSIVENESS, SCRIPTED_DRIVERS
 from stage_sumo.errors import UserError
-from stage_sumo.parallel import require_ray
+from stage_sumo.parallel import connect_ray, require_ray
 
 DRIVERS = (*SCRIPTED_DRIVERS, *HUMAN_DRIVERS)
 
@@ -148,6 +148,8 @@ def run(args) -> int:
     driver = make_human_driver(config) if config.human else None  # checks display, profile, joystick
     try:
         check_output_dir(config.out)
+        if config.ray_address is not None:
+            connect_ray(config.ray_address)  # an unreachable cluster is reported before --out is touched
         result = collect(config, driver=driver)
     finally:
         if driver is not None:

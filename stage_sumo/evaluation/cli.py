@@ -142,6 +142,10 @@ def _evaluate(args: argparse.Namespace) -> int:
     except ValueError as err:
         raise UserError(str(err)) from None
     methods = resolve_methods(args.checkpoint, args.baselines, _names(args.variants))
+    if config.ray_address is not None:
+        from stage_sumo.parallel import connect_ray
+
+        connect_ray(config.ray_address)  # an unreachable cluster is reported before --out is touched
     command = _command(args)
     out = evaluate(config, methods, scenarios, args.out, overwrite=args.overwrite, fresh=args.fresh,
                    progress=not args.no_progress, command=command)
