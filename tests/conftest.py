@@ -17,3 +17,11 @@ def serial_dataset(tmp_path_factory) -> dict[str, bytes]:
     out = tmp_path_factory.mktemp("serial") / "data"
     collect(collect_config(out))
     return dataset_bytes(out)
+
+
+@pytest.fixture(scope="session")
+def tiny_checkpoint_path(tmp_path_factory):
+    """One small real checkpoint (the trainer's tiny preset, 2 steps) shared by the closed-loop tests."""
+    from drive_fixtures import tiny_checkpoint
+
+    return tiny_checkpoint(tmp_path_factory.mktemp("tiny_checkpoint"))

@@ -47,6 +47,39 @@ def test_malformed_scenario_yaml(tmp_path, yaml_text, culprit):
         load_scenario(folder)
 
 
+_BASE = "network: {sources: [straight.nod.xml, straight.edg.xml]}\nego: {route: [A2B]}\n"
+
+
+@pytest.mark.parametrize("safety_text, key", [
+    ("safety: {conflict_ttc_s: soon}\n", "safety.conflict_ttc_s: expected float"),
+    ("safety: {conflict_decel_margin_mps2: -1.0}\n", "safety.conflict_decel_margin_mps2: must be >= 0"),
+    ("safety: {conflict_decel_mps2: -6}\n", "safety.conflict_decel_mps2: must be >= 0"),
+    ("safety: {conflict_ends_episode: 0}\n", "safety.conflict_ends_episode: expected bool"),
+    ("safety: {wrong_way_angle_deg: 270}\n", "safety.wrong_way_angle_deg: must be in"),
+    ("safety: {ttc_horizon_s: 0}\n", "safety.ttc_horizon_s: must be > 0"),
+    ("safety: {ttc_s: 1.0}\n", "safety: unknown key 'ttc_s'"),
+    ("safety: [1, 2]\n", "safety: expected dict"),
+])
+def test_bad_safety_thresholds_name_the_file_and_key(tmp_path, safety_text, key):
+    folder = _copy_scenario(tmp_path)
+    (folder / "scenario.yaml").write_text(_BASE + safety_text)
+    with pytest.raises(UserError) as err:
+        load_scenario(folder)
+    message = str(err.value)
+    assert "\n" not in message and str(folder / "scenario.yaml") in message and key in message, message
+
+
+def test_safety_thresholds_default_and_override(tmp_path):
+    folder = _copy_scenario(tmp_path)
+    (folder / "scenario.yaml").write_text(_BASE)
+    default = load_scenario(folder)
+    assert default.safety.conflict_decel_limit(default.traffic.idm.decel) == 6.0  # IDM decel 4.5 + 1.5
+    assert default.safety.conflict_ttc_s == 1.0 and default.safety.conflict_ends_episode
+    (folder / "scenario.yaml").write_text(_BASE + "safety: {conflict_decel_mps2: 7, conflict_ends_episode: false}\n")
+    custom = load_scenario(folder)
+    assert custom.safety.conflict_decel_limit(4.5) == 7.0 and not custom.safety.conflict_ends_episode
+
+
 def test_route_through_an_unknown_edge(tmp_path, monkeypatch):
     monkeypatch.setenv("STAGE_SUMO_CACHE", str(tmp_path / "cache"))
     folder = _copy_scenario(tmp_path)
@@ -95,11 +128,26 @@ def test_cli_unknown_scenario_is_one_line_without_traceback():
     assert proc.stderr.strip().count("\n") == 0 and "moon_base" in proc.stderr
 
 
-@pytest.mark.parametrize("driver", ["lane_keeping", "normal"])
-def test_demo_drives_and_prints_a_summary(driver):
-    proc = _cli("demo", "--scenario", "right_turn", "--driver", driver)
+def _demo_row(driver: str) -> dict:
+    proc = _cli("demo", "--scenario", "straight", "--driver", driver, "--seed", "4")
     assert proc.returncode == 0, proc.stderr
-    assert "right_turn" in proc.stdout and "%" in proc.stdout
+    header, row = proc.stdout.splitlines()[:2]
+    assert header.split()[:3] == ["scenario", "seed", "outcome"]
+    name, seed, outcome, route, steps, mean_v, _gap = row.split()
+    return {"scenario": name, "seed": int(seed), "outcome": outcome, "route": float(route.rstrip("%")) / 100,
+            "steps": int(steps), "mean_speed": float(mean_v)}
+
+
+def test_demo_drives_the_driver_it_is_asked_for():
+    """Same scenario and seed: the aggressive preset drives faster than the conservative one, and the
+    lane keeper (no overtaking, fixed cruise) differs from both; each completes the road."""
+    rows = {driver: _demo_row(driver) for driver in ("conservative", "aggressive", "lane_keeping")}
+    for driver, row in rows.items():
+        assert row["scenario"] == "straight" and row["seed"] == 4, driver
+        assert row["outcome"] == "completed" and row["route"] == 1.0, (driver, row)
+    assert rows["aggressive"]["mean_speed"] > rows["conservative"]["mean_speed"] + 1.0
+    assert rows["aggressive"]["steps"] < rows["conservative"]["steps"]
+    assert len({(r["mean_speed"], r["steps"]) for r in rows.values()}) == 3
 
 
 def test_bench_reports_env_and_bare_rates():
