@@ -1,24 +1,54 @@
-"""`stage-sumo bench`: env steps/s with full observations vs the same network stepped bare in libsumo."""
+"""`stage-sumo bench`: where users wait, measured: env steps/s, the policy step, closed-loop eval.
+
+env: steps/s with full observations on each scenario, against bare libsumo stepping the same
+    traffic (same seed, same flows, same warm-up) in the same run; vehicle counts for both.
+policy: the bundled (or given) model's step at batch 1, median and p90, with 1 thread and with
+    torch's default, on an idle machine and with one core kept busy by another process; and the
+    per-sample cost of `act_batch` at larger batches.
+eval: closed-loop evaluation episodes per minute (the policy at fixed styles) with 1 and K workers.
+"""
 
 from __future__ import annotations
 
 import argparse
+import contextlib
+import os
+import statistics
+import subprocess
+import sys
 import time
+
+import numpy as np
 
 from stage_sumo.errors import UserError
 
-EXAMPLE = "example:\n  stage-sumo bench --steps 2000 --scenario all\n"
+EXAMPLE = """\
+examples:
+  stage-sumo bench                                  # env part, every scenario, 2000 steps each
+  stage-sumo bench --part policy                    # policy step: idle and with one core busy
+  stage-sumo bench --part eval --episodes 6 --workers 2
+  stage-sumo bench --part all --steps 1000
+"""
+
+PARTS = ("env", "policy", "eval")
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
-    p = sub.add_parser("bench", help="benchmark env steps/s (full observations) against bare libsumo",
-                       description=__doc__, epilog=EXAMPLE, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p = sub.add_parser("bench", help="benchmark env steps/s (full observations) against bare libsumo, the policy "
+                       "step and closed-loop eval", description=__doc__, epilog=EXAMPLE,
+                       formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--part", default="env", help=f"comma-separated parts: {', '.join(PARTS)} or all (default: env)")
     p.add_argument("--scenario", default="all", help="scenario name or 'all' (default: all)")
-    p.add_argument("--steps", type=int, default=2000, help="env steps per scenario (default: 2000)")
+    p.add_argument("--steps", type=int, default=2000, help="env: steps per scenario (default: 2000)")
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--checkpoint", help="policy/eval: a checkpoint (default: the bundled model)")
+    p.add_argument("--calls", type=int, default=500, help="policy: timed steps per setting (default: 500)")
+    p.add_argument("--episodes", type=int, default=6, help="eval: episodes per worker setting (default: 6)")
+    p.add_argument("--workers", type=int, default=2, help="eval: worker processes to compare with 1 (default: 2)")
     p.set_defaults(func=run)
 
 
+# --- env ----------------------------------------------------------------------------------------
 def bench_scenario(name: str, steps: int, seed: int) -> dict:
     from stage_sumo.drivers.lane_keeping import LaneKeepingDriver
     from stage_sumo.observations import ObservationBuilder
@@ -33,39 +63,187 @@ def bench_scenario(name: str, steps: int, seed: int) -> dict:
         driver.reset(world, episode_seed)
         builder.build(world)
         driver_s = 0.0
+        episodes = [[episode_seed, 0]]  # (seed, steps) of every episode, for the bare loop
+        env_vehicles = []
         t0 = time.perf_counter()
-        for _ in range(steps):
+        for k in range(1, steps + 1):
             td = time.perf_counter()
             action = driver.act(world)
             driver_s += time.perf_counter() - td  # the driver is not part of the env's cost
             state = world.step(action)
             builder.build(world)
-            if state.done:  # resets are part of the cost: they happen in every real run
+            episodes[-1][1] += 1
+            if k % VEHICLE_SAMPLE_STEPS == 0:
+                env_vehicles.append(world.sumo.vehicle.getIDCount())
+            if state.done and k < steps:  # resets are part of the cost: they happen in every real run
                 episode_seed += 1
                 world.reset(episode_seed)
                 driver.reset(world, episode_seed)
-        env_rate = steps / (time.perf_counter() - t0 - driver_s)
-
-        world.reset(seed)
-        vehicles = len(world.sumo.vehicle.getIDList())
-        t0 = time.perf_counter()
-        for _ in range(steps):
-            world.sumo.simulationStep()
-        bare_rate = steps / (time.perf_counter() - t0)
+                episodes.append([episode_seed, 0])
+        env_s = time.perf_counter() - t0 - driver_s
+        bare = bare_libsumo(world, episodes)
     finally:
         world.close()
-    return {"scenario": name, "env_steps_per_s": env_rate, "bare_steps_per_s": bare_rate,
-            "vehicles_at_start": vehicles, "ratio": env_rate / bare_rate}
+    env_rate = steps / env_s
+    return {"scenario": name, "env_steps_per_s": env_rate, "bare_steps_per_s": bare["steps_per_s"],
+            "ratio": env_rate / bare["steps_per_s"], "episodes": len(episodes),
+            "env_vehicles_mean": float(np.mean(env_vehicles or [0])), "bare_vehicles_mean": bare["vehicles_mean"]}
+
+
+VEHICLE_SAMPLE_STEPS = 100
+"""Both loops count SUMO's vehicles every this many steps (the printed means)."""
+
+
+def bare_libsumo(world, episodes: list) -> dict:
+    """SUMO alone on the env run's traffic: each of its episodes again, same seed (flows, warm-up,
+    ego insertion) and same number of steps, with nothing but `simulationStep` in the timed loop.
+    The ego stays in SUMO as an ordinary vehicle, so the network holds what the env run held."""
+    sumo = world.sumo
+    counts, total_s, k = [], 0.0, 0
+    for episode_seed, n in episodes:
+        world.reset(episode_seed)
+        for _ in range(n):
+            t0 = time.perf_counter()
+            sumo.simulationStep()
+            total_s += time.perf_counter() - t0
+            k += 1
+            if k % VEHICLE_SAMPLE_STEPS == 0:
+                counts.append(sumo.vehicle.getIDCount())
+    return {"steps_per_s": k / total_s, "vehicles_mean": float(np.mean(counts or [0]))}
+
+
+def run_env(args) -> None:
+    from stage_sumo.sim.scenario import list_scenarios, load_scenario
+
+    names = list_scenarios() if args.scenario == "all" else [load_scenario(args.scenario).name]
+    print(f"env: lane-keeping driver (its own time excluded), all observations, resets included, {args.steps} steps")
+    print(f"{'scenario':<12} {'env steps/s':>12} {'bare libsumo':>13} {'ratio':>7} {'episodes':>9} "
+          f"{'vehicles env':>13} {'bare':>6}")
+    for name in names:
+        r = bench_scenario(name, args.steps, args.seed)
+        print(f"{name:<12} {r['env_steps_per_s']:>12.0f} {r['bare_steps_per_s']:>13.0f} {r['ratio']:>7.3f} "
+              f"{r['episodes']:>9d} {r['env_vehicles_mean']:>13.1f} {r['bare_vehicles_mean']:>6.1f}", flush=True)
+
+
+# --- policy -------------------------------------------------------------------------------------
+@contextlib.contextmanager
+def busy_core():
+    """Another process spinning on one core for as long as the block runs."""
+    proc = subprocess.Popen([sys.executable, "-c", "while True: pass"])
+    try:
+        time.sleep(0.3)
+        yield
+    finally:
+        proc.kill()
+        proc.wait()
+
+
+def _sample_observation(policy) -> dict:
+    from stage_sumo.drivers.policy import observation_config_for
+    from stage_sumo.observations import ObservationBuilder
+    from stage_sumo.sim.world import World
+
+    with World("left_turn") as world:
+        world.reset(0)
+        return ObservationBuilder(observation_config_for(policy.observation_spec)).build(world)
+
+
+def time_policy(policy, observation: dict, calls: int, batch: int = 1) -> list[float]:
+    """Milliseconds per call of act (batch 1) or act_batch."""
+    batched = {k: np.repeat(v[None], batch, axis=0) for k, v in observation.items()}
+    styles = np.linspace(-1, 1, batch)
+
+    def once(i):
+        if batch == 1:
+            policy.act(observation, float(np.sin(i)))
+        else:
+            policy.act_batch(batched, styles)
+    for i in range(20):
+        once(i)
+    times = []
+    for i in range(calls):
+        t0 = time.perf_counter()
+        once(i)
+        times.append((time.perf_counter() - t0) * 1e3)
+    return times
+
+
+def run_policy(args) -> None:
+    import torch
+
+    from stage_sumo.drive import load_policy_or_fail
+
+    default_threads = torch.get_num_threads()
+    policy = load_policy_or_fail(args.checkpoint)
+    observation = _sample_observation(policy)
+    print(f"policy: {args.checkpoint or 'bundled model'}, act() at batch 1, {args.calls} timed steps, "
+          f"{os.cpu_count()} CPU cores")
+    print(f"{'threads':>8} {'machine':<10} {'median ms':>10} {'p90 ms':>8} {'p99 ms':>8}")
+    # torch's default is one thread per core (OMP_NUM_THREADS may have lowered it in this shell).
+    for threads in sorted({1, os.cpu_count() or 1}):
+        for load in ("idle", "1 core busy"):
+            torch.set_num_threads(threads)
+            with busy_core() if load != "idle" else contextlib.nullcontext():
+                t = time_policy(policy, observation, args.calls)
+            print(f"{threads:>8} {load:<10} {statistics.median(t):>10.2f} {np.percentile(t, 90):>8.2f} "
+                  f"{np.percentile(t, 99):>8.2f}", flush=True)
+    torch.set_num_threads(1)
+    print("act_batch, 1 thread, idle: per call and per sample")
+    for batch in (1, 2, 4, 8, 16):
+        t = time_policy(policy, observation, max(50, args.calls // 5), batch)
+        med = statistics.median(t)
+        print(f"  batch {batch:>3}: {med:7.2f} ms/call {med / batch:7.3f} ms/sample", flush=True)
+    torch.set_num_threads(default_threads)
+
+
+# --- eval ---------------------------------------------------------------------------------------
+def eval_jobs(checkpoint, episodes: int, seed: int) -> list:
+    """Policy episodes at fixed styles over the scenarios, as `stage-sumo eval`'s sweep plans them."""
+    import hashlib
+
+    from stage_sumo.drive import BUNDLED_MODEL, FIRST_EVAL_SEED
+    from stage_sumo.evaluation.jobs import EpisodeJob
+    from stage_sumo.sim.scenario import list_scenarios
+
+    path = str(checkpoint or BUNDLED_MODEL)
+    digest = hashlib.sha256(open(path, "rb").read()).hexdigest()
+    names = list_scenarios()
+    styles = (-1.0, 0.0, 1.0)
+    jobs = []
+    for k in range(episodes):
+        jobs.append(EpisodeJob(tag="sweep", method="stage", scenario=names[k % len(names)],
+                               seed=FIRST_EVAL_SEED + seed + k, checkpoint=path, checkpoint_sha256=digest,
+                               style=styles[k % len(styles)]))
+    return jobs
+
+
+def run_eval(args) -> None:
+    import tempfile
+    from pathlib import Path
+
+    from stage_sumo.evaluation.runner import ResultCache, run_jobs
+
+    jobs = eval_jobs(args.checkpoint, args.episodes, args.seed)
+    print(f"eval: {len(jobs)} policy episodes (bundled model, styles -1/0/+1, every scenario), worker start-up "
+          "included")
+    for workers in sorted({1, args.workers}):
+        with tempfile.TemporaryDirectory(prefix="stage-sumo-bench-") as tmp:
+            t0 = time.perf_counter()
+            results = run_jobs(jobs, ResultCache(Path(tmp)), workers=workers, progress=False)
+            wall = time.perf_counter() - t0
+        steps = sum(r["summary"]["steps"] for r in results.values())
+        print(f"  workers {workers}: {len(results)} episodes, {steps} steps in {wall:.1f} s = "
+              f"{60 * len(results) / wall:.1f} episodes/min", flush=True)
 
 
 def run(args: argparse.Namespace) -> int:
-    from stage_sumo.sim.scenario import list_scenarios, load_scenario
-
-    if args.steps < 1:
-        raise UserError(f"--steps must be >= 1, got {args.steps}")
-    names = list_scenarios() if args.scenario == "all" else [load_scenario(args.scenario).name]
-    print(f"{'scenario':<12} {'env steps/s':>12} {'bare libsumo':>13} {'ratio':>7} {'vehicles':>9}")
-    for name in names:
-        r = bench_scenario(name, args.steps, args.seed)
-        print(f"{name:<12} {r['env_steps_per_s']:>12.0f} {r['bare_steps_per_s']:>13.0f} {r['ratio']:>7.3f} {r['vehicles_at_start']:>9d}")
+    parts = PARTS if args.part == "all" else tuple(p.strip() for p in args.part.split(",") if p.strip())
+    unknown = [p for p in parts if p not in PARTS]
+    if unknown or not parts:
+        raise UserError(f"--part must name {', '.join(PARTS)} or all, got {args.part!r}")
+    for flag in ("steps", "calls", "episodes", "workers"):
+        if getattr(args, flag) < 1:
+            raise UserError(f"--{flag} must be >= 1, got {getattr(args, flag)}")
+    for part in parts:
+        {"env": run_env, "policy": run_policy, "eval": run_eval}[part](args)
     return 0

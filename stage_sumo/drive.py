@@ -36,7 +36,30 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--execute", default="controls", choices=("controls", "trajectory"),
                    help="apply the predicted controls (default, as the paper) or track the predicted trajectory")
     p.add_argument("--realtime-factor", type=float, default=1.0, help="window speed: 2 = twice real time")
+    add_torch_threads_option(p)
     p.set_defaults(func=run)
+
+
+def add_torch_threads_option(parser: argparse.ArgumentParser) -> None:
+    """`--torch-threads N` for the commands that run a policy in closed loop (drive, eval)."""
+    parser.add_argument("--torch-threads", type=int, default=1, metavar="N",
+                        help="torch threads per process for the policy (default 1: at batch 1 more threads "
+                             "only add waiting when the machine is busy)")
+
+
+def apply_torch_threads(threads: int) -> int:
+    """Set this process's inference threads once, before the policy runs (a one-line error if < 1)."""
+    if threads < 1:
+        raise UserError(f"--torch-threads must be >= 1, got {threads}")
+    from training import set_inference_threads
+
+    return set_inference_threads(threads)
+
+
+def _threads_in_use() -> int:
+    import torch
+
+    return torch.get_num_threads()
 
 
 def load_policy_or_fail(checkpoint: str | None):
@@ -103,6 +126,7 @@ def run(args: argparse.Namespace) -> int:
     names = scenario_names(args.scenario)
     if args.report and Path(args.report).is_dir():
         raise UserError(f"--report '{args.report}' is a directory; give a file name")
+    apply_torch_threads(args.torch_threads)
     policy = load_policy_or_fail(args.checkpoint)
     windowed = not args.headless and not args.gui
     if windowed and not display_available():
@@ -141,5 +165,6 @@ def run(args: argparse.Namespace) -> int:
               f"mean speed {summary['mean_speed']:.2f} m/s, policy step {summary.get('policy_step_ms', 0):.2f} ms")
     if args.report:
         write_json_atomic(Path(args.report), {"checkpoint": str(args.checkpoint or BUNDLED_MODEL),
-                                              "execute": args.execute, "episodes": episodes, "summary": summary})
+                                              "execute": args.execute, "torch_threads": _threads_in_use(),
+                                              "episodes": episodes, "summary": summary})
     return 0

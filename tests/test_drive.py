@@ -137,11 +137,19 @@ def test_without_a_display_it_runs_headless_and_says_so(checkpoint):
     assert proc.stdout.splitlines()[0] == "stage-sumo drive: no display found, running headless"
 
 
+def test_bad_torch_threads_is_one_line():
+    proc = _cli("--torch-threads", "0", "--headless")
+    assert proc.returncode == 2 and "--torch-threads" in proc.stderr and proc.stderr.strip().count("\n") == 0
+
+
 def test_the_bundled_model_drives_without_a_checkpoint(tmp_path):
     report = tmp_path / "bundled.json"
-    proc = _cli("--style", "0.8", "--scenario", "straight", "--headless", "--report", str(report))
+    # torch would take 2 threads from the environment; inference sets its own 1 (the default).
+    proc = _cli("--style", "0.8", "--scenario", "straight", "--headless", "--report", str(report),
+                env_extra={"OMP_NUM_THREADS": "2"})
     assert proc.returncode == 0, proc.stderr
     data = json.loads(report.read_text())
     assert data["checkpoint"].endswith("stage_cpu.pt")
+    assert data["torch_threads"] == 1
     episode = data["episodes"][0]
     assert episode["steps"] > 50 and episode["mean_speed"] > 3.0  # it drives, not just stands

@@ -16,13 +16,14 @@ from __future__ import annotations
 
 from typing import TYPE_CHECKING, Any
 
-__all__ = ["load_policy", "Policy", "PolicyOutput", "PolicyBatchOutput", "StageConfig", "load_config", "TrainingError"]
+__all__ = ["load_policy", "Policy", "PolicyOutput", "PolicyBatchOutput", "set_inference_threads", "StageConfig", "load_config", "TrainingError"]
 
 _LAZY = {
     "load_policy": "training.inference",
     "Policy": "training.inference",
     "PolicyOutput": "training.inference",
     "PolicyBatchOutput": "training.inference",
+    "set_inference_threads": "training.inference",
     "StageConfig": "training.configuration",
     "load_config": "training.configuration",
     "TrainingError": "training.errors",

@@ -30,6 +30,29 @@ from training.processing import Normalizer
 #: A user style below / above these picks the conservative / aggressive class (cvae-discrete).
 DISCRETE_STYLE_BOUNDS = (-1.0 / 3.0, 1.0 / 3.0)
 
+INFERENCE_THREADS_DEFAULT = 1
+"""Torch intra-op threads for closed-loop inference. At batch 1 the network is too small to gain
+from more: with torch's default (one thread per core) a step that must wait for a busy core
+stalls, measured at 11 ms median / 95 ms p90 against 2.2 ms / 6.4 ms with one thread."""
+
+
+def set_inference_threads(threads: int = INFERENCE_THREADS_DEFAULT) -> int:
+    """Set the torch threads of this process for closed-loop inference; returns the count set.
+
+    Called once per process by the closed-loop entry points (drive, eval and its workers)
+    before the first forward pass. Training sets its own count (`StageConfig.num_threads`).
+    Inter-op threads are pinned to 1 too where torch still allows it (only before parallel work).
+    """
+    threads = int(threads)
+    if threads < 1:
+        raise ValueError(f"torch threads must be >= 1, got {threads}")
+    torch.set_num_threads(threads)
+    try:
+        torch.set_num_interop_threads(1)
+    except RuntimeError:  # already set, or parallel work has started: intra-op threads are what matter
+        pass
+    return threads
+
 
 class PolicyInputError(TrainingError, ValueError):
     """An observation or action given to the policy does not match its observation spec."""

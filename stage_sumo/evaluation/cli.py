@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import shlex
 
+from stage_sumo.drive import add_torch_threads_option
 from stage_sumo.errors import UserError
 
 EXAMPLE = """\
@@ -60,6 +61,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--workers", type=int, default=1, help="processes, one SUMO each (results do not depend on it)")
     p.add_argument("--execute", default="controls", choices=("controls", "trajectory"),
                    help="apply the policy's controls (default, as the paper) or track its trajectory")
+    add_torch_threads_option(p)
     p.add_argument("--max-steps", type=int, metavar="N", help="cap on episode length in steps (quick runs); "
                    "with --train-baselines: optimiser steps per variant (default: the config's)")
     p.add_argument("--overwrite", action="store_true", help="replace an existing report (or, with "
@@ -103,7 +105,7 @@ def _command(args: argparse.Namespace) -> str:
     """The command line that reproduces this run (for the report), rebuilt from the parsed options."""
     parts = ["stage-sumo", "eval"]
     for flag in ("checkpoint", "baselines", "variants", "out", "seeds", "first_seed", "imitation_episodes",
-                 "scenario", "workers", "execute", "max_steps"):
+                 "scenario", "workers", "torch_threads", "execute", "max_steps"):
         value = getattr(args, flag)
         if value is not None:
             parts += [f"--{flag.replace('_', '-')}", str(value)]
@@ -124,7 +126,7 @@ def _evaluate(args: argparse.Namespace) -> int:
     options = {"seeds": args.seeds, "styles": _floats(args.styles, "--styles") or DEFAULT_STYLES,
                "aggressiveness": _floats(args.aggressiveness, "--aggressiveness") or DEFAULT_AGGRESSIVENESS,
                "imitation_episodes": args.imitation_episodes, "execute": args.execute, "max_steps": args.max_steps,
-               "workers": args.workers}
+               "workers": args.workers, "torch_threads": args.torch_threads}
     if args.first_seed is not None:
         options["first_seed"] = args.first_seed
     scenarios = resolve_scenarios(args.scenario)

@@ -58,6 +58,8 @@ class EvalConfig:
     max_steps: cap on episode length in steps (None: the scenario's own time limit). For quick runs.
     plan_every_steps: the figure draws the planned 1 s trajectory every this many steps.
     workers: processes (one SUMO each); results do not depend on it.
+    torch_threads: torch threads per process for the policies (set once per process; 1 = the
+        fastest at batch 1, and results then match bit for bit whatever the worker count).
     criteria: thresholds of the ✓ / ✗ decisions.
     """
 
@@ -72,6 +74,7 @@ class EvalConfig:
     max_steps: int | None = None
     plan_every_steps: int = 20
     workers: int = 1
+    torch_threads: int = 1
     criteria: CapabilityCriteria = field(default_factory=CapabilityCriteria)
 
     def __post_init__(self):
@@ -94,6 +97,8 @@ class EvalConfig:
             raise ValueError(f"--max-steps must be >= 1, got {self.max_steps}")
         if self.workers < 1:
             raise ValueError(f"--workers must be >= 1, got {self.workers}")
+        if self.torch_threads < 1:
+            raise ValueError(f"--torch-threads must be >= 1, got {self.torch_threads}")
         if self.plan_every_steps < 1:
             raise ValueError(f"plan_every_steps must be >= 1, got {self.plan_every_steps}")
         object.__setattr__(self, "styles", tuple(sorted(float(s) for s in self.styles)))

@@ -89,11 +89,11 @@ _ACTIVE: list = []
 _POLICIES: dict = {}
 
 
-def init_worker() -> None:
-    """Pool initializer: one torch thread per process (results then match a serial run bit for bit)."""
-    import torch
+def init_worker(torch_threads: int = 1) -> None:
+    """Pool initializer: the job's torch threads, set once per process (1: results match a serial run)."""
+    from training import set_inference_threads
 
-    torch.set_num_threads(1)
+    set_inference_threads(torch_threads)
 
 
 def close_worlds() -> None:

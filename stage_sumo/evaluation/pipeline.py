@@ -152,13 +152,15 @@ def evaluate(config: EvalConfig, methods: list[Method], scenarios: list[Scenario
     if progress:
         print(f"stage-sumo eval: {len(keys)} episodes in round one ({cached} cached), {config.workers} worker(s)",
               flush=True)
-    results = run_jobs(round_one, cache, config.workers, "episodes", progress)
+    results = run_jobs(round_one, cache, config.workers, "episodes", progress,
+                       torch_threads=config.torch_threads)
     sources = [j for j in round_one if j.tag == "imitation-source"]
     replays = plan.imitation_replay_jobs(config, methods, sources, results)
     replay_keys = {j.key for j in replays}
     cached += sum(cache.path(k).is_file() for k in replay_keys)
     if replays:
-        results.update(run_jobs(replays, cache, config.workers, "imitation replays", progress))
+        results.update(run_jobs(replays, cache, config.workers, "imitation replays", progress,
+                                torch_threads=config.torch_threads))
 
     # A fixed order (not the order workers finished in): sums, and so every number, match a serial run.
     rows = sorted(results.values(), key=_row_order)

@@ -50,8 +50,12 @@ class ResultCache:
 
 
 def run_jobs(jobs: list[EpisodeJob], cache: ResultCache, workers: int = 1, desc: str = "episodes",
-             progress: bool = True) -> dict[str, dict]:
-    """Every job's result by key: cached ones read back, the others driven (in `workers` processes)."""
+             progress: bool = True, torch_threads: int = 1) -> dict[str, dict]:
+    """Every job's result by key: cached ones read back, the others driven (in `workers` processes).
+
+    `torch_threads` is set once in each worker process; a serial run sets it in this process
+    and restores the caller's setting afterwards.
+    """
     from tqdm import tqdm
 
     unique = {job.key: job for job in jobs}
@@ -80,7 +84,7 @@ def run_jobs(jobs: list[EpisodeJob], cache: ResultCache, workers: int = 1, desc:
             import torch
 
             threads = torch.get_num_threads()
-            torch.set_num_threads(1)
+            init_worker(torch_threads)
             try:
                 for job in pending:
                     take(run_job_safely(job))
@@ -88,18 +92,19 @@ def run_jobs(jobs: list[EpisodeJob], cache: ResultCache, workers: int = 1, desc:
                 torch.set_num_threads(threads)
                 close_worlds()
         elif pending:
-            _run_in_processes(pending, min(workers, len(pending)), take)
+            _run_in_processes(pending, min(workers, len(pending)), take, torch_threads)
     finally:
         bar.close()
     return results
 
 
-def _run_in_processes(jobs: list[EpisodeJob], workers: int, take) -> None:
+def _run_in_processes(jobs: list[EpisodeJob], workers: int, take, torch_threads: int = 1) -> None:
     import multiprocessing
     from concurrent.futures import ProcessPoolExecutor, as_completed
     from concurrent.futures.process import BrokenProcessPool
 
-    executor = ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("spawn"), initializer=init_worker)
+    executor = ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("spawn"), initializer=init_worker,
+                                   initargs=(torch_threads,))
     try:
         futures = [executor.submit(run_job_safely, job) for job in jobs]
         for future in as_completed(futures):
