@@ -1,4 +1,16 @@
-"""Compute every observation of `observation_spec` from the world, vectorised with numpy."""
+"""Compute every observation of `observation_spec` from the world: the fast path.
+
+Same definitions as `reference.py` (the equivalence test holds them together), arranged so
+that a step costs a fixed, small number of numpy calls whatever the traffic:
+- BEV map layers: the static world raster (rendered once per scenario) resampled at the
+  rotated pixel centres with one gather (the pixels of `WorldRaster.lookup`), unpacked by bit ops.
+- BEV vehicles: every box inside the image rasterised in one batch over padded pixel windows.
+- lidar: the beam march through the drivable raster (the spec's road edge) and the
+  ray/box slabs, both as whole-array operations with preallocated sample offsets.
+- route and history: interpolation and one ego-frame transform; the history gathers the past
+  rows of the chosen vehicles through each snapshot's id index.
+Everything is sized by the `ObservationConfig`, nothing by constants.
+"""
 
 from __future__ import annotations
 
@@ -7,11 +19,11 @@ import math
 import numpy as np
 
 from stage_sumo.observations.spec import BEV_CHANNELS, ObservationConfig, observation_spec
-from stage_sumo.sim.geometry import to_ego_frame, wrap_angle
-from stage_sumo.sim.roadmap import DRIVABLE_BIT, MARKING_BIT, ROUTE_BIT
+from stage_sumo.sim.roadmap import DRIVABLE_BIT, MARKING_BIT, ROUTE_BIT, WorldRaster
 from stage_sumo.sim.world import TrafficSnapshot, World, WorldState
 
 _VEHICLES = BEV_CHANNELS.index("vehicles")
+_TWO_PI = 2 * math.pi
 
 
 class ObservationBuilder:
@@ -21,17 +33,22 @@ class ObservationBuilder:
         self.config = c = config or ObservationConfig()
         self.spec = observation_spec(c)
         n, res = c.bev_size_px, c.bev_resolution_m
-        ego_row = int(n * c.bev_ego_row_fraction)
+        self._ego_row = ego_row = int(n * c.bev_ego_row_fraction)
         rows, cols = np.meshgrid(np.arange(n), np.arange(n), indexing="ij")
         # Pixel centres in the ego frame: x forward (up the image), y left (towards column 0).
         self._bev_fwd = ((ego_row - rows) - 0.5) * res
         self._bev_left = ((n // 2 - cols) - 0.5) * res
-        self._bev_radius = float(np.hypot(np.abs(self._bev_fwd).max(), np.abs(self._bev_left).max()))
+        self._fwd_flat = self._bev_fwd.reshape(-1)
+        self._left_flat = self._bev_left.reshape(-1)
+        self._buf = [np.empty(n * n) for _ in range(3)]
         angles = np.arange(c.lidar_beams) * (2 * math.pi / c.lidar_beams)
         self._beam_cos, self._beam_sin = np.cos(angles), np.sin(angles)
         # Road-edge march: 0.5 m steps to 20 m, 1 m beyond (the far edges matter less).
         near = np.arange(0.5, min(20.0, c.lidar_range_m) + 1e-9, 0.5)
         self._march = np.concatenate([near, np.arange(near[-1] + 1.0, c.lidar_range_m + 1e-9, 1.0)])
+        self._route_offsets = c.route_spacing_m * np.arange(1, c.route_points + 1)
+        self._window: tuple[int, np.ndarray, np.ndarray] | None = None
+        self._rows_cache: dict[int, tuple] = {}
 
     def build(self, world: World) -> dict[str, np.ndarray]:
         state = world.state
@@ -48,44 +65,88 @@ class ObservationBuilder:
         return np.array([s.ego.speed, s.ego.accel, s.ego.yaw_rate, s.lane_offset, s.heading_error,
                          s.dist_left_edge, s.dist_right_edge, s.speed_limit, s.progress_fraction], dtype=np.float32)
 
+    @staticmethod
+    def _flat_index(raster: WorldRaster, x: np.ndarray, y: np.ndarray) -> np.ndarray:
+        """`WorldRaster.lookup`'s pixel index (same arithmetic, so the same pixels), in place on x and y."""
+        scale = 1.0 / raster.resolution
+        np.subtract(x, raster.x0, out=x)
+        np.multiply(x, scale, out=x)
+        np.subtract(raster.y1, y, out=y)
+        np.multiply(y, scale, out=y)
+        row = y.astype(np.int64)
+        row *= raster.layers.shape[1]
+        row += x.astype(np.int64)
+        return row
+
     def bev(self, world: World, s: WorldState) -> np.ndarray:
         c = self.config
+        n = c.bev_size_px
         ego = s.ego
         cos_h, sin_h = math.cos(ego.heading), math.sin(ego.heading)
-        wx = ego.x + self._bev_fwd * cos_h - self._bev_left * sin_h
-        wy = ego.y + self._bev_fwd * sin_h + self._bev_left * cos_h
-        bits = world.roadmap.raster.lookup(wx, wy)
-        out = np.empty((len(BEV_CHANNELS), c.bev_size_px, c.bev_size_px), dtype=np.uint8)
-        out[0] = bits & DRIVABLE_BIT
-        out[1] = (bits & MARKING_BIT) >> 1
-        out[2] = (bits & ROUTE_BIT) >> 2
+        wx, wy, tmp = self._buf
+        # wx = ego.x + fwd * cos - left * sin; wy = ego.y + fwd * sin + left * cos (the reference's order).
+        np.multiply(self._fwd_flat, cos_h, out=wx)
+        wx += ego.x
+        np.multiply(self._left_flat, sin_h, out=tmp)
+        wx -= tmp
+        np.multiply(self._fwd_flat, sin_h, out=wy)
+        wy += ego.y
+        np.multiply(self._left_flat, cos_h, out=tmp)
+        wy += tmp
+        raster = world.roadmap.raster
+        bits = np.take(raster.layers.reshape(-1), self._flat_index(raster, wx, wy), mode="clip")
+        out = np.empty((len(BEV_CHANNELS), n * n), dtype=np.uint8)
+        # Channels as 0/1 first (the raster's bits, then the vehicles), then 0/255 in one pass: -1 wraps to 255.
+        np.bitwise_and(bits, DRIVABLE_BIT, out=out[0])
+        for channel, bit in ((1, MARKING_BIT), (2, ROUTE_BIT)):
+            np.right_shift(bits, bit.bit_length() - 1, out=out[channel])
+            out[channel] &= 1
         out[_VEHICLES] = self._vehicle_layer(s.traffic, ego)
-        out *= 255
-        return out
+        np.negative(out, out=out)
+        return out.reshape(len(BEV_CHANNELS), n, n)
+
+    def _pixel_window(self, size: int) -> tuple[np.ndarray, np.ndarray]:
+        """Row and column offsets [size * size] of a square pixel window (cached per size)."""
+        if self._window is None or self._window[0] != size:
+            r, q = np.divmod(np.arange(size * size), size)
+            self._window = (size, r, q)
+        return self._window[1], self._window[2]
 
     def _vehicle_layer(self, traffic: TrafficSnapshot, ego) -> np.ndarray:
-        layer = np.zeros(self._bev_fwd.shape, dtype=bool)
+        n = self.config.bev_size_px
+        layer = np.zeros(n * n, dtype=bool)
         if len(traffic) == 0:
             return layer
-        c = self.config
-        n, res = c.bev_size_px, c.bev_resolution_m
-        ego_row = int(n * c.bev_ego_row_fraction)
-        rel = to_ego_frame(np.stack([traffic.x, traffic.y], axis=-1), ego.x, ego.y, ego.heading)
+        res, ego_row = self.config.bev_resolution_m, self._ego_row
+        dx, dy = traffic.x - ego.x, traffic.y - ego.y
+        ch, sh = math.cos(ego.heading), math.sin(ego.heading)
+        rel_f, rel_l = dx * ch + dy * sh, dy * ch - dx * sh  # to_ego_frame's arithmetic
         radius = np.hypot(traffic.length, traffic.width) / 2
         # Pixel window of each vehicle's bounding circle; vehicles outside the image are skipped.
-        r0 = np.floor(ego_row - (rel[:, 0] + radius) / res).astype(int)
-        r1 = np.ceil(ego_row - (rel[:, 0] - radius) / res).astype(int) + 1
-        c0 = np.floor(n // 2 - (rel[:, 1] + radius) / res).astype(int)
-        c1 = np.ceil(n // 2 - (rel[:, 1] - radius) / res).astype(int) + 1
-        for i in np.flatnonzero((r1 > 0) & (r0 < n) & (c1 > 0) & (c0 < n)):
-            rs = slice(max(r0[i], 0), min(r1[i], n))
-            cs = slice(max(c0[i], 0), min(c1[i], n))
-            rh = traffic.heading[i] - ego.heading
-            ch, sh = math.cos(rh), math.sin(rh)
-            du, dv = self._bev_fwd[rs, cs] - rel[i, 0], self._bev_left[rs, cs] - rel[i, 1]
-            u = du * ch + dv * sh
-            v = -du * sh + dv * ch
-            layer[rs, cs] |= (np.abs(u) <= traffic.length[i] / 2) & (np.abs(v) <= traffic.width[i] / 2)
+        r0 = np.floor(ego_row - (rel_f + radius) / res).astype(int)
+        r1 = np.ceil(ego_row - (rel_f - radius) / res).astype(int) + 1
+        c0 = np.floor(n // 2 - (rel_l + radius) / res).astype(int)
+        c1 = np.ceil(n // 2 - (rel_l - radius) / res).astype(int) + 1
+        inside = np.flatnonzero((r1 > 0) & (r0 < n) & (c1 > 0) & (c0 < n))
+        if len(inside) == 0:
+            return layer
+        r0, r1, c0, c1 = (np.clip(v[inside], 0, n) for v in (r0, r1, c0, c1))
+        size = int(max((r1 - r0).max(), (c1 - c0).max()))
+        wr, wc = self._pixel_window(size)
+        rows = r0[:, None] + wr[None, :]  # [K, size^2], padded beyond each vehicle's own window
+        cols = c0[:, None] + wc[None, :]
+        valid = (rows < r1[:, None]) & (cols < c1[:, None])
+        flat = np.where(valid, rows * n + cols, 0)
+        rh = (traffic.heading[inside] - ego.heading).tolist()
+        # math's cos/sin, as the reference: numpy's vectorised ones may differ in the last bit.
+        cr = np.array([math.cos(a) for a in rh])[:, None]
+        sr = np.array([math.sin(a) for a in rh])[:, None]
+        du = self._fwd_flat[flat] - rel_f[inside, None]
+        dv = self._left_flat[flat] - rel_l[inside, None]
+        u = du * cr + dv * sr
+        v = -du * sr + dv * cr
+        hit = valid & (np.abs(u) <= traffic.length[inside, None] / 2) & (np.abs(v) <= traffic.width[inside, None] / 2)
+        layer[flat[hit]] = True
         return layer
 
     def lidar(self, world: World, s: WorldState) -> np.ndarray:
@@ -94,18 +155,20 @@ class ObservationBuilder:
         cos_h, sin_h = math.cos(ego.heading), math.sin(ego.heading)
         ray_x = self._beam_cos * cos_h - self._beam_sin * sin_h  # world-frame beam directions
         ray_y = self._beam_cos * sin_h + self._beam_sin * cos_h
-        # Road edges: march each beam through the drivable raster.
+        # Road edges: march each beam through the drivable raster; the first off-road sample is the edge.
         raster = world.roadmap.raster
         px = ego.x + ray_x[:, None] * self._march[None, :]
         py = ego.y + ray_y[:, None] * self._march[None, :]
-        off_road = (raster.lookup(px, py) & DRIVABLE_BIT) == 0
-        first = np.where(off_road.any(axis=1), off_road.argmax(axis=1), len(self._march) - 1)
-        dist = np.where(off_road.any(axis=1), self._march[first], c.lidar_range_m)
+        bits = np.take(raster.layers.reshape(-1), self._flat_index(raster, px, py), mode="clip")
+        off_road = (bits & DRIVABLE_BIT) == 0
+        first = off_road.argmax(axis=1)
+        hit = off_road[np.arange(len(first)), first]
+        dist = np.where(hit, self._march[first], c.lidar_range_m)
         # Vehicles: ray / oriented-box slab intersection.
         t = s.traffic
         if len(t):
-            near = np.hypot(t.x - ego.x, t.y - ego.y) < c.lidar_range_m + t.length
-            if near.any():
+            near = np.flatnonzero(np.hypot(t.x - ego.x, t.y - ego.y) < c.lidar_range_m + t.length)
+            if len(near):
                 dist = np.minimum(dist, self._ray_boxes(ego.x, ego.y, ray_x, ray_y, t, near))
         return np.minimum(dist, c.lidar_range_m).astype(np.float32)
 
@@ -129,41 +192,69 @@ class ObservationBuilder:
         return t_hit.min(axis=1)
 
     def route(self, world: World, s: WorldState) -> np.ndarray:
-        c = self.config
         rm = world.roadmap
-        s_now = rm.start_s + s.progress_m
-        pts = rm.reference.sample(s_now + c.route_spacing_m * np.arange(1, c.route_points + 1))
-        return to_ego_frame(pts, s.ego.x, s.ego.y, s.ego.heading).astype(np.float32)
+        line = rm.reference
+        along = np.minimum(np.maximum(rm.start_s + s.progress_m + self._route_offsets, 0.0), line.length)
+        ego = s.ego
+        dx = np.interp(along, line.cum_s, line.points[:, 0]) - ego.x
+        dy = np.interp(along, line.cum_s, line.points[:, 1]) - ego.y
+        c, sn = math.cos(ego.heading), math.sin(ego.heading)
+        out = np.empty((len(along), 2), dtype=np.float32)
+        out[:, 0] = dx * c + dy * sn
+        out[:, 1] = dy * c - dx * sn
+        return out
+
+    def _snapshot_rows(self, past: list[WorldState]) -> list[list[tuple]]:
+        """(x, y, heading, speed) per vehicle of each past snapshot, as Python floats, converted once.
+
+        The cache holds the snapshots themselves (so their ids stay unique) and only those of `past`.
+        """
+        cache = self._rows_cache
+        fresh = {}
+        for ps in past:
+            key = id(ps.traffic)
+            hit = cache.get(key)
+            if hit is None or hit[0] is not ps.traffic:
+                t = ps.traffic
+                hit = (t, list(zip(t.x.tolist(), t.y.tolist(), t.heading.tolist(), t.speed.tolist())))
+            fresh[key] = hit
+        self._rows_cache = fresh
+        return [fresh[id(ps.traffic)][1] for ps in past]
 
     def history(self, world: World, s: WorldState) -> np.ndarray:
         c = self.config
-        n_ent = 1 + c.history_vehicles
+        steps = c.history_steps
         ego = s.ego
-        past = list(world.history)[-c.history_steps:]
-        offset = c.history_steps - len(past)
+        history = world.history
+        past = list(history)[-steps:] if len(history) > steps else list(history)
+        offset = steps - len(past)
         t = s.traffic
         chosen: list[str] = []
         if len(t) and c.history_vehicles:  # nearest vehicles now, nearest first
             order = np.argsort(np.hypot(t.x - ego.x, t.y - ego.y), kind="stable")[: c.history_vehicles]
             chosen = [t.ids[i] for i in order]
-        # Gather (entity, time, x, y, heading, speed) rows in Python, then transform them in one go.
-        ent, row, xs, ys, hs, vs = [], [], [], [], [], []
-        for k, ps in enumerate(past):
-            pe = ps.ego
-            ent.append(0); row.append(offset + k); xs.append(pe.x); ys.append(pe.y); hs.append(pe.heading); vs.append(pe.speed)
-            if chosen:
-                tr = ps.traffic
-                index = tr.index
-                for e, vid in enumerate(chosen, start=1):
-                    j = index.get(vid)
+        # Rows (entity, time) and their world values; each snapshot's id index finds a vehicle's row.
+        cells = [offset + k for k in range(len(past))]  # entity 0, the ego
+        values = []  # flat: x, y, heading, speed per cell
+        for p in past:
+            values += (p.ego.x, p.ego.y, p.ego.heading, p.ego.speed)
+        if chosen:
+            rows = self._snapshot_rows(past)
+            for e, vid in enumerate(chosen, start=1):
+                base = e * steps + offset
+                for k, ps in enumerate(past):
+                    j = ps.traffic.index.get(vid)
                     if j is not None:
-                        ent.append(e); row.append(offset + k)
-                        xs.append(tr.x[j]); ys.append(tr.y[j]); hs.append(tr.heading[j]); vs.append(tr.speed[j])
-        out = np.zeros((n_ent, c.history_steps, 4), dtype=np.float32)
-        xy = to_ego_frame(np.stack([np.array(xs), np.array(ys)], axis=-1), ego.x, ego.y, ego.heading)
-        ent_i, row_i = np.array(ent), np.array(row)
-        out[ent_i, row_i, 0] = xy[:, 0]
-        out[ent_i, row_i, 1] = xy[:, 1]
-        out[ent_i, row_i, 2] = wrap_angle(np.array(hs) - ego.heading)
-        out[ent_i, row_i, 3] = vs
-        return out
+                        cells.append(base + k)
+                        values += rows[k][j]
+        out = np.zeros(((1 + c.history_vehicles) * steps, 4), dtype=np.float32)
+        if not values:
+            return out.reshape(1 + c.history_vehicles, steps, 4)
+        v = np.fromiter(values, dtype=np.float64, count=len(values)).reshape(-1, 4)
+        dx, dy = v[:, 0] - ego.x, v[:, 1] - ego.y
+        cos_h, sin_h = math.cos(ego.heading), math.sin(ego.heading)
+        v[:, 0] = dx * cos_h + dy * sin_h
+        v[:, 1] = dy * cos_h - dx * sin_h
+        v[:, 2] = (v[:, 2] - ego.heading + np.pi) % _TWO_PI - np.pi  # wrap_angle
+        out[cells] = v
+        return out.reshape(1 + c.history_vehicles, steps, 4)

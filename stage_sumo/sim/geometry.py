@@ -37,16 +37,20 @@ def to_ego_frame(points: np.ndarray, x: float, y: float, heading: float) -> np.n
     return out
 
 
+_CORNER_SIGNS = np.array([[1.0, 1.0], [-1.0, 1.0], [-1.0, -1.0], [1.0, -1.0]])
+"""Corner (length, width) signs, counter-clockwise from front-left."""
+
+
 def box_corners(x, y, heading, length, width) -> np.ndarray:
     """Corners [N, 4, 2] of oriented boxes centred at (x, y) (counter-clockwise from front-left)."""
     x, y, heading, length, width = (np.atleast_1d(np.asarray(v, dtype=np.float64)) for v in (x, y, heading, length, width))
-    c, s = np.cos(heading), np.sin(heading)
-    hl, hw = length / 2, width / 2
-    local = np.stack([np.stack([hl, hw], -1), np.stack([-hl, hw], -1),
-                      np.stack([-hl, -hw], -1), np.stack([hl, -hw], -1)], axis=1)  # [N,4,2]
-    rot_x = local[..., 0] * c[:, None] - local[..., 1] * s[:, None]
-    rot_y = local[..., 0] * s[:, None] + local[..., 1] * c[:, None]
-    return np.stack([rot_x + x[:, None], rot_y + y[:, None]], axis=-1)
+    c, s = np.cos(heading)[:, None], np.sin(heading)[:, None]
+    local_x = (length / 2)[:, None] * _CORNER_SIGNS[:, 0]  # [N, 4]; a sign flip is exact
+    local_y = (width / 2)[:, None] * _CORNER_SIGNS[:, 1]
+    out = np.empty(local_x.shape + (2,))
+    out[..., 0] = local_x * c - local_y * s + x[:, None]
+    out[..., 1] = local_x * s + local_y * c + y[:, None]
+    return out
 
 
 def boxes_overlap(box: np.ndarray, others: np.ndarray) -> np.ndarray:

@@ -286,17 +286,17 @@ class World:
         ids = [vid for vid in results if vid != EGO_ID]
         if not ids:
             return TrafficSnapshot.empty()
-        n = len(ids)
-        data = np.empty((n, 5))
-        for i, vid in enumerate(ids):
+        # One flat list of floats, converted once (per-row array writes cost more than the reads).
+        flat = []
+        for vid in ids:
             r = results[vid]
             pos = r[tc.VAR_POSITION]
-            data[i] = (pos[0], pos[1], r[tc.VAR_ANGLE], r[tc.VAR_SPEED], r[tc.VAR_LENGTH])
-        width = np.array([results[vid][tc.VAR_WIDTH] for vid in ids])
+            flat += (pos[0], pos[1], r[tc.VAR_ANGLE], r[tc.VAR_SPEED], r[tc.VAR_LENGTH], r[tc.VAR_WIDTH])
+        data = np.fromiter(flat, dtype=np.float64, count=len(flat)).reshape(len(ids), 6)
         heading = np.radians(90.0 - data[:, 2])
         half = data[:, 4] / 2
         return TrafficSnapshot(ids=ids, x=data[:, 0] - half * np.cos(heading), y=data[:, 1] - half * np.sin(heading),
-                               heading=heading, speed=data[:, 3], length=data[:, 4], width=width)
+                               heading=heading, speed=data[:, 3], length=data[:, 4], width=data[:, 5])
 
     def _observe(self, action: Action, outcome: str | None) -> WorldState:
         ego = self.ego
