@@ -7,7 +7,7 @@
 Throughput collects `mixed` episodes of every scenario with all observations
 and Parquet writing, exactly as the CLI does, once serially and once with
 `--workers K`; steps/s is recorded steps over wall time (worker start-up
-included). Competence drives each preset on the first `--seeds` collect seeds
+included), and per worker that over K. Competence drives each preset on the first `--seeds` collect seeds
 of every scenario (`--seed 0`) without recording, and checks the bar of issue 3:
 completion >= 90 % and collisions <= 5 % per scenario and preset.
 """
@@ -119,7 +119,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f"throughput: driver mixed, all scenarios, {args.episodes} episodes each, all observations + Parquet")
         for r in rows:
             print(f"  workers {r['workers']}: {r['episodes']} episodes, {r['steps']} steps in {r['wall_s']:.1f} s "
-                  f"= {r['steps_per_s']:.0f} steps/s")
+                  f"= {r['steps_per_s']:.0f} steps/s, {r['steps_per_s'] / r['workers']:.0f} steps/s per worker")
         if len(rows) == 2:
             print(f"  speed-up x{rows[1]['steps_per_s'] / rows[0]['steps_per_s']:.2f} with {args.workers} workers "
                   f"({multiprocessing.cpu_count()} CPU cores; includes worker start-up)")

@@ -40,7 +40,8 @@ class ObservationBuilder:
         self._bev_left = ((n // 2 - cols) - 0.5) * res
         self._fwd_flat = self._bev_fwd.reshape(-1)
         self._left_flat = self._bev_left.reshape(-1)
-        self._buf = [np.empty(n * n) for _ in range(3)]
+        self._fwd_rows = np.ascontiguousarray(self._bev_fwd[:, 0])  # fwd depends on the row only
+        self._left_cols = np.ascontiguousarray(self._bev_left[0, :])  # left on the column only
         angles = np.arange(c.lidar_beams) * (2 * math.pi / c.lidar_beams)
         self._beam_cos, self._beam_sin = np.cos(angles), np.sin(angles)
         # Road-edge march: 0.5 m steps to 20 m, 1 m beyond (the far edges matter less).
@@ -65,36 +66,32 @@ class ObservationBuilder:
         return np.array([s.ego.speed, s.ego.accel, s.ego.yaw_rate, s.lane_offset, s.heading_error,
                          s.dist_left_edge, s.dist_right_edge, s.speed_limit, s.progress_fraction], dtype=np.float32)
 
-    @staticmethod
-    def _flat_index(raster: WorldRaster, x: np.ndarray, y: np.ndarray) -> np.ndarray:
-        """`WorldRaster.lookup`'s pixel index (same arithmetic, so the same pixels), in place on x and y."""
+    def _raster_index(self, raster: WorldRaster, x0: float, y0: float, col_rows: np.ndarray, col_cols: np.ndarray,
+                      row_rows: np.ndarray, row_cols: np.ndarray) -> np.ndarray:
+        """Flat raster index of points x = x0 + col_rows[:, None] + col_cols[None, :] (and y likewise).
+
+        The sample grids are affine in two indices (BEV row and column, lidar beam and distance),
+        so each coordinate is one outer sum in raster pixels; `WorldRaster.lookup` picks the same
+        pixels up to rounding in the last bit (the equivalence test checks that they agree).
+        """
         scale = 1.0 / raster.resolution
-        np.subtract(x, raster.x0, out=x)
-        np.multiply(x, scale, out=x)
-        np.subtract(raster.y1, y, out=y)
-        np.multiply(y, scale, out=y)
-        row = y.astype(np.int64)
+        col = np.add.outer(col_rows + (x0 - raster.x0) * scale, col_cols).astype(np.int64)
+        row = np.add.outer(row_rows + (raster.y1 - y0) * scale, row_cols).astype(np.int64)
         row *= raster.layers.shape[1]
-        row += x.astype(np.int64)
+        row += col
         return row
 
     def bev(self, world: World, s: WorldState) -> np.ndarray:
         c = self.config
         n = c.bev_size_px
         ego = s.ego
-        cos_h, sin_h = math.cos(ego.heading), math.sin(ego.heading)
-        wx, wy, tmp = self._buf
-        # wx = ego.x + fwd * cos - left * sin; wy = ego.y + fwd * sin + left * cos (the reference's order).
-        np.multiply(self._fwd_flat, cos_h, out=wx)
-        wx += ego.x
-        np.multiply(self._left_flat, sin_h, out=tmp)
-        wx -= tmp
-        np.multiply(self._fwd_flat, sin_h, out=wy)
-        wy += ego.y
-        np.multiply(self._left_flat, cos_h, out=tmp)
-        wy += tmp
         raster = world.roadmap.raster
-        bits = np.take(raster.layers.reshape(-1), self._flat_index(raster, wx, wy), mode="clip")
+        # World point of pixel (r, c): ego + fwd[r] * (cos, sin) + left[c] * (-sin, cos), in raster pixels.
+        k = 1.0 / raster.resolution
+        cos_h, sin_h = math.cos(ego.heading) * k, math.sin(ego.heading) * k
+        fwd, left = self._fwd_rows, self._left_cols
+        index = self._raster_index(raster, ego.x, ego.y, fwd * cos_h, left * -sin_h, fwd * -sin_h, left * -cos_h)
+        bits = np.take(raster.layers.reshape(-1), index.reshape(-1), mode="clip")
         out = np.empty((len(BEV_CHANNELS), n * n), dtype=np.uint8)
         # Channels as 0/1 first (the raster's bits, then the vehicles), then 0/255 in one pass: -1 wraps to 255.
         np.bitwise_and(bits, DRIVABLE_BIT, out=out[0])
@@ -157,13 +154,17 @@ class ObservationBuilder:
         ray_y = self._beam_cos * sin_h + self._beam_sin * cos_h
         # Road edges: march each beam through the drivable raster; the first off-road sample is the edge.
         raster = world.roadmap.raster
-        px = ego.x + ray_x[:, None] * self._march[None, :]
-        py = ego.y + ray_y[:, None] * self._march[None, :]
-        bits = np.take(raster.layers.reshape(-1), self._flat_index(raster, px, py), mode="clip")
-        off_road = (bits & DRIVABLE_BIT) == 0
-        first = off_road.argmax(axis=1)
-        hit = off_road[np.arange(len(first)), first]
-        dist = np.where(hit, self._march[first], c.lidar_range_m)
+        k = 1.0 / raster.resolution
+        march = self._march
+        # Sample (beam b, distance m) sits at ego + march[m] * ray[b]: its raster (row, column), both at once.
+        pixels = np.multiply.outer(np.stack([ray_y * -k, ray_x * k]), march)
+        pixels += np.array([(raster.y1 - ego.y) * k, (ego.x - raster.x0) * k])[:, None, None]
+        rc = pixels.astype(np.int64)
+        index = rc[0] * raster.layers.shape[1] + rc[1]
+        on_road = np.take(raster.layers.reshape(-1), index, mode="clip") & DRIVABLE_BIT
+        first = on_road.argmin(axis=1)
+        hit = on_road[np.arange(len(first)), first] == 0
+        dist = np.where(hit, march[first], c.lidar_range_m)
         # Vehicles: ray / oriented-box slab intersection.
         t = s.traffic
         if len(t):
@@ -174,22 +175,23 @@ class ObservationBuilder:
 
     @staticmethod
     def _ray_boxes(ox, oy, ray_x, ray_y, t: TrafficSnapshot, near: np.ndarray) -> np.ndarray:
-        bx, by, bh = t.x[near], t.y[near], t.heading[near]
-        hl, hw = t.length[near] / 2, t.width[near] / 2
+        """Distance along each ray to the nearest box (slab test), u and v slabs side by side: [B]."""
+        k = len(near)
+        bh = t.heading[near]
         ch, sh = np.cos(bh), np.sin(bh)
-        # Ray origin and direction in each box frame: [K] and [B, K].
-        o_u = (ox - bx) * ch + (oy - by) * sh
-        o_v = -(ox - bx) * sh + (oy - by) * ch
-        d_u = ray_x[:, None] * ch + ray_y[:, None] * sh
-        d_v = -ray_x[:, None] * sh + ray_y[:, None] * ch
+        # Box frame axes (u along the box, v across) as columns [2, 2K]: ray direction and origin in one product.
+        axes = np.empty((2, 2 * k))
+        axes[0, :k], axes[1, :k], axes[0, k:], axes[1, k:] = ch, sh, -sh, ch
+        d = np.stack([ray_x, ray_y], axis=1) @ axes  # [B, 2K]
+        o = (ox - np.tile(t.x[near], 2)) * axes[0] + (oy - np.tile(t.y[near], 2)) * axes[1]  # [2K]
+        half = np.concatenate([t.length[near], t.width[near]]) / 2
         with np.errstate(divide="ignore", invalid="ignore"):
-            t1u, t2u = (-hl - o_u) / d_u, (hl - o_u) / d_u
-            t1v, t2v = (-hw - o_v) / d_v, (hw - o_v) / d_v
-        t_near = np.maximum(np.minimum(t1u, t2u), np.minimum(t1v, t2v))
-        t_far = np.minimum(np.maximum(t1u, t2u), np.maximum(t1v, t2v))
+            t1, t2 = (-half - o) / d, (half - o) / d
+        lo, hi = np.minimum(t1, t2), np.maximum(t1, t2)
+        t_near = np.maximum(lo[:, :k], lo[:, k:])
+        t_far = np.minimum(hi[:, :k], hi[:, k:])
         hit = (t_far >= np.maximum(t_near, 0.0)) & np.isfinite(t_near)
-        t_hit = np.where(hit, np.maximum(t_near, 0.0), np.inf)
-        return t_hit.min(axis=1)
+        return np.where(hit, np.maximum(t_near, 0.0), np.inf).min(axis=1)
 
     def route(self, world: World, s: WorldState) -> np.ndarray:
         rm = world.roadmap

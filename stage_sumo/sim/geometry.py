@@ -101,7 +101,8 @@ class Polyline:
         """Closest point on the polyline, optionally only among segments overlapping [s_min, s_max]."""
         a = self.points[:-1]
         rel_x, rel_y = x - a[:, 0], y - a[:, 1]
-        t = np.clip(rel_x * self.seg_dir[:, 0] + rel_y * self.seg_dir[:, 1], 0.0, self.seg_len)
+        # minimum/maximum, not np.clip: the same values at a fraction of the call overhead.
+        t = np.minimum(np.maximum(rel_x * self.seg_dir[:, 0] + rel_y * self.seg_dir[:, 1], 0.0), self.seg_len)
         fx = a[:, 0] + t * self.seg_dir[:, 0]
         fy = a[:, 1] + t * self.seg_dir[:, 1]
         dist2 = (x - fx) ** 2 + (y - fy) ** 2

@@ -17,7 +17,7 @@ import sumolib
 from PIL import Image, ImageDraw
 
 from stage_sumo.errors import UserError
-from stage_sumo.sim.geometry import Polyline, wrap_angle
+from stage_sumo.sim.geometry import Polyline
 from stage_sumo.sim.scenario import Scenario
 
 RASTER_RESOLUTION_M = 0.25
@@ -209,17 +209,18 @@ class RoadMap:
         self._seg_owner = np.concatenate(owner)
         self._seg_half_width = np.array([self._lane_list[k].width / 2 for k in self._seg_owner])
         self._seg_on_route = np.array([self._lane_list[k].id in self.route_lane_ids for k in self._seg_owner])
+        self._seg_match_width = self._seg_half_width + 0.25  # a point this close to a centre line is in the lane
 
     def match_lane(self, x: float, y: float, heading: float) -> LaneMatch:
         """The lane containing (x, y) whose direction agrees with the heading; route lanes win ties."""
         rel_x = x - self._seg_a[:, 0]
         rel_y = y - self._seg_a[:, 1]
-        t = np.clip(rel_x * self._seg_dir[:, 0] + rel_y * self._seg_dir[:, 1], 0.0, self._seg_len)
+        t = np.minimum(np.maximum(rel_x * self._seg_dir[:, 0] + rel_y * self._seg_dir[:, 1], 0.0), self._seg_len)
         dx = rel_x - t * self._seg_dir[:, 0]
         dy = rel_y - t * self._seg_dir[:, 1]
         dist = np.hypot(dx, dy)
-        herr = wrap_angle(heading - self._seg_heading)
-        ok = (dist <= self._seg_half_width + 0.25) & (np.abs(herr) < math.pi / 2)
+        herr = (heading - self._seg_heading + np.pi) % (2 * np.pi) - np.pi  # wrap_angle, inlined
+        ok = (dist <= self._seg_match_width) & (np.abs(herr) < math.pi / 2)
         if not ok.any():
             return LaneMatch(None)
         # Route lanes first, then the nearest centre line.
