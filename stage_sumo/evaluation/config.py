@@ -60,6 +60,8 @@ class EvalConfig:
     workers: processes (one SUMO each); results do not depend on it.
     torch_threads: torch threads per process for the policies (set once per process; 1 = the
         fastest at batch 1, and results then match bit for bit whatever the worker count).
+    ray_address: run the episodes on this Ray cluster instead ("auto", "local", HOST:PORT); see
+        `stage_sumo.parallel.Backend`. Results do not depend on it either.
     criteria: thresholds of the ✓ / ✗ decisions.
     """
 
@@ -75,6 +77,7 @@ class EvalConfig:
     plan_every_steps: int = 20
     workers: int = 1
     torch_threads: int = 1
+    ray_address: str | None = None
     criteria: CapabilityCriteria = field(default_factory=CapabilityCriteria)
 
     def __post_init__(self):
@@ -105,6 +108,12 @@ class EvalConfig:
         # The expert rows need the presets, whatever else was asked for.
         levels = set(float(a) for a in self.aggressiveness) | set(PRESET_AGGRESSIVENESS.values())
         object.__setattr__(self, "aggressiveness", tuple(sorted(levels)))
+
+    @property
+    def backend(self):
+        from stage_sumo.parallel import Backend
+
+        return Backend(workers=self.workers, ray_address=self.ray_address)
 
     @property
     def seed_list(self) -> list[int]:
