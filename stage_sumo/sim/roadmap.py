@@ -17,7 +17,7 @@ import sumolib
 from PIL import Image, ImageDraw
 
 from stage_sumo.errors import UserError
-from stage_sumo.sim.geometry import Polyline
+from stage_sumo.sim.geometry import Polyline, wrap_angle
 from stage_sumo.sim.scenario import Scenario
 
 RASTER_RESOLUTION_M = 0.25
