@@ -139,6 +139,11 @@ def test_without_a_display_it_runs_headless_and_says_so(checkpoint):
     assert proc.stdout.splitlines()[0] == "stage-sumo drive: no display found, running headless"
 
 
+def test_bad_torch_threads_is_one_line():
+    proc = _cli("--torch-threads", "0", "--headless")
+    assert proc.returncode == 2 and "--torch-threads" in proc.stderr and proc.stderr.strip().count("\n") == 0
+
+
 def test_the_bundled_model_drives_without_a_checkpoint(tmp_path):
     """No --checkpoint: the bundled model drives, and its report is the episode SUMO ran.
 
@@ -148,10 +153,13 @@ def test_the_bundled_model_drives_without_a_checkpoint(tmp_path):
     run this on `--scenario all` and require `completed` on every scenario.
     """
     report = tmp_path / "bundled.json"
-    proc = _cli("--style", "0.8", "--scenario", "left_turn", "--headless", "--report", str(report))
+    # torch would take 2 threads from the environment; inference sets its own 1 (the default).
+    proc = _cli("--style", "0.8", "--scenario", "left_turn", "--headless", "--report", str(report),
+                env_extra={"OMP_NUM_THREADS": "2"})
     assert proc.returncode == 0, proc.stderr
     data = json.loads(report.read_text())
     assert data["checkpoint"].endswith("stage_cpu.pt")
+    assert data["torch_threads"] == 1
     episode = data["episodes"][0]
     assert episode["outcome"] == "completed" and episode["route_completion"] == pytest.approx(1.0)
     assert episode["style"] == 0.8 and episode["mean_speed"] > 3.0

@@ -51,8 +51,12 @@ class ResultCache:
 
 
 def run_jobs(jobs: list[EpisodeJob], cache: ResultCache, backend: Backend = Backend(), desc: str = "episodes",
-             progress: bool = True) -> dict[str, dict]:
-    """Every job's result by key: cached ones read back, the others driven (here, in processes or on Ray)."""
+             progress: bool = True, torch_threads: int = 1) -> dict[str, dict]:
+    """Every job's result by key: cached ones read back, the others driven (here, in processes or on Ray).
+
+    `torch_threads` is set once in each worker process (and before each Ray task); a serial run
+    sets it in this process and restores the caller's setting afterwards.
+    """
     from tqdm import tqdm
 
     unique = {job.key: job for job in jobs}
@@ -83,7 +87,7 @@ def run_jobs(jobs: list[EpisodeJob], cache: ResultCache, backend: Backend = Back
             import torch
 
             threads = torch.get_num_threads()
-            torch.set_num_threads(1)
+            init_worker(torch_threads)
             try:
                 for job in pending:
                     take(run_job_safely(job))
@@ -91,7 +95,7 @@ def run_jobs(jobs: list[EpisodeJob], cache: ResultCache, backend: Backend = Back
                 torch.set_num_threads(threads)
                 close_worlds()
         else:
-            work = Work(run=run_job_safely, setup=init_worker, teardown=close_worlds)
+            work = Work(run=run_job_safely, setup=init_worker, setup_args=(torch_threads,), teardown=close_worlds)
             with closing(run_episodes(work, pending, backend, describe=EpisodeJob.describe)) as finished:
                 for _job, result in finished:
                     take(result)
