@@ -19,13 +19,16 @@ PNGS = ("style_behaviour.png", "style_response.png", "imitation.png", "scripted_
 
 
 @pytest.fixture(scope="module")
-def baselines(tmp_path_factory):
-    """DIR/<variant>/last.pt for all five variants (tiny preset, synthetic data: seeds 0-5, never eval seeds)."""
+def baselines(tmp_path_factory, gail_run):
+    """DIR/<variant>/last.pt for all five variants (tiny preset, synthetic data: seeds 0-5, never eval seeds)
+    and DIR/gail/last.pt (the tiny real GAIL run of conftest.py)."""
     root = tmp_path_factory.mktemp("eval_ckpt")
     directory = root / "baselines"
     for variant in VARIANTS:
         (directory / variant).mkdir(parents=True)
         shutil.copy(tiny_checkpoint(root / "work", variant), directory / variant / "last.pt")
+    (directory / "gail").mkdir()
+    shutil.copy(gail_run.checkpoint, directory / "gail" / "last.pt")
     return directory
 
 
@@ -39,7 +42,8 @@ def _strip(results: dict) -> dict:
 
 def test_tiny_end_to_end_report_with_every_variant(baselines, tmp_path, capsys):
     out = tmp_path / "report"
-    code = _eval("--baselines", str(baselines), "--variants", ",".join(VARIANTS), "--out", str(out), "--seeds", "1",
+    code = _eval("--baselines", str(baselines), "--variants", ",".join(VARIANTS + ("gail",)), "--out", str(out),
+                 "--seeds", "1",
                  "--styles", "-1", "0", "1", "--max-steps", "25", "--imitation-episodes", "1")
     assert code == 0, capsys.readouterr().err
     for name in ("report.md", "results.json", "episodes.jsonl", *PNGS):
@@ -53,18 +57,20 @@ def test_tiny_end_to_end_report_with_every_variant(baselines, tmp_path, capsys):
     assert results["seeds"] == [100000]
     table = {row["method"]: row for row in results["table"]}
     assert list(table) == ["bc", "gail", "cvae", "cvae-discrete", "bc-pref", "stage", "expert"]
-    assert table["gail"]["status"] == "absent"
-    for name in VARIANTS:
+    for name in VARIANTS + ("gail",):
         row = table[name]
         assert row["status"] == "measured" and 0.0 <= row["completion_mean_pct"] <= 100.0
         assert row["controllability"] in (True, False) and row["continuity"] in (True, False)
     # No style input: crossed without measurement. One seed x 3 styles cannot show significance either.
-    assert table["bc"]["controllability"] is False and table["bc"]["controllability_reason"] == "no style input"
+    for name in ("bc", "gail"):
+        assert table[name]["controllability"] is False and table[name]["controllability_reason"] == "no style input"
+        assert table[name]["continuity"] is False
     assert table["stage"]["controllability"] is False
     safety = results["safety"]
     assert safety["methods"]["stage"]["overall"]["episodes"] == 9            # 3 scenarios x 3 styles
     assert safety["methods"]["cvae-discrete"]["overall"]["episodes"] == 9    # its classes -1/0/1
     assert safety["methods"]["bc"]["overall"]["episodes"] == 3               # once per scenario
+    assert safety["methods"]["gail"]["overall"]["episodes"] == 3             # the same: no style input
     assert set(safety["scripted"]) == {"conservative", "normal", "aggressive"}
     assert sum(safety["expert"]["throttle_brake"]["fractions"]) == pytest.approx(1.0)
     assert set(results["behaviour"]) == {"left_turn", "right_turn", "straight"}
@@ -89,7 +95,7 @@ def test_tiny_end_to_end_report_with_every_variant(baselines, tmp_path, capsys):
 
     report = (out / "report.md").read_text()
     assert "| Method | Style Controllability | Style Continuity | Average Completion Rate / % |" in report
-    assert "GAIL | absent" in report and "![style behaviour](style_behaviour.png)" in report
+    assert "| GAIL | ✘ | ✘ |" in report and "![style behaviour](style_behaviour.png)" in report
 
     # An existing report is not replaced without --overwrite.
     assert _eval("--checkpoint", str(baselines / "stage" / "last.pt"), "--out", str(out), "--seeds", "1") == 2

@@ -132,17 +132,22 @@ def test_controllability_and_continuity_decisions():
     assert capability.controllability(good, strict).ok is False
 
 
-def test_headline_rows_mark_gail_absent_and_missing_baselines():
+def test_headline_rows_mark_methods_not_evaluated_and_gail_measured_without_style():
     config = EvalConfig(seeds=1)
     block = {"mean_pct": 90.0, "std_pct": 5.0, "episodes": 3}
     safety = {"methods": {"stage": {"overall": block}}, "expert": {"overall": {**block, "mean_pct": 100.0}}}
     alignment = {"style_response": {"stage": _response({"a": (0.9, 1e-6, 5, True)})}}
     rows = {r["method"]: r for r in capability.headline_rows(alignment, safety, config)}
     assert [r for r in rows] == ["bc", "gail", "cvae", "cvae-discrete", "bc-pref", "stage", "expert"]
-    assert rows["gail"]["status"] == "absent"
+    assert rows["gail"]["status"] == "not evaluated" and "stage-sumo gail" in rows["gail"]["note"]
     assert rows["bc"]["status"] == "not evaluated"
     assert rows["stage"]["controllability"] is True and rows["stage"]["completion_mean_pct"] == 90.0
     assert rows["expert"]["controllability"] is None and rows["expert"]["completion_mean_pct"] == 100.0
+    safety["methods"]["gail"] = {"overall": {**block, "mean_pct": 40.0}}
+    alignment["style_response"]["gail"] = {"style_input": False}
+    gail = {r["method"]: r for r in capability.headline_rows(alignment, safety, config)}["gail"]
+    assert gail["status"] == "measured" and gail["completion_mean_pct"] == 40.0
+    assert gail["controllability"] is False and gail["continuity"] is False
 
 
 # --- recording: encoder inputs match the dataset's definition ---------------------------------------

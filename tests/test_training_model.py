@@ -211,7 +211,7 @@ def test_config_validates_fields_and_rejects_unknown_ones(tmp_path):
     with pytest.raises(ConfigError, match="num_heads"):
         StageConfig(hidden_dim=30, num_heads=4)
     with pytest.raises(ConfigError, match="variant"):
-        StageConfig(variant="gail")
+        StageConfig(variant="dagger")
     path = tmp_path / "bad.yaml"
     path.write_text("preset: tiny\nhidden_dim: 64\nlearning_rat: 0.1\n")
     with pytest.raises(ConfigError, match="learning_rat"):

@@ -20,7 +20,11 @@ from training.errors import ConfigError
 #: The method and the paper's baselines, all trained by the same code path.
 #: stage: style value + VAE latent; bc: no action-modality token; cvae: VAE latent only;
 #: cvae-discrete: VAE latent + a 3-class style from score terciles; bc-pref: style value only.
-VARIANTS = ("stage", "bc", "cvae", "cvae-discrete", "bc-pref")
+#: gail: BC's network (no modality token) trained adversarially online in the simulator by
+#: `stage-sumo gail` (stage_sumo/gail/), not by `stage-sumo train`, which reads files only.
+VARIANTS = ("stage", "bc", "cvae", "cvae-discrete", "bc-pref", "gail")
+OFFLINE_VARIANTS = ("stage", "bc", "cvae", "cvae-discrete", "bc-pref")
+"""The variants `stage-sumo train` trains from a dataset."""
 IMAGE_ENCODERS = ("small_cnn", "resnet18")
 
 
@@ -41,7 +45,7 @@ def variant_uses_latent(variant: str) -> bool:
 
 def variant_uses_modality(variant: str) -> bool:
     """Whether the action-modality module (and its encoder token) exists at all."""
-    return variant != "bc"
+    return variant not in ("bc", "gail")
 
 
 def variant_needs_pairs(variant: str) -> bool:

@@ -69,6 +69,11 @@ class ModalityPosterior:
     latent_logvar: torch.Tensor | None
 
 
+def squash_controls(raw: torch.Tensor) -> torch.Tensor:
+    """Raw control-head outputs [..., 3] -> steer (tanh, [-1, 1]), throttle and brake (sigmoid, [0, 1])."""
+    return torch.cat([torch.tanh(raw[..., :1]), torch.sigmoid(raw[..., 1:])], dim=-1)
+
+
 def _group_norm(channels: int) -> nn.GroupNorm:
     # GroupNorm, not BatchNorm: statistics per sample, so results do not depend on how the
     # global batch is split across DDP processes, and batch-1 inference behaves like training.
@@ -249,6 +254,21 @@ class StagePolicyModel(nn.Module):
         self.trajectory_head = nn.Linear(hidden, 2)
         self.control_head = nn.Linear(hidden, NUM_CONTROLS)
 
+    def observation_tokens(self, observation: Mapping[str, torch.Tensor]) -> list[torch.Tensor]:
+        """The observation encoders: BEV grid tokens, one token per vector feature, one per history entity."""
+        image = observation[self.image_feature]
+        batch = image.shape[0]
+        feature_map = self.image_pool(self.image_projection(self.image_encoder(image)))
+        tokens = [feature_map.flatten(2).transpose(1, 2)]
+        for name, projection in self.vector_projections.items():
+            values = observation[name]
+            if name in self.entity_features:
+                entities = projection(values.reshape(batch, values.shape[1], -1))
+                tokens.append(entities + self.entity_embeddings[name])
+            else:
+                tokens.append(projection(values.reshape(batch, -1)).unsqueeze(1))
+        return tokens
+
     def encode_modality(self, observation: Mapping[str, torch.Tensor],
                         action: Mapping[str, torch.Tensor]) -> ModalityPosterior:
         """The action-modality encoder alone (style value / class logits, VAE posterior)."""
@@ -267,15 +287,7 @@ class StagePolicyModel(nn.Module):
         """
         image = observation[self.image_feature]
         batch = image.shape[0]
-        feature_map = self.image_pool(self.image_projection(self.image_encoder(image)))
-        tokens = [feature_map.flatten(2).transpose(1, 2)]
-        for name, projection in self.vector_projections.items():
-            values = observation[name]
-            if name in self.entity_features:
-                entities = projection(values.reshape(batch, values.shape[1], -1))
-                tokens.append(entities + self.entity_embeddings[name])
-            else:
-                tokens.append(projection(values.reshape(batch, -1)).unsqueeze(1))
+        tokens = self.observation_tokens(observation)
 
         posterior = ModalityPosterior(None, None, None, None)
         if self.modality_projection is not None:
@@ -301,12 +313,26 @@ class StagePolicyModel(nn.Module):
                 token_parts.append(z)
             tokens.append(self.modality_projection(torch.cat(token_parts, dim=1)).unsqueeze(1))
 
-        sequence = torch.cat(tokens, dim=1) + self.token_position
-        memory = self.encoder(sequence)
-        queries = self.queries.unsqueeze(0).expand(batch, -1, -1)
-        decoded = self.decoder(queries, memory)
+        decoded = self.decode(tokens)
         trajectory = self.trajectory_head(decoded[:, : self.chunk_size])
-        raw_controls = self.control_head(decoded[:, self.chunk_size])
-        controls = torch.cat([torch.tanh(raw_controls[:, :1]), torch.sigmoid(raw_controls[:, 1:])], dim=1)
+        controls = squash_controls(self.control_head(decoded[:, self.chunk_size]))
         return ModelOutput(trajectory, controls, posterior.style_value, posterior.style_logits,
                            posterior.latent_mean, posterior.latent_logvar)
+
+    def decode(self, tokens: list[torch.Tensor]) -> torch.Tensor:
+        """Token list -> the decoder output [B, chunk_size + 1, hidden] (trajectory queries, then the control query)."""
+        sequence = torch.cat(tokens, dim=1) + self.token_position
+        memory = self.encoder(sequence)
+        queries = self.queries.unsqueeze(0).expand(sequence.shape[0], -1, -1)
+        return self.decoder(queries, memory)
+
+    def control_features(self, observation: Mapping[str, torch.Tensor]) -> torch.Tensor:
+        """The control query's decoder output [B, hidden] for a normalised observation (no modality token).
+
+        `control_head` maps it to the raw controls; GAIL's PPO actor is this trunk with its own
+        copy of that head (see training/adversarial.py), so a BC checkpoint warm-starts it exactly.
+        """
+        if self.modality_projection is not None:
+            raise RuntimeError(f"variant {self.variant!r} needs its modality token; control_features is for "
+                               "variants without one (bc, gail)")
+        return self.decode(self.observation_tokens(observation))[:, self.chunk_size]

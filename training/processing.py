@@ -61,12 +61,18 @@ class Normalizer:
         return self
 
     def normalize_observation(self, observation: Mapping[str, torch.Tensor]) -> dict[str, torch.Tensor]:
-        """Raw observation tensors ([B, *shape]) -> the model's inputs (float32)."""
+        """Raw observation tensors ([B, *shape]) -> the model's inputs (float32).
+
+        Only the features given are normalised (GAIL's discriminator reads the vectors alone);
+        the model itself fails on a missing one, and the inference API checks inputs first.
+        """
         out = {}
         for name in self.image_features:
-            out[name] = observation[name].float() * BEV_SCALE
+            if name in observation:
+                out[name] = observation[name].float() * BEV_SCALE
         for name, (mean, std) in self.observation_stats.items():
-            out[name] = (observation[name].float() - mean) / std
+            if name in observation:
+                out[name] = (observation[name].float() - mean) / std
         return out
 
     def normalize_trajectory(self, trajectory: torch.Tensor) -> torch.Tensor:

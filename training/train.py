@@ -24,6 +24,7 @@ from tqdm import tqdm
 
 from training.checkpoint import load_checkpoint, save_checkpoint
 from training.configuration import (
+    OFFLINE_VARIANTS,
     StageConfig,
     variant_needs_pairs,
     variant_uses_discrete_style,
@@ -301,6 +302,9 @@ def _restart_metrics(path: Path, resume_step: int | None) -> None:
 def train(data_dir: str | Path, pairs_path: str | Path | None, out_dir: str | Path, config: StageConfig, *,
           resume: bool = False, overwrite: bool = False, progress: bool = True) -> TrainResult:
     """Train (or, with resume, continue) a policy; write metrics.jsonl, best.pt and last.pt into out_dir."""
+    if config.variant not in OFFLINE_VARIANTS:
+        raise ConfigError(f"variant {config.variant!r} learns online in the simulator: train it with "
+                          f"`stage-sumo gail DATA_DIR --out DIR` (see stage_sumo/gail/README.md)")
     out_dir = Path(out_dir)
     _check_output_dir(out_dir, resume, overwrite)
     saved = None

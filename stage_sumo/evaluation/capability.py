@@ -5,7 +5,7 @@ The paper marks ✓/✗ by design. Here each mark is a measured verdict (thresho
 - controllable: in every scenario, Spearman ρ(style set, rule aggressiveness) >= min_rho, p < max_p;
 - continuous: in every scenario, >= min_levels distinct increasing levels of the per-style mean
   rule score across the sweep's styles, and no decrease;
-- no style input (bc, cvae): ✗ for both, nothing to measure. GAIL is not implemented: absent.
+- no style input (bc, cvae, gail): ✗ for both, nothing to measure.
 """
 
 from __future__ import annotations
@@ -67,16 +67,15 @@ def headline_rows(alignment: dict, safety: dict, config: EvalConfig) -> list[dic
     rows = []
     for name in TABLE_ORDER:
         row = {"method": name, "label": LABELS[name]}
-        if name == "gail":
-            row.update(status="absent", note="not implemented in this project")
-        elif name == "expert":
+        if name == "expert":
             overall = safety["expert"]["overall"]
             row.update(status="measured", controllability=None, continuity=None,
                        completion_mean_pct=overall["mean_pct"], completion_std_pct=overall["std_pct"],
                        episodes=overall["episodes"])
         elif name not in safety["methods"]:
-            row.update(status="not evaluated",
-                       note="pass --baselines DIR (see `stage-sumo eval --train-baselines`)")
+            how = ("train it with `stage-sumo gail` into DIR/gail and pass --baselines DIR --variants ...,gail"
+                   if name == "gail" else "pass --baselines DIR (see `stage-sumo eval --train-baselines`)")
+            row.update(status="not evaluated", note=how)
         else:
             ctrl = controllability(response[name], config)
             cont = continuity(response[name], config)

@@ -17,7 +17,10 @@ from stage_sumo.errors import UserError
 BASELINE_VARIANTS = ("bc", "cvae", "cvae-discrete", "bc-pref")
 """What `--baselines DIR` evaluates by default; `stage` may be named too (then DIR/stage is the STAGE row)."""
 
-ALL_VARIANTS = ("stage", *BASELINE_VARIANTS)
+ONLINE_VARIANTS = ("gail",)
+"""Variants trained online in the simulator (`stage-sumo gail`): named explicitly in --variants."""
+
+ALL_VARIANTS = ("stage", *BASELINE_VARIANTS, *ONLINE_VARIANTS)
 
 LABELS = {
     "bc": "BC (DETR-style)",
@@ -78,6 +81,18 @@ def training_episodes(path: Path) -> set[tuple[str, int]]:
     from training.checkpoint import load_checkpoint
 
     state = load_checkpoint(path).get("training_state", {}) or {}
+    return _episode_keys(state)
+
+
+def rollout_seed_range(path: Path) -> tuple[int, int] | None:
+    """[low, high) of the seeds an online method (GAIL) drove its own training episodes with, or None."""
+    from training.checkpoint import load_checkpoint
+
+    value = (load_checkpoint(path).get("training_state", {}) or {}).get("rollout_seed_range")
+    return (int(value[0]), int(value[1])) if value else None
+
+
+def _episode_keys(state: dict) -> set[tuple[str, int]]:
     seen = set()
     for episode_id in list(state.get("train_episodes", []) or []) + list(state.get("val_episodes", []) or []):
         match = _EPISODE_ID.match(str(episode_id))
@@ -148,6 +163,11 @@ def check_unseen(methods: list[Method], scenarios: list[str], seeds: list[int]) 
     """Fail if an evaluation seed of a scenario was in a checkpoint's training or validation data."""
     wanted = {(s, seed) for s in scenarios for seed in seeds}
     for method in methods:
+        seed_range = rollout_seed_range(Path(method.checkpoint))
+        inside = [seed for seed in seeds if seed_range and seed_range[0] <= seed < seed_range[1]]
+        if inside:
+            raise UserError(f"seed {inside[0]} is in the range of {method.checkpoint}'s own training rollouts "
+                            f"[{seed_range[0]}, {seed_range[1]}); choose another --first-seed")
         overlap = sorted(wanted & training_episodes(Path(method.checkpoint)))
         if overlap:
             scenario, seed = overlap[0]

@@ -18,7 +18,7 @@ from stage_sumo.sim.geometry import box_corners
 
 DPI = 110
 METHOD_COLOURS = {"stage": "tab:blue", "bc-pref": "tab:green", "cvae-discrete": "tab:orange", "bc": "tab:gray",
-                  "cvae": "tab:purple", "expert": "black"}
+                  "gail": "tab:red", "cvae": "tab:purple", "expert": "black"}
 
 
 def _style_colour(style: float):

@@ -35,9 +35,7 @@ def _table(header: list[str], rows: list[list[str]]) -> list[str]:
 def _headline(results: dict) -> list[str]:
     rows = []
     for row in results["table"]:
-        if row["status"] == "absent":
-            rows.append([row["label"], "absent", "absent", f"absent ({row['note']})"])
-        elif row["status"] == "not evaluated":
+        if row["status"] == "not evaluated":
             rows.append([row["label"], "not evaluated", "not evaluated", row["note"]])
         else:
             acr = _acr({"mean_pct": row["completion_mean_pct"], "std_pct": row["completion_std_pct"]})
@@ -56,9 +54,10 @@ def _decisions(results: dict, config: EvalConfig) -> list[str]:
         f"{c.min_levels(len(config.styles))} distinct increasing levels over the {len(config.styles)} styles and never "
         f"decreases (a step counts when the same-seed mean difference exceeds max({c.level_floor}, "
         f"{c.level_se_multiple} × its standard error)).",
-        "- Methods without a style input (BC, CVAE) get ✘ for both; the paper marks CVAE and GAIL as continuous "
-        "because their latent is continuous, but a user cannot set it, so here it does not count.",
-        "- GAIL is not implemented in this project (marked absent). The expert is the scripted `normal` driver.",
+        "- Methods without a style input (BC, GAIL, CVAE) get ✘ for both; the paper marks CVAE and GAIL as "
+        "continuous because their latent is continuous, but a user cannot set it, so here it does not count.",
+        "- GAIL is trained online by `stage-sumo gail` (PPO in SUMO against a discriminator on the same "
+        "demonstrations); its budget is in its checkpoint's summary. The expert is the scripted `normal` driver.",
         "",
     ]
     for row in results["table"]:
