@@ -128,6 +128,18 @@ def test_bad_input_is_one_line_and_exit_2(gail_run, tmp_path, capsys):
     _one_line_error(capsys, "stage-sumo gail")
 
 
+def test_train_baselines_trains_gail_only_when_named_and_skips_a_finished_run(gail_run, tmp_path, capsys):
+    out = tmp_path / "baselines"
+    shutil.copytree(gail_run.out_dir, out / "gail")
+    args = ["eval", "--train-baselines", "--no-progress", "--data", str(gail_run.data_dir), "--pairs", "unused",
+            "--out", str(out), "--variants", "gail"]
+    assert main([*args, "--gail-env-steps", str(TINY_ENV_STEPS)]) == 0
+    assert f"gail: already trained to {TINY_ENV_STEPS} env steps, skipped" in capsys.readouterr().out
+    assert json.loads((out / "baselines.json").read_text())["variants"]["gail"]["dir"] == "gail"
+    assert main([*args, "--gail-env-steps", "0"]) == 2
+    _one_line_error(capsys, "--gail-env-steps")
+
+
 def test_envs_pass_gymnasium_check_env():
     env = StageSumoEnv("straight")
     try:

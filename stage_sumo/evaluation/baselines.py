@@ -6,6 +6,11 @@ steps and the same seed. Each variant goes to DIR/<variant>/ (best.pt, last.pt, 
 the layout `stage-sumo eval --baselines DIR` reads. A variant already trained to the budget is
 skipped, one trained part-way is resumed (`--resume` semantics: bit-exact continuation), so an
 interrupted run is simply run again.
+
+`gail` (named in --variants; it is not a default: it drives the simulator for its whole budget)
+is trained by `stage-sumo gail` on the same data and seed into DIR/gail/, warm-started from
+DIR/bc/ when that variant is in the same directory (else it trains its own BC warm start), with
+`gail_env_steps` simulator steps.
 """
 
 from __future__ import annotations
@@ -15,7 +20,7 @@ from pathlib import Path
 
 from stage_sumo.closed_loop import write_json_atomic
 from stage_sumo.errors import UserError
-from stage_sumo.evaluation.methods import ALL_VARIANTS
+from stage_sumo.evaluation.methods import ALL_VARIANTS, ONLINE_VARIANTS
 
 MANIFEST = "baselines.json"
 """DIR/baselines.json: what was trained, from what, with which config (written after every variant)."""
@@ -46,13 +51,41 @@ def _trained_step(path: Path, variant: str) -> int | None:
     return int(payload["training_state"]["step"])
 
 
+def _train_gail(data_dir: str, out: Path, config_spec: str | None, seed: int | None, env_steps: int | None,
+                overwrite: bool, progress: bool) -> dict:
+    from stage_sumo.gail.config import GailConfig
+    from stage_sumo.gail.train import LAST_CHECKPOINT as GAIL_LAST, train_gail
+    from training.train import BEST_CHECKPOINT
+
+    values = GailConfig().to_dict()
+    if env_steps is not None:
+        values["total_env_steps"] = env_steps
+    if seed is not None:
+        values["seed"] = seed
+    config = GailConfig.from_dict(values)
+    target = out / "gail"
+    warm_start = out / "bc" / BEST_CHECKPOINT
+    if not warm_start.is_file():
+        warm_start = out / "bc" / "last.pt"
+    step = None if overwrite else _trained_step(target / GAIL_LAST, "gail")
+    if step is not None and step >= config.total_env_steps:
+        print(f"gail: already trained to {step} env steps, skipped", flush=True)
+    else:
+        print(f"gail: {'resuming' if step is not None else 'training'} to {config.total_env_steps} env steps "
+              f"({target})", flush=True)
+        train_gail(data_dir, target, config, network_spec=config_spec,
+                   warm_start=str(warm_start) if warm_start.is_file() else None, resume=step is not None,
+                   overwrite=overwrite, progress=progress)
+    return {"dir": "gail", "gail_config": config.to_dict()}
+
+
 def train_baselines(data_dir: str, pairs: str, out_dir: str, config_spec: str | None = None,
                     max_steps: int | None = None, seed: int | None = None, variants: list[str] | None = None,
-                    overwrite: bool = False, progress: bool = True) -> dict:
+                    overwrite: bool = False, progress: bool = True, gail_env_steps: int | None = None) -> dict:
     from training.errors import TrainingError
     from training.train import LAST_CHECKPOINT, train
 
-    variants = list(variants or ALL_VARIANTS)
+    variants = list(variants or [v for v in ALL_VARIANTS if v not in ONLINE_VARIANTS])
     unknown = [v for v in variants if v not in ALL_VARIANTS]
     if unknown:
         raise UserError(f"unknown variant '{unknown[0]}' (choose from {', '.join(ALL_VARIANTS)})")
@@ -67,7 +100,12 @@ def train_baselines(data_dir: str, pairs: str, out_dir: str, config_spec: str | 
                      "config": config_spec or "cpu"})
     manifest.setdefault("variants", {})
     try:
-        for variant in variants:
+        for variant in sorted(variants, key=lambda v: v in ONLINE_VARIANTS):  # gail after bc, its warm start
+            if variant in ONLINE_VARIANTS:
+                manifest["variants"][variant] = _train_gail(data_dir, out, config_spec, seed, gail_env_steps,
+                                                            overwrite, progress)
+                write_json_atomic(manifest_path, manifest)
+                continue
             config = _config(config_spec, variant, max_steps, seed)
             target = out / variant
             step = None if overwrite else _trained_step(target / LAST_CHECKPOINT, variant)

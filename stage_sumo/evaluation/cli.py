@@ -12,6 +12,8 @@ examples:
   stage-sumo eval --checkpoint ckpt/best.pt --out report/                        # STAGE + the scripted expert
   stage-sumo eval --train-baselines --data data/ --pairs pairs/pairs.parquet --out baselines/
   stage-sumo eval --baselines baselines/ --variants stage,bc,cvae,cvae-discrete,bc-pref --out report/ --workers 2
+  stage-sumo eval --train-baselines --data data/ --pairs pairs/pairs.parquet --out baselines/ --variants bc,gail
+  stage-sumo eval --baselines baselines/ --variants bc,gail --out report/       # GAIL from baselines/gail/last.pt
   stage-sumo eval --checkpoint ckpt/best.pt --seeds 2 --styles -1 0 1 --scenario left_turn --max-steps 200 --out quick/
 
 writes REPORT_DIR/report.md (the headline table and every experiment), results.json (all numbers),
@@ -42,8 +44,9 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--baselines", metavar="DIR", help="a directory of DIR/<variant>/best.pt (or last.pt), as "
                    "--train-baselines writes it")
     p.add_argument("--variants", metavar="LIST", help="comma-separated variants to train (--train-baselines, "
-                   "default all five) or to read from --baselines (default bc,cvae,cvae-discrete,bc-pref; name "
-                   "'stage' too to take STAGE from DIR/stage instead of --checkpoint)")
+                   "default all five offline ones; name 'gail' too to train it online) or to read from --baselines "
+                   "(default bc,cvae,cvae-discrete,bc-pref; name 'stage' too to take STAGE from DIR/stage instead "
+                   "of --checkpoint, 'gail' for DIR/gail)")
     p.add_argument("--out", required=True, metavar="DIR", help="the report directory (with --train-baselines: "
                    "the baselines directory)")
     p.add_argument("--seeds", type=int, default=20, help="episodes per scenario and style (default: 20)")
@@ -73,6 +76,8 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     g.add_argument("--pairs", metavar="PAIRS", help="pairs.parquet of `stage-sumo score` (scores.parquet beside it)")
     g.add_argument("--config", metavar="PRESET|FILE", help="trainer config for every variant (default: cpu)")
     g.add_argument("--seed", type=int, help="training seed for every variant (default: the config's)")
+    g.add_argument("--gail-env-steps", type=int, metavar="N", help="simulator steps of GAIL when 'gail' is in "
+                   "--variants (default 40000; see `stage-sumo gail`)")
     p.set_defaults(func=run)
 
 
@@ -92,8 +97,11 @@ def _train(args: argparse.Namespace) -> int:
             raise UserError(f"--{flag} is for evaluation; --train-baselines trains into --out")
     if args.max_steps is not None and args.max_steps < 1:
         raise UserError(f"--max-steps must be >= 1, got {args.max_steps}")
+    if args.gail_env_steps is not None and args.gail_env_steps < 1:
+        raise UserError(f"--gail-env-steps must be >= 1, got {args.gail_env_steps}")
     manifest = train_baselines(args.data, args.pairs, args.out, args.config, args.max_steps, args.seed,
-                               _names(args.variants), overwrite=args.overwrite, progress=not args.no_progress)
+                               _names(args.variants), overwrite=args.overwrite, progress=not args.no_progress,
+                               gail_env_steps=args.gail_env_steps)
     print(f"baselines in {args.out}: {', '.join(manifest['variants'])}; evaluate with "
           f"`stage-sumo eval --baselines {args.out} --variants {','.join(manifest['variants'])} --out REPORT_DIR`")
     return 0
@@ -118,7 +126,7 @@ def _evaluate(args: argparse.Namespace) -> int:
     from stage_sumo.evaluation.methods import resolve_methods
     from stage_sumo.evaluation.pipeline import evaluate, resolve_scenarios
 
-    for flag in ("data", "pairs", "config", "seed"):
+    for flag in ("data", "pairs", "config", "seed", "gail_env_steps"):
         if getattr(args, flag) is not None:
             raise UserError(f"--{flag} is only for --train-baselines")
     options = {"seeds": args.seeds, "styles": _floats(args.styles, "--styles") or DEFAULT_STYLES,
