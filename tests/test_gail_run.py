@@ -157,7 +157,8 @@ def test_envs_pass_gymnasium_check_env():
 
 
 @pytest.mark.parametrize("outcome, kind", [("completed", "completed"), ("collision", "failed"), ("off_road", "failed"),
-                                           ("off_route", "failed"), ("timeout", None), ("sumo_error", None)])
+                                           ("off_route", "failed"), ("wrong_way", "failed"), ("conflict", "failed"),
+                                           ("timeout", None), ("sumo_error", None)])
 def test_episode_ends_map_to_absorbing_states(outcome, kind):
     from stage_sumo.gail.envs import absorbing_kind
 

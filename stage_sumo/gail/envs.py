@@ -23,6 +23,7 @@ from stable_baselines3.common.vec_env import SubprocVecEnv, VecEnvWrapper
 
 from stage_sumo.collect.format import SEED_RANGE
 from stage_sumo.env import StageSumoEnv
+from stage_sumo.sim.world import FAILURE_OUTCOMES
 from training.adversarial import ABSORBING_KINDS, Discriminator, absorbing_return, gail_reward, normalize
 from training.modeling import squash_controls
 from training.processing import Normalizer
@@ -32,15 +33,16 @@ ROLLOUT_SEED_LOW = SEED_RANGE
 SEED_RANGE and `eval` starts at 100000, so a generator episode is never an evaluation episode."""
 ROLLOUT_SEED_HIGH = 2**31 - 1
 
-FAILURE_OUTCOMES = ("collision", "off_road", "off_route")
-"""Outcomes that end an episode in the `failed` absorbing state (the policy's doing)."""
+ABSORBING_FAILURES = tuple(o for o in FAILURE_OUTCOMES if o != "sumo_error")
+"""Outcomes that end an episode in the `failed` absorbing state: the world's failures that are the
+policy's doing (a `sumo_error` is not: it is bootstrapped like a time limit)."""
 
 
 def absorbing_kind(outcome: str | None) -> str | None:
     """The absorbing state an outcome enters; None: not an absorbing end (running, timeout, sumo_error)."""
     if outcome == "completed":
         return "completed"
-    if outcome in FAILURE_OUTCOMES:
+    if outcome in ABSORBING_FAILURES:
         return "failed"
     return None
 
