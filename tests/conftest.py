@@ -25,3 +25,13 @@ def tiny_checkpoint_path(tmp_path_factory):
     from drive_fixtures import tiny_checkpoint
 
     return tiny_checkpoint(tmp_path_factory.mktemp("tiny_checkpoint"))
+
+
+@pytest.fixture(scope="session")
+def gail_run(tmp_path_factory):
+    """A tiny real GAIL run (2 SUMO processes, 2048 env steps, tiny network) on the synthetic demonstrations.
+
+    Shared by tests/test_gail_run.py and the eval end-to-end test (its GAIL row)."""
+    from gail_fixtures import tiny_gail_run
+
+    return tiny_gail_run(tmp_path_factory.mktemp("gail"))
