@@ -24,6 +24,7 @@ from tqdm import tqdm
 
 from training.checkpoint import load_checkpoint, save_checkpoint
 from training.configuration import (
+    OFFLINE_VARIANTS,
     StageConfig,
     variant_needs_pairs,
     variant_uses_discrete_style,
@@ -315,6 +316,9 @@ def train(data_dir: str | Path, pairs_path: str | Path | None, out_dir: str | Pa
     `scores_path` (cvae-discrete only; default: scores.parquet beside `pairs_path`) is checked
     before any data is read, so a missing one is a one-line error, not a failure after loading.
     """
+    if config.variant not in OFFLINE_VARIANTS:
+        raise ConfigError(f"variant {config.variant!r} learns online in the simulator: train it with "
+                          f"`stage-sumo gail DATA_DIR --out DIR` (see stage_sumo/gail/README.md)")
     out_dir = Path(out_dir)
     _check_output_dir(out_dir, resume, overwrite)
     scores_path = Path(scores_path) if scores_path else default_scores_path(pairs_path)

@@ -37,30 +37,42 @@ def to_ego_frame(points: np.ndarray, x: float, y: float, heading: float) -> np.n
     return out
 
 
+_CORNER_SIGNS = np.array([[1.0, 1.0], [-1.0, 1.0], [-1.0, -1.0], [1.0, -1.0]])
+"""Corner (length, width) signs, counter-clockwise from front-left."""
+
+
 def box_corners(x, y, heading, length, width) -> np.ndarray:
     """Corners [N, 4, 2] of oriented boxes centred at (x, y) (counter-clockwise from front-left)."""
     x, y, heading, length, width = (np.atleast_1d(np.asarray(v, dtype=np.float64)) for v in (x, y, heading, length, width))
-    c, s = np.cos(heading), np.sin(heading)
-    hl, hw = length / 2, width / 2
-    local = np.stack([np.stack([hl, hw], -1), np.stack([-hl, hw], -1),
-                      np.stack([-hl, -hw], -1), np.stack([hl, -hw], -1)], axis=1)  # [N,4,2]
-    rot_x = local[..., 0] * c[:, None] - local[..., 1] * s[:, None]
-    rot_y = local[..., 0] * s[:, None] + local[..., 1] * c[:, None]
-    return np.stack([rot_x + x[:, None], rot_y + y[:, None]], axis=-1)
+    c, s = np.cos(heading)[:, None], np.sin(heading)[:, None]
+    local_x = (length / 2)[:, None] * _CORNER_SIGNS[:, 0]  # [N, 4]; a sign flip is exact
+    local_y = (width / 2)[:, None] * _CORNER_SIGNS[:, 1]
+    out = np.empty(local_x.shape + (2,))
+    out[..., 0] = local_x * c - local_y * s + x[:, None]
+    out[..., 1] = local_x * s + local_y * c + y[:, None]
+    return out
 
 
 def boxes_overlap(box: np.ndarray, others: np.ndarray) -> np.ndarray:
     """Separating-axis test of one box [4, 2] against boxes [N, 4, 2]; True where they intersect."""
     if len(others) == 0:
         return np.zeros(0, dtype=bool)
-    def axes(b):  # two edge normals per rectangle
-        e1 = b[..., 1, :] - b[..., 0, :]
-        e2 = b[..., 2, :] - b[..., 1, :]
+    return boxes_overlap_pairwise(np.broadcast_to(box, others.shape), others)
+
+
+def boxes_overlap_pairwise(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Separating-axis test of boxes a[i] against b[i] (both [N, 4, 2]); True where they intersect."""
+    if len(a) == 0:
+        return np.zeros(0, dtype=bool)
+
+    def axes(box):  # two edge normals per rectangle
+        e1 = box[..., 1, :] - box[..., 0, :]
+        e2 = box[..., 2, :] - box[..., 1, :]
         return np.stack([e1, e2], axis=-2)
-    a_axes = np.broadcast_to(axes(box), (len(others), 2, 2))
-    all_axes = np.concatenate([a_axes, axes(others)], axis=1)  # [N, 4, 2]
-    proj_a = np.einsum("nkd,cd->nkc", all_axes, box)           # [N, 4 axes, 4 corners]
-    proj_b = np.einsum("nkd,ncd->nkc", all_axes, others)
+
+    all_axes = np.concatenate([axes(a), axes(b)], axis=1)  # [N, 4, 2]
+    proj_a = np.einsum("nkd,ncd->nkc", all_axes, a)         # [N, 4 axes, 4 corners]
+    proj_b = np.einsum("nkd,ncd->nkc", all_axes, b)
     separated = (proj_a.max(-1) < proj_b.min(-1)) | (proj_b.max(-1) < proj_a.min(-1))
     return ~separated.any(axis=1)
 
@@ -97,7 +109,8 @@ class Polyline:
         """Closest point on the polyline, optionally only among segments overlapping [s_min, s_max]."""
         a = self.points[:-1]
         rel_x, rel_y = x - a[:, 0], y - a[:, 1]
-        t = np.clip(rel_x * self.seg_dir[:, 0] + rel_y * self.seg_dir[:, 1], 0.0, self.seg_len)
+        # minimum/maximum, not np.clip: the same values at a fraction of the call overhead.
+        t = np.minimum(np.maximum(rel_x * self.seg_dir[:, 0] + rel_y * self.seg_dir[:, 1], 0.0), self.seg_len)
         fx = a[:, 0] + t * self.seg_dir[:, 0]
         fy = a[:, 1] + t * self.seg_dir[:, 1]
         dist2 = (x - fx) ** 2 + (y - fy) ** 2
