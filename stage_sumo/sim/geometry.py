@@ -7,6 +7,7 @@ x forward / y left.
 
 from __future__ import annotations
 
+import bisect
 import math
 from dataclasses import dataclass
 
@@ -104,6 +105,8 @@ class Polyline:
         self.seg_heading = np.arctan2(self.seg_dir[:, 1], self.seg_dir[:, 0])
         self.cum_s = np.concatenate([[0.0], np.cumsum(self.seg_len)])
         self.length = float(self.cum_s[-1])
+        self._cum_s_list = self.cum_s.tolist()  # scalar queries: bisect on a list beats numpy's call overhead
+        self._seg_heading_list = self.seg_heading.tolist()
 
     def project(self, x: float, y: float, s_min: float = -np.inf, s_max: float = np.inf) -> Projection:
         """Closest point on the polyline, optionally only among segments overlapping [s_min, s_max]."""
@@ -125,14 +128,20 @@ class Polyline:
 
     def sample(self, s: np.ndarray) -> np.ndarray:
         """Points [len(s), 2] at arc lengths s (clamped to the ends)."""
-        s = np.clip(np.asarray(s, dtype=np.float64), 0.0, self.length)
+        s = np.minimum(np.maximum(np.asarray(s, dtype=np.float64), 0.0), self.length)
         x = np.interp(s, self.cum_s, self.points[:, 0])
         y = np.interp(s, self.cum_s, self.points[:, 1])
         return np.stack([x, y], axis=-1)
 
     def heading_at(self, s: float) -> float:
-        i = int(np.clip(np.searchsorted(self.cum_s, s, side="right") - 1, 0, len(self.seg_len) - 1))
-        return float(self.seg_heading[i])
+        """Heading of the segment holding arc length s (the first or last beyond the ends)."""
+        i = bisect.bisect_right(self._cum_s_list, s) - 1
+        return self._seg_heading_list[min(max(i, 0), len(self._seg_heading_list) - 1)]
+
+    def headings_at(self, s: np.ndarray) -> np.ndarray:
+        """`heading_at` for an array of arc lengths (one call instead of one per point)."""
+        i = np.searchsorted(self.cum_s, s, side="right") - 1
+        return self.seg_heading[np.minimum(np.maximum(i, 0), len(self.seg_len) - 1)]
 
     def offset(self, distance: float) -> np.ndarray:
         """The polyline shifted sideways (+ = left) by `distance`, with mitred corners."""

@@ -455,7 +455,7 @@ def _along(line, s0: float, speed: float, times: np.ndarray):
     s = s0 + speed * times
     inside = np.minimum(s, line.length)
     pts = line.sample(inside)
-    heading = np.array([line.heading_at(min(v, line.length - 1e-6)) for v in inside])
+    heading = line.headings_at(np.minimum(inside, line.length - 1e-6))
     beyond = np.maximum(s - line.length, 0.0)
     return pts[:, 0] + beyond * np.cos(heading), pts[:, 1] + beyond * np.sin(heading), heading
 
