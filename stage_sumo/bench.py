@@ -90,7 +90,7 @@ def bench_scenario(name: str, steps: int, seed: int) -> dict:
             "env_vehicles_mean": float(np.mean(env_vehicles or [0])), "bare_vehicles_mean": bare["vehicles_mean"]}
 
 
-VEHICLE_SAMPLE_STEPS = 100
+VEHICLE_SAMPLE_STEPS = 10
 """Both loops count SUMO's vehicles every this many steps (the printed means)."""
 
 

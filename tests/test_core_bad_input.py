@@ -156,3 +156,22 @@ def test_bench_reports_env_and_bare_rates():
     line = [l for l in proc.stdout.splitlines() if l.startswith("straight")][0].split()
     env_rate, bare_rate, ratio = float(line[1]), float(line[2]), float(line[3])
     assert env_rate > 0 and bare_rate > env_rate and 0 < ratio < 1
+    # The bare loop steps the env run's traffic (same seeds and steps), not a network that empties out.
+    env_vehicles, bare_vehicles = float(line[5]), float(line[6])
+    assert env_vehicles > 0 and bare_vehicles >= 0.5 * env_vehicles
+
+
+def test_bench_policy_part_reports_median_and_p90_idle_and_busy():
+    proc = _cli("bench", "--part", "policy", "--calls", "5")
+    assert proc.returncode == 0, proc.stderr
+    rows = [l.split() for l in proc.stdout.splitlines() if l.split() and l.split()[0].isdigit()]
+    settings = {(r[0], r[1]) for r in rows}  # (threads, "idle" | "1" of "1 core busy")
+    assert {("1", "idle"), ("1", "1")} <= settings
+    for r in rows:
+        median, p90 = float(r[-3]), float(r[-2])
+        assert 0 < median <= p90
+
+
+def test_bench_unknown_part_is_one_line():
+    proc = _cli("bench", "--part", "gpu")
+    assert proc.returncode == 2 and "--part" in proc.stderr and proc.stderr.strip().count("\n") == 0
