@@ -158,7 +158,7 @@ def time_policy(policy, observation: dict, calls: int, batch: int = 1) -> list[f
             policy.act(observation, float(np.sin(i)))
         else:
             policy.act_batch(batched, styles)
-    for i in range(20):
+    for i in range(min(20, calls)):  # warm-up: allocator, kernels
         once(i)
     times = []
     for i in range(calls):
@@ -190,7 +190,7 @@ def run_policy(args) -> None:
     torch.set_num_threads(1)
     print("act_batch, 1 thread, idle: per call and per sample")
     for batch in (1, 2, 4, 8, 16):
-        t = time_policy(policy, observation, max(50, args.calls // 5), batch)
+        t = time_policy(policy, observation, max(5, args.calls // 5), batch)
         med = statistics.median(t)
         print(f"  batch {batch:>3}: {med:7.2f} ms/call {med / batch:7.3f} ms/sample", flush=True)
     torch.set_num_threads(default_threads)
