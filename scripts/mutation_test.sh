@@ -22,7 +22,7 @@ repo=$(cd "$(dirname "$0")/.." && pwd)
 # The tests that claim each module's behaviour (fast ones; world/builder need real SUMO).
 case "$module" in
   stage_sumo/sim/geometry.py)         tests=(tests/test_core_geometry.py) ;;
-  scoring/score.py)                   tests=(tests/test_scoring_rule.py tests/test_scoring_data.py) ;;
+  scoring/score.py)                   tests=(tests/test_scoring_score.py tests/test_scoring_rule.py) ;;
   training/losses.py)                 tests=(tests/test_training_losses.py tests/test_training_model.py) ;;
   stage_sumo/collect/store.py)        tests=(tests/test_collect_store.py -k "not kill") ;;
   training/data.py)                   tests=(tests/test_training_data.py tests/test_training_model.py) ;;
