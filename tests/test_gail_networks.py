@@ -16,6 +16,7 @@ from training.adversarial import (
     absorbing_return,
     discriminator_loss,
     gail_reward,
+    train_discriminator,
 )
 from training.data import load_episode_dataset
 from training.modeling import StagePolicyModel, squash_controls
@@ -53,23 +54,24 @@ def test_discriminator_separates_expert_from_random_actions(demo):
     shapes = {n: tuple(e["shape"]) for n, e in dataset.observation_spec.items() if n != "bev"}
     discriminator = Discriminator(shapes, hidden_dim=32, layers=3)
     optimizer = torch.optim.Adam(discriminator.parameters(), lr=3e-3)
-    expert_controls = torch.from_numpy(dataset.controls)
-    for _ in range(150):
-        batch = rng.choice(train, 64)
-        observation = _vectors(dataset, normalizer, batch)
-        terms = discriminator_loss(discriminator, discriminator(observation, expert_controls[batch]),
-                                   discriminator(observation, _random_controls(rng, 64)), NO_ABSORBING, NO_ABSORBING)
-        optimizer.zero_grad()
-        terms["loss"].backward()
-        optimizer.step()
+    controls = torch.from_numpy(dataset.controls)
+
+    def sides(rows):
+        observation = _vectors(dataset, normalizer, rows)
+        return (observation, controls[rows]), (observation, _random_controls(rng, len(rows)))
+
+    expert, random = sides(train)
+    train_discriminator(discriminator, optimizer, expert, random, NO_ABSORBING, NO_ABSORBING, updates=150,
+                        batch_size=64, rng=rng)
+    expert, random = sides(test)
+    held_out = train_discriminator(discriminator, optimizer, expert, random, NO_ABSORBING, NO_ABSORBING, updates=0,
+                                   batch_size=64, rng=rng)
+    assert held_out["fresh_accuracy"] > 0.9 and held_out["loss"] is None
     with torch.no_grad():
-        observation = _vectors(dataset, normalizer, test)
-        expert = discriminator(observation, expert_controls[test])
-        random = discriminator(observation, _random_controls(rng, len(test)))
-        held_out = discriminator_loss(discriminator, expert, random, NO_ABSORBING, NO_ABSORBING)
-    assert float(held_out["accuracy"]) > 0.9
+        expert_logits = discriminator(expert[0], expert[1])
+    random_logits = held_out["generator_logits"]
     # The reward is larger on the expert's actions: the convention "positive = expert-like".
-    assert float(gail_reward(expert, 5.0).mean()) > 1.0 > -1.0 > float(gail_reward(random, 5.0).mean())
+    assert float(gail_reward(expert_logits, 5.0).mean()) > 1.0 > -1.0 > float(gail_reward(random_logits, 5.0).mean())
 
 
 def test_gail_reward_is_the_clipped_logit_and_always_finite():

@@ -35,6 +35,8 @@ from __future__ import annotations
 
 from typing import Mapping
 
+import numpy as np
+
 import torch
 from torch import nn
 from torch.nn import functional as F
@@ -132,3 +134,41 @@ def discriminator_loss(discriminator: Discriminator, expert_logits: torch.Tensor
     return {"loss": loss, "expert_accuracy": expert_accuracy, "generator_accuracy": generator_accuracy,
             "accuracy": 0.5 * (expert_accuracy + generator_accuracy)}
 
+
+
+def train_discriminator(discriminator: Discriminator, optimizer: torch.optim.Optimizer,
+                        expert: tuple[Mapping[str, torch.Tensor], torch.Tensor],
+                        generator: tuple[Mapping[str, torch.Tensor], torch.Tensor], expert_absorbing: torch.Tensor,
+                        generator_absorbing: torch.Tensor, updates: int, batch_size: int,
+                        rng: np.random.Generator) -> dict:
+    """Measure D on a fresh generator rollout (against as many expert samples), then train it on it.
+
+    `expert` / `generator`: (normalised vector observations [N, ...], controls [N, 3]). Returns
+    the fresh (pre-update) accuracies, the mean training loss and the fresh generator logits.
+    """
+    (expert_observation, expert_controls), (generator_observation, generator_controls) = expert, generator
+    expert_count, generator_count = expert_controls.shape[0], generator_controls.shape[0]
+
+    def logits(observation, controls, rows):
+        return discriminator({k: v[rows] for k, v in observation.items()}, controls[rows])
+
+    with torch.no_grad():
+        held_out = torch.from_numpy(rng.integers(0, expert_count, generator_count))
+        every = torch.arange(generator_count)
+        generator_logits = logits(generator_observation, generator_controls, every)
+        fresh = discriminator_loss(discriminator, logits(expert_observation, expert_controls, held_out),
+                                   generator_logits, expert_absorbing, generator_absorbing)
+    losses = []
+    for _ in range(updates):
+        e = torch.from_numpy(rng.integers(0, expert_count, batch_size))
+        g = torch.from_numpy(rng.integers(0, generator_count, batch_size))
+        terms = discriminator_loss(discriminator, logits(expert_observation, expert_controls, e),
+                                   logits(generator_observation, generator_controls, g),
+                                   expert_absorbing, generator_absorbing)
+        optimizer.zero_grad(set_to_none=True)
+        terms["loss"].backward()
+        optimizer.step()
+        losses.append(float(terms["loss"].detach()))
+    return {"loss": float(np.mean(losses)) if losses else None, "fresh_accuracy": float(fresh["accuracy"]),
+            "fresh_expert_accuracy": float(fresh["expert_accuracy"]),
+            "fresh_generator_accuracy": float(fresh["generator_accuracy"]), "generator_logits": generator_logits}

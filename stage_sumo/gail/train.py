@@ -161,7 +161,7 @@ def train_gail(data_dir: str | Path, out_dir: str | Path, config: GailConfig, *,
 
     from stage_sumo.gail.envs import ROLLOUT_SEED_HIGH, ROLLOUT_SEED_LOW, GailRewardVecEnv, make_vec_env
     from stage_sumo.gail.policy import StageActorCriticPolicy, policy_kwargs
-    from training.adversarial import ActorCriticFeatures, Discriminator, discriminator_loss, normalize
+    from training.adversarial import ActorCriticFeatures, Discriminator, gail_reward, normalize, train_discriminator
     from training.checkpoint import save_checkpoint
     from training.data import load_episode_dataset
     from training.errors import TrainingError
@@ -219,139 +219,114 @@ def train_gail(data_dir: str | Path, out_dir: str | Path, config: GailConfig, *,
             env_steps, rollout, wall_time_s = int(state["env_steps"]), int(state["rollouts"]), float(state["wall_time_s"])
         ppo.num_timesteps = env_steps
         _, callback = ppo._setup_learn(config.total_env_steps, None, reset_num_timesteps=False)
-        return _loop(ppo, venv, discriminator, disc_optimizer, discriminator_loss, normalize, expert_observation,
-                     expert_controls, expert_absorbing, config, network, normalizer, dataset, data_dir, out_dir,
-                     warm_start, saved, env_steps, rollout, wall_time_s, callback, progress, max_wall_time_s,
-                     (ROLLOUT_SEED_LOW, ROLLOUT_SEED_HIGH), save_checkpoint)
+        out_dir.mkdir(parents=True, exist_ok=True)
+        metrics_path = out_dir / METRICS_FILE
+        _restart_metrics(metrics_path, rollout if saved is not None else None)
+        last_record: dict[str, Any] = dict(saved["metrics"]) if saved is not None else {}
+        bar = tqdm(total=config.total_env_steps, initial=min(env_steps, config.total_env_steps), unit="step",
+                   desc="gail", disable=not progress, dynamic_ncols=True)
+        session_start = time.perf_counter()
+        session_wall_start = wall_time_s
+        expert_count = expert_controls.shape[0]
+        written = False
+
+        def payload() -> dict[str, Any]:
+            return {
+                "variant": "gail",
+                "config": network.to_dict(),
+                "observation_spec": dataset.observation_spec,
+                "chunk_size": network.chunk_size,
+                "normalization": normalizer.state_dict(),
+                "style_calibration": {"kind": "none"},
+                "model_state": _export_model_state(ppo.policy),
+                "training_state": {
+                    "step": env_steps, "env_steps": env_steps, "rollouts": rollout, "wall_time_s": wall_time_s,
+                    "gail_config": config.to_dict(),
+                    "ppo_policy": {k: v.detach().cpu().clone() for k, v in ppo.policy.state_dict().items()},
+                    "ppo_optimizer": ppo.policy.optimizer.state_dict(),
+                    "discriminator": {k: v.detach().cpu().clone() for k, v in discriminator.state_dict().items()},
+                    "discriminator_optimizer": disc_optimizer.state_dict(),
+                    "episodes_started": [int(v) for v in venv.get_attr("episode")],
+                    "torch_rng": torch.get_rng_state(),
+                    "train_episodes": list(dataset.episode_ids), "val_episodes": [],
+                    "data_dir": str(data_dir), "pairs_path": None, "warm_start": warm_start,
+                    "rollout_seed_range": [ROLLOUT_SEED_LOW, ROLLOUT_SEED_HIGH], "world_size": 1,
+                },
+                "metrics": last_record,
+            }
+
+        while env_steps < config.total_env_steps:
+            if max_wall_time_s is not None and wall_time_s - session_wall_start >= max_wall_time_s:
+                break
+            rollout_start = time.perf_counter()
+            venv.clear()
+            ppo.collect_rollouts(ppo.env, callback, ppo.rollout_buffer, n_rollout_steps=config.rollout_steps)
+            collect_s = time.perf_counter() - rollout_start
+            rollout += 1
+            env_steps = int(ppo.num_timesteps)
+
+            # --- discriminator: measured on the fresh rollout, then trained on it
+            observation, controls = venv.rollout_transitions()
+            generator_observation = normalize(venv.normalizer, {k: torch.from_numpy(v) for k, v in observation.items()})
+            generator_controls = torch.from_numpy(controls)
+            generator_count = generator_controls.shape[0]
+            ended = venv.absorbing_counts
+            generator_absorbing = torch.from_numpy(ended / (generator_count + ended.sum())).float()
+            disc = train_discriminator(discriminator, disc_optimizer, (expert_observation, expert_controls),
+                                       (generator_observation, generator_controls), expert_absorbing,
+                                       generator_absorbing, config.disc_updates_per_rollout, config.disc_batch_size,
+                                       np.random.default_rng([config.seed, rollout]))
+
+            # --- generator: PPO on the rollout (the critic alone during its warm-up)
+            ppo._update_current_progress_remaining(ppo.num_timesteps, config.total_env_steps)
+            _freeze_actor(ppo.policy, frozen=rollout <= config.value_warmup_rollouts)
+            ppo.train()
+            _freeze_actor(ppo.policy, frozen=False)
+            wall_time_s += time.perf_counter() - rollout_start
+            logged = ppo.logger.name_to_value
+            finished = venv.finished
+            record = {
+                "split": "train", "step": rollout, "env_steps": env_steps, "wall_time_s": wall_time_s,
+                "env_steps_per_s": config.rollout_size / max(collect_s, 1e-9),
+                "disc_loss": disc["loss"], "disc_accuracy": disc["fresh_accuracy"],
+                "disc_expert_accuracy": disc["fresh_expert_accuracy"],
+                "disc_generator_accuracy": disc["fresh_generator_accuracy"],
+                "absorbing_logits": [float(v) for v in discriminator.absorbing_logits.detach()],
+                "gail_reward_mean": float(gail_reward(disc["generator_logits"], config.reward_clip).mean()),
+                "episodes": len(finished),
+                "episode_return_mean": _mean([f["env_return"] for f in finished]),
+                "gail_return_mean": _mean([f["gail_return"] for f in finished]),
+                "completion_rate": _mean([float(f["outcome"] == "completed") for f in finished]),
+                "route_completion_mean": _mean([f["route_completion"] for f in finished]),
+                "outcomes": {o: sum(f["outcome"] == o for f in finished) for o in sorted({f["outcome"] for f in finished})},
+                "policy_loss": _number(logged.get("train/policy_gradient_loss")),
+                "value_loss": _number(logged.get("train/value_loss")), "approx_kl": _number(logged.get("train/approx_kl")),
+                "action_std": float(ppo.policy.log_std.detach().exp().mean()),
+            }
+            last_record = record
+            with metrics_path.open("a") as stream:
+                stream.write(json.dumps(record) + "\n")
+            bar.update(min(env_steps, config.total_env_steps) - bar.n)
+            bar.set_postfix(disc_acc=f"{record['disc_accuracy']:.2f}", done=f"{record['completion_rate'] or 0:.2f}")
+            written = rollout % config.checkpoint_interval_rollouts == 0 or env_steps >= config.total_env_steps
+            if written:
+                save_checkpoint(out_dir / LAST_CHECKPOINT, payload())
+        bar.close()
+        if not written:  # stopped by the wall-time limit between checkpoints, or nothing left to do
+            save_checkpoint(out_dir / LAST_CHECKPOINT, payload())
+        summary = {"variant": "gail", "checkpoint": str(out_dir / LAST_CHECKPOINT), "env_steps": env_steps,
+                   "rollouts": rollout, "wall_time_s": wall_time_s, "budget_env_steps": config.total_env_steps,
+                   "warm_start": warm_start, "demonstrations": str(data_dir),
+                   "demonstration_samples": int(expert_count),
+                   "disc_accuracy": last_record.get("disc_accuracy"),
+                   "rollout_completion_rate": last_record.get("completion_rate"),
+                   "env_steps_per_s": last_record.get("env_steps_per_s"),
+                   "session_wall_time_s": time.perf_counter() - session_start, "config": config.to_dict()}
+        write_json_atomic(out_dir / SUMMARY_FILE, summary)
+        return summary
+
     finally:
         venv.close()
-
-
-def _loop(ppo, venv, discriminator, disc_optimizer, discriminator_loss, normalize, expert_observation,
-          expert_controls, expert_absorbing, config, network, normalizer, dataset, data_dir, out_dir, warm_start,
-          saved, env_steps, rollout, wall_time_s, callback, progress, max_wall_time_s, seed_range,
-          save_checkpoint) -> dict[str, Any]:
-    out_dir.mkdir(parents=True, exist_ok=True)
-    metrics_path = out_dir / METRICS_FILE
-    _restart_metrics(metrics_path, rollout if saved is not None else None)
-    last_record: dict[str, Any] = dict(saved["metrics"]) if saved is not None else {}
-    bar = tqdm(total=config.total_env_steps, initial=min(env_steps, config.total_env_steps), unit="step",
-               desc="gail", disable=not progress, dynamic_ncols=True)
-    session_start = time.perf_counter()
-    session_wall_start = wall_time_s
-    expert_count = expert_controls.shape[0]
-    written = False
-
-    def payload() -> dict[str, Any]:
-        return {
-            "variant": "gail",
-            "config": network.to_dict(),
-            "observation_spec": dataset.observation_spec,
-            "chunk_size": network.chunk_size,
-            "normalization": normalizer.state_dict(),
-            "style_calibration": {"kind": "none"},
-            "model_state": _export_model_state(ppo.policy),
-            "training_state": {
-                "step": env_steps, "env_steps": env_steps, "rollouts": rollout, "wall_time_s": wall_time_s,
-                "gail_config": config.to_dict(),
-                "ppo_policy": {k: v.detach().cpu().clone() for k, v in ppo.policy.state_dict().items()},
-                "ppo_optimizer": ppo.policy.optimizer.state_dict(),
-                "discriminator": {k: v.detach().cpu().clone() for k, v in discriminator.state_dict().items()},
-                "discriminator_optimizer": disc_optimizer.state_dict(),
-                "episodes_started": [int(v) for v in venv.get_attr("episode")],
-                "torch_rng": torch.get_rng_state(),
-                "train_episodes": list(dataset.episode_ids), "val_episodes": [],
-                "data_dir": str(data_dir), "pairs_path": None, "warm_start": warm_start,
-                "rollout_seed_range": list(seed_range), "world_size": 1,
-            },
-            "metrics": last_record,
-        }
-
-    while env_steps < config.total_env_steps:
-        if max_wall_time_s is not None and wall_time_s - session_wall_start >= max_wall_time_s:
-            break
-        rollout_start = time.perf_counter()
-        venv.clear()
-        ppo.collect_rollouts(ppo.env, callback, ppo.rollout_buffer, n_rollout_steps=config.rollout_steps)
-        collect_s = time.perf_counter() - rollout_start
-        rollout += 1
-        env_steps = int(ppo.num_timesteps)
-
-        # --- discriminator: measured on the fresh rollout, then trained on it
-        observation, controls = venv.rollout_transitions()
-        generator_observation = normalize(venv.normalizer, {k: torch.from_numpy(v) for k, v in observation.items()})
-        generator_controls = torch.from_numpy(controls)
-        generator_count = generator_controls.shape[0]
-        generator_absorbing = torch.from_numpy(venv.absorbing_counts / (generator_count + venv.absorbing_counts.sum())
-                                               ).float()
-        rng = np.random.default_rng([config.seed, rollout])
-        held_out = rng.integers(0, expert_count, generator_count)
-        with torch.no_grad():
-            fresh = discriminator_loss(
-                discriminator, discriminator({k: v[held_out] for k, v in expert_observation.items()},
-                                             expert_controls[held_out]),
-                discriminator(generator_observation, generator_controls), expert_absorbing, generator_absorbing)
-            generator_logits = discriminator(generator_observation, generator_controls)
-        losses = []
-        for _ in range(config.disc_updates_per_rollout):
-            e = torch.from_numpy(rng.integers(0, expert_count, config.disc_batch_size))
-            g = torch.from_numpy(rng.integers(0, generator_count, config.disc_batch_size))
-            terms = discriminator_loss(
-                discriminator, discriminator({k: v[e] for k, v in expert_observation.items()}, expert_controls[e]),
-                discriminator({k: v[g] for k, v in generator_observation.items()}, generator_controls[g]),
-                expert_absorbing, generator_absorbing)
-            disc_optimizer.zero_grad(set_to_none=True)
-            terms["loss"].backward()
-            disc_optimizer.step()
-            losses.append(float(terms["loss"].detach()))
-
-        # --- generator: PPO on the rollout (the critic alone during its warm-up)
-        ppo._update_current_progress_remaining(ppo.num_timesteps, config.total_env_steps)
-        _freeze_actor(ppo.policy, frozen=rollout <= config.value_warmup_rollouts)
-        ppo.train()
-        _freeze_actor(ppo.policy, frozen=False)
-        wall_time_s += time.perf_counter() - rollout_start
-        logged = ppo.logger.name_to_value
-        finished = venv.finished
-        record = {
-            "split": "train", "step": rollout, "env_steps": env_steps, "wall_time_s": wall_time_s,
-            "env_steps_per_s": config.rollout_size / max(collect_s, 1e-9),
-            "disc_loss": float(np.mean(losses)), "disc_accuracy": float(fresh["accuracy"]),
-            "disc_expert_accuracy": float(fresh["expert_accuracy"]),
-            "disc_generator_accuracy": float(fresh["generator_accuracy"]),
-            "absorbing_logits": [float(v) for v in discriminator.absorbing_logits.detach()],
-            "gail_reward_mean": float(generator_logits.clamp(-config.reward_clip, config.reward_clip).mean()),
-            "episodes": len(finished),
-            "episode_return_mean": _mean([f["env_return"] for f in finished]),
-            "gail_return_mean": _mean([f["gail_return"] for f in finished]),
-            "completion_rate": _mean([float(f["outcome"] == "completed") for f in finished]),
-            "route_completion_mean": _mean([f["route_completion"] for f in finished]),
-            "outcomes": {o: sum(f["outcome"] == o for f in finished) for o in sorted({f["outcome"] for f in finished})},
-            "policy_loss": _number(logged.get("train/policy_gradient_loss")),
-            "value_loss": _number(logged.get("train/value_loss")), "approx_kl": _number(logged.get("train/approx_kl")),
-            "action_std": float(ppo.policy.log_std.detach().exp().mean()),
-        }
-        last_record = record
-        with metrics_path.open("a") as stream:
-            stream.write(json.dumps(record) + "\n")
-        bar.update(min(env_steps, config.total_env_steps) - bar.n)
-        bar.set_postfix(disc_acc=f"{record['disc_accuracy']:.2f}", done=f"{record['completion_rate'] or 0:.2f}")
-        written = rollout % config.checkpoint_interval_rollouts == 0 or env_steps >= config.total_env_steps
-        if written:
-            save_checkpoint(out_dir / LAST_CHECKPOINT, payload())
-    bar.close()
-    if not written:  # stopped by the wall-time limit between checkpoints, or nothing left to do
-        save_checkpoint(out_dir / LAST_CHECKPOINT, payload())
-    summary = {"variant": "gail", "checkpoint": str(out_dir / LAST_CHECKPOINT), "env_steps": env_steps,
-               "rollouts": rollout, "wall_time_s": wall_time_s, "budget_env_steps": config.total_env_steps,
-               "warm_start": warm_start, "demonstrations": str(data_dir),
-               "demonstration_samples": int(expert_count),
-               "disc_accuracy": last_record.get("disc_accuracy"),
-               "rollout_completion_rate": last_record.get("completion_rate"),
-               "env_steps_per_s": last_record.get("env_steps_per_s"),
-               "session_wall_time_s": time.perf_counter() - session_start, "config": config.to_dict()}
-    write_json_atomic(out_dir / SUMMARY_FILE, summary)
-    return summary
 
 
 def _actor_parameters(policy) -> list[torch.nn.Parameter]:
