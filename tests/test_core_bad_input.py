@@ -128,11 +128,26 @@ def test_cli_unknown_scenario_is_one_line_without_traceback():
     assert proc.stderr.strip().count("\n") == 0 and "moon_base" in proc.stderr
 
 
-@pytest.mark.parametrize("driver", ["lane_keeping", "normal"])
-def test_demo_drives_and_prints_a_summary(driver):
-    proc = _cli("demo", "--scenario", "right_turn", "--driver", driver)
+def _demo_row(driver: str) -> dict:
+    proc = _cli("demo", "--scenario", "straight", "--driver", driver, "--seed", "4")
     assert proc.returncode == 0, proc.stderr
-    assert "right_turn" in proc.stdout and "%" in proc.stdout
+    header, row = proc.stdout.splitlines()[:2]
+    assert header.split()[:3] == ["scenario", "seed", "outcome"]
+    name, seed, outcome, route, steps, mean_v, _gap = row.split()
+    return {"scenario": name, "seed": int(seed), "outcome": outcome, "route": float(route.rstrip("%")) / 100,
+            "steps": int(steps), "mean_speed": float(mean_v)}
+
+
+def test_demo_drives_the_driver_it_is_asked_for():
+    """Same scenario and seed: the aggressive preset drives faster than the conservative one, and the
+    lane keeper (no overtaking, fixed cruise) differs from both; each completes the road."""
+    rows = {driver: _demo_row(driver) for driver in ("conservative", "aggressive", "lane_keeping")}
+    for driver, row in rows.items():
+        assert row["scenario"] == "straight" and row["seed"] == 4, driver
+        assert row["outcome"] == "completed" and row["route"] == 1.0, (driver, row)
+    assert rows["aggressive"]["mean_speed"] > rows["conservative"]["mean_speed"] + 1.0
+    assert rows["aggressive"]["steps"] < rows["conservative"]["steps"]
+    assert len({(r["mean_speed"], r["steps"]) for r in rows.values()}) == 3
 
 
 def test_bench_reports_env_and_bare_rates():
@@ -141,3 +156,22 @@ def test_bench_reports_env_and_bare_rates():
     line = [l for l in proc.stdout.splitlines() if l.startswith("straight")][0].split()
     env_rate, bare_rate, ratio = float(line[1]), float(line[2]), float(line[3])
     assert env_rate > 0 and bare_rate > env_rate and 0 < ratio < 1
+    # The bare loop steps the env run's traffic (same seeds and steps), not a network that empties out.
+    env_vehicles, bare_vehicles = float(line[5]), float(line[6])
+    assert env_vehicles > 0 and bare_vehicles >= 0.5 * env_vehicles
+
+
+def test_bench_policy_part_reports_median_and_p90_idle_and_busy():
+    proc = _cli("bench", "--part", "policy", "--calls", "5")
+    assert proc.returncode == 0, proc.stderr
+    rows = [l.split() for l in proc.stdout.splitlines() if l.split() and l.split()[0].isdigit()]
+    settings = {(r[0], r[1]) for r in rows}  # (threads, "idle" | "1" of "1 core busy")
+    assert {("1", "idle"), ("1", "1")} <= settings
+    for r in rows:
+        median, p90 = float(r[-3]), float(r[-2])
+        assert 0 < median <= p90
+
+
+def test_bench_unknown_part_is_one_line():
+    proc = _cli("bench", "--part", "gpu")
+    assert proc.returncode == 2 and "--part" in proc.stderr and proc.stderr.strip().count("\n") == 0

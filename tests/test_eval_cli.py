@@ -19,13 +19,16 @@ PNGS = ("style_behaviour.png", "style_response.png", "imitation.png", "scripted_
 
 
 @pytest.fixture(scope="module")
-def baselines(tmp_path_factory):
-    """DIR/<variant>/last.pt for all five variants (tiny preset, synthetic data: seeds 0-5, never eval seeds)."""
+def baselines(tmp_path_factory, gail_run):
+    """DIR/<variant>/last.pt for all five variants (tiny preset, synthetic data: seeds 0-5, never eval seeds)
+    and DIR/gail/last.pt (the tiny real GAIL run of conftest.py)."""
     root = tmp_path_factory.mktemp("eval_ckpt")
     directory = root / "baselines"
     for variant in VARIANTS:
         (directory / variant).mkdir(parents=True)
         shutil.copy(tiny_checkpoint(root / "work", variant), directory / variant / "last.pt")
+    (directory / "gail").mkdir()
+    shutil.copy(gail_run.checkpoint, directory / "gail" / "last.pt")
     return directory
 
 
@@ -39,7 +42,8 @@ def _strip(results: dict) -> dict:
 
 def test_tiny_end_to_end_report_with_every_variant(baselines, tmp_path, capsys):
     out = tmp_path / "report"
-    code = _eval("--baselines", str(baselines), "--variants", ",".join(VARIANTS), "--out", str(out), "--seeds", "1",
+    code = _eval("--baselines", str(baselines), "--variants", ",".join(VARIANTS + ("gail",)), "--out", str(out),
+                 "--seeds", "1",
                  "--styles", "-1", "0", "1", "--max-steps", "25", "--imitation-episodes", "1")
     assert code == 0, capsys.readouterr().err
     for name in ("report.md", "results.json", "episodes.jsonl", *PNGS):
@@ -51,22 +55,28 @@ def test_tiny_end_to_end_report_with_every_variant(baselines, tmp_path, capsys):
     results = json.loads((out / "results.json").read_text())
     assert results["format"] == "stage-sumo-eval" and results["scenarios"] == ["left_turn", "right_turn", "straight"]
     assert results["seeds"] == [100000]
+    for method in results["methods"]:  # no absolute paths of the machine it ran on
+        assert not method["checkpoint"].startswith("/")
+        assert (out / method["checkpoint"]).resolve() == (baselines / method["name"] / "last.pt").resolve()
+        assert f"`{method['checkpoint']}`" in (out / "report.md").read_text()
     table = {row["method"]: row for row in results["table"]}
     assert list(table) == ["bc", "gail", "cvae", "cvae-discrete", "bc-pref", "stage", "expert"]
-    assert table["gail"]["status"] == "absent"
-    for name in VARIANTS:
+    for name in VARIANTS + ("gail",):
         row = table[name]
         assert row["status"] == "measured" and 0.0 <= row["completion_mean_pct"] <= 100.0
         # Strict stops at the first conflict or wrong way as well, so it never exceeds lenient.
         assert row["completion_mean_pct"] <= row["lenient_mean_pct"] + 1e-9 and 0.0 <= row["conflict_pct"] <= 100.0
         assert row["controllability"] in (True, False) and row["continuity"] in (True, False)
     # No style input: crossed without measurement. One seed x 3 styles cannot show significance either.
-    assert table["bc"]["controllability"] is False and table["bc"]["controllability_reason"] == "no style input"
+    for name in ("bc", "gail"):
+        assert table[name]["controllability"] is False and table[name]["controllability_reason"] == "no style input"
+        assert table[name]["continuity"] is False
     assert table["stage"]["controllability"] is False
     safety = results["safety"]
     assert safety["methods"]["stage"]["overall"]["episodes"] == 9            # 3 scenarios x 3 styles
     assert safety["methods"]["cvae-discrete"]["overall"]["episodes"] == 9    # its classes -1/0/1
     assert safety["methods"]["bc"]["overall"]["episodes"] == 3               # once per scenario
+    assert safety["methods"]["gail"]["overall"]["episodes"] == 3             # the same: no style input
     assert set(safety["scripted"]) == {"conservative", "normal", "aggressive"}
     for preset in safety["scripted"].values():  # the expert and its presets carry both rates too
         assert preset["overall"]["lenient_mean_pct"] is not None and preset["overall"]["conflict_pct"] is not None
@@ -95,7 +105,7 @@ def test_tiny_end_to_end_report_with_every_variant(baselines, tmp_path, capsys):
     report = (out / "report.md").read_text()
     assert ("| Method | Style Controllability | Style Continuity | Average Completion Rate / % (strict) | "
             "ACR / % (lenient) | episodes with a conflict / % |") in report
-    assert "GAIL | absent" in report and "![style behaviour](style_behaviour.png)" in report
+    assert "| GAIL | ✘ | ✘ |" in report and "![style behaviour](style_behaviour.png)" in report
 
     # An existing report is not replaced without --overwrite.
     assert _eval("--checkpoint", str(baselines / "stage" / "last.pt"), "--out", str(out), "--seeds", "1") == 2
@@ -192,14 +202,49 @@ def test_bad_input_is_one_line_and_writes_nothing(baselines, tmp_path, capsys, c
         assert not out.exists()
 
 
-def test_training_seed_overlap_is_refused(baselines, monkeypatch):
+def test_training_seed_overlap_is_refused(baselines, capsys):
+    """The tiny checkpoints were trained on synthetic episodes with seeds 0-5: evaluating seed 0 is refused."""
     from stage_sumo.evaluation import methods
 
-    monkeypatch.setattr(methods, "training_episodes", lambda path: {("left_turn", 100000)})
     stage = methods.resolve_methods(str(baselines / "stage" / "last.pt"), None, None)
+    with pytest.raises(UserError, match="seed 0 of 'left_turn' is in the training data"):
+        methods.check_unseen(stage, ["left_turn"], [0, 100000])
+    methods.check_unseen(stage, ["left_turn"], [100000])
+    out = baselines.parent / "report_on_training_seeds"
+    assert _eval("--checkpoint", str(baselines / "stage" / "last.pt"), "--out", str(out), "--seeds", "2",
+                 "--first-seed", "0", "--max-steps", "5", "--scenario", "left_turn") == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and "in the training data" in err, err
+    assert not out.exists()
+
+
+def test_bundled_model_records_its_training_episodes():
+    """The seed guard has teeth for the bundled model: its episodes (seeds hashed into 0-999,999) are recorded."""
+    from stage_sumo.collect.runner import CollectConfig, plan_jobs
+    from stage_sumo.drive import BUNDLED_MODEL
+    from stage_sumo.evaluation import methods
+
+    seen = methods.training_episodes(BUNDLED_MODEL)
+    assert len(seen) == 360
+    first = plan_jobs(CollectConfig(driver="mixed", scenarios=("straight",), episodes=1, seed=0, out=BUNDLED_MODEL))[0]
+    assert ("straight", first.seed) in seen  # the first episode of scripts/train_bundled_model.sh
+    bundled = methods.resolve_methods(None, None, None)
     with pytest.raises(UserError, match="in the training data"):
+        methods.check_unseen(bundled, ["straight"], [first.seed])
+    methods.check_unseen(bundled, ["left_turn", "right_turn", "straight"], list(range(100000, 100020)))
+
+
+def test_checkpoint_without_episode_record_is_refused(baselines, tmp_path):
+    from stage_sumo.evaluation import methods
+    from training.checkpoint import DIGEST_KEY, load_checkpoint, save_checkpoint
+
+    payload = load_checkpoint(baselines / "stage" / "last.pt")
+    payload.pop(DIGEST_KEY)
+    payload["training_state"] = {"step": payload["training_state"]["step"]}
+    stripped = save_checkpoint(tmp_path / "stripped.pt", payload)
+    stage = methods.resolve_methods(str(stripped), None, None)
+    with pytest.raises(UserError, match="does not record the episodes"):
         methods.check_unseen(stage, ["left_turn"], [100000])
-    methods.check_unseen(stage, ["left_turn"], [100001])
 
 
 def test_prepare_output_checks(tmp_path):

@@ -15,14 +15,19 @@ from pathlib import Path
 from stage_sumo.collect.runner import HUMAN_DRIVERS, CollectConfig, collect
 from stage_sumo.drivers.style import PRESET_AGGRESSIVENESS, SCRIPTED_DRIVERS
 from stage_sumo.errors import UserError
+from stage_sumo.parallel import connect_ray, require_ray
 from stage_sumo.sim.world import WorldConfig
 
 DRIVERS = (*SCRIPTED_DRIVERS, *HUMAN_DRIVERS)
+DEFAULT_OUT_ROOT = Path("data")
+"""Without --out, a driver's episodes go to data/<driver> (relative to the current directory)."""
 
 EXAMPLE = """\
 examples:
   stage-sumo collect --driver mixed --scenario all --episodes 60 --seed 0 --out data/
+  stage-sumo collect --driver aggressive                      # 10 episodes per scenario into data/aggressive
   stage-sumo collect --driver aggressive --scenario left_turn --episodes 20 --out data/ --workers 2
+  stage-sumo collect --driver mixed --scenario all --episodes 600 --out data/ --ray          # on a Ray cluster
   stage-sumo collect --driver normal --aggressiveness 0.3 --scenario straight --episodes 5 --out data_a03/
   stage-sumo collect --driver aggressive --scenario all --episodes 20 --out data/ --conflicts record
   stage-sumo collect --driver keyboard --scenario right_turn --episodes 3 --out human/    # a window opens
@@ -32,7 +37,7 @@ Episode i of a scenario gets a seed derived from (--seed, scenario, i), the same
 drivers meet the same traffic. Re-running the same command resumes: finished episodes are skipped.
 Several drivers may share one --out; --overwrite deletes the dataset in --out first. Episode ids keep the
 preset's name with --aggressiveness, so collect different values into different --out directories.
-Details: docs/collect.md; the file format: docs/dataset-format.md.
+Details: the README, sections "Collecting data" and "File formats".
 """
 
 
@@ -47,8 +52,12 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
                    help="left_turn, right_turn, straight, all (default), or a scenario folder")
     p.add_argument("--episodes", default="10", metavar="N", help="episodes per scenario (default 10)")
     p.add_argument("--seed", default="0", metavar="S", help="base seed of the episode seeds (default 0)")
-    p.add_argument("--out", required=True, metavar="DIR", help="dataset directory (created; resumed if it exists)")
+    p.add_argument("--out", metavar="DIR", help=f"dataset directory (created; resumed if it exists; default: "
+                   f"{DEFAULT_OUT_ROOT}/DRIVER, e.g. {DEFAULT_OUT_ROOT}/aggressive)")
     p.add_argument("--workers", default="1", metavar="K", help="parallel processes, one SUMO each (default 1)")
+    p.add_argument("--ray", nargs="?", const="auto", metavar="ADDRESS",
+                   help="run the episodes on a Ray cluster: the running one (`ray start`; default), HOST:PORT, "
+                        "or 'local' (a cluster on this machine for this run); needs the [ray] extra")
     p.add_argument("--gui", action="store_true", help="watch in sumo-gui through TraCI (one worker)")
     p.add_argument("--overwrite", action="store_true", help="delete the dataset in --out before collecting")
     p.add_argument("--realtime-factor", default="1.0", metavar="F",
@@ -118,10 +127,20 @@ def config_from_args(args) -> CollectConfig:
     human = driver in HUMAN_DRIVERS
     if workers > 1 and (human or args.gui):
         raise UserError("--workers > 1 works for scripted drivers without --gui (one person, one window)")
+    if args.ray is not None:
+        if human or args.gui:
+            raise UserError("--ray works for scripted drivers without --gui (one person, one window)")
+        if workers > 1:
+            raise UserError("--ray and --workers exclude each other: on Ray the cluster's CPUs set the parallelism")
+        require_ray()  # one line on how to install it, before anything is written
+    # Workers (Ray: on other machines, in other directories) get folders as absolute paths, as eval's do.
+    known = set(list_scenarios())
+    sources = tuple(s if s in known else str(Path(s).resolve()) for s in sources)
     if args.wheel_profile and driver != "wheel":
         raise UserError("--wheel-profile applies to --driver wheel")
-    return CollectConfig(driver=driver, scenarios=scenarios, scenario_sources=sources, episodes=episodes, seed=seed, out=Path(args.out),
-                         aggressiveness=aggressiveness, workers=workers, gui=args.gui, overwrite=args.overwrite,
+    out = Path(args.out) if args.out else DEFAULT_OUT_ROOT / driver
+    return CollectConfig(driver=driver, scenarios=scenarios, scenario_sources=sources, episodes=episodes, seed=seed, out=out,
+                         aggressiveness=aggressiveness, workers=workers, ray_address=args.ray, gui=args.gui, overwrite=args.overwrite,
                          progress=not args.no_progress, realtime_factor=realtime,
                          wheel_profile=Path(args.wheel_profile) if args.wheel_profile else None,
                          joystick_index=joystick,
@@ -141,6 +160,8 @@ def run(args) -> int:
     driver = make_human_driver(config) if config.human else None  # checks display, profile, joystick
     try:
         check_output_dir(config.out)
+        if config.ray_address is not None:
+            connect_ray(config.ray_address)  # an unreachable cluster is reported before --out is touched
         result = collect(config, driver=driver)
     finally:
         if driver is not None:

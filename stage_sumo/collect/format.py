@@ -16,8 +16,8 @@ from stage_sumo.observations import ObservationConfig, observation_spec
 
 FORMAT = "stage-sumo-episodes"
 FORMAT_VERSION = 2
-"""2 added the per-step safety columns `min_ttc_s`, `max_decel_caused`, `conflict`; readers accept 1 and 2."""
-READABLE_FORMAT_VERSIONS = (1, 2)
+"""2 added the per-step safety columns `min_ttc_s`, `max_decel_caused`, `conflict`; the readers
+(`scoring.load_manifest`, `EPISODES_READABLE_VERSIONS`) accept 1 and 2."""
 FUTURE_STEPS = 10
 """Length of the trajectory target: the ego's next 10 positions, i.e. 1 s at 10 Hz (as the paper)."""
 EPISODE_METADATA_KEY = b"stage_sumo.episode"

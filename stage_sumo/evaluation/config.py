@@ -14,9 +14,6 @@ DEFAULT_STYLES = (-1.0, -0.5, 0.0, 0.5, 1.0)
 DEFAULT_AGGRESSIVENESS = (0.0, 0.15, 0.5, 0.85, 1.0)
 """Scripted drivers for (B)(iii) and the expert rows of (C): the presets plus both ends of the scale."""
 
-TRAINING_SEED_LIMIT = 10_000
-"""Training data uses seeds below this (see `stage-sumo drive`); evaluation seeds must not."""
-
 
 @dataclass(frozen=True)
 class CapabilityCriteria:
@@ -49,7 +46,8 @@ class EvalConfig:
     """One evaluation run. Every field has the default `stage-sumo eval` uses.
 
     scenarios: scenario names or folders (every scenario of `networks/` by default).
-    seeds: episodes per scenario; seeds first_seed, first_seed + 1, ... (unseen in training).
+    seeds: episodes per scenario; seeds first_seed, first_seed + 1, ... (checked unseen against every
+        checkpoint's episode ids by `methods.check_unseen` before anything runs).
     styles: the style values of the sweep (A, B-i, C); sorted.
     discrete_styles: the styles at which cvae-discrete's completion rate is reported (its classes).
     aggressiveness: scripted driver aggressiveness values (B-iii; C's expert rows use the presets).
@@ -58,6 +56,10 @@ class EvalConfig:
     max_steps: cap on episode length in steps (None: the scenario's own time limit). For quick runs.
     plan_every_steps: the figure draws the planned 1 s trajectory every this many steps.
     workers: processes (one SUMO each); results do not depend on it.
+    torch_threads: torch threads per process for the policies (set once per process; 1 = the
+        fastest at batch 1, and results then match bit for bit whatever the worker count).
+    ray_address: run the episodes on this Ray cluster instead ("auto", "local", HOST:PORT); see
+        `stage_sumo.parallel.Backend`. Results do not depend on it either.
     criteria: thresholds of the ✓ / ✗ decisions.
     """
 
@@ -72,14 +74,15 @@ class EvalConfig:
     max_steps: int | None = None
     plan_every_steps: int = 20
     workers: int = 1
+    torch_threads: int = 1
+    ray_address: str | None = None
     criteria: CapabilityCriteria = field(default_factory=CapabilityCriteria)
 
     def __post_init__(self):
         if self.seeds < 1:
             raise ValueError(f"--seeds must be >= 1, got {self.seeds}")
-        if self.first_seed < TRAINING_SEED_LIMIT:
-            raise ValueError(f"--first-seed must be >= {TRAINING_SEED_LIMIT} (training data uses lower seeds), "
-                             f"got {self.first_seed}")
+        if self.first_seed < 0:
+            raise ValueError(f"--first-seed must be >= 0, got {self.first_seed}")
         if len(self.styles) < 2:
             raise ValueError("--styles needs at least two style values")
         if any(not (math.isfinite(s) and -1.0 <= s <= 1.0) for s in self.styles):
@@ -94,12 +97,20 @@ class EvalConfig:
             raise ValueError(f"--max-steps must be >= 1, got {self.max_steps}")
         if self.workers < 1:
             raise ValueError(f"--workers must be >= 1, got {self.workers}")
+        if self.torch_threads < 1:
+            raise ValueError(f"--torch-threads must be >= 1, got {self.torch_threads}")
         if self.plan_every_steps < 1:
             raise ValueError(f"plan_every_steps must be >= 1, got {self.plan_every_steps}")
         object.__setattr__(self, "styles", tuple(sorted(float(s) for s in self.styles)))
         # The expert rows need the presets, whatever else was asked for.
         levels = set(float(a) for a in self.aggressiveness) | set(PRESET_AGGRESSIVENESS.values())
         object.__setattr__(self, "aggressiveness", tuple(sorted(levels)))
+
+    @property
+    def backend(self):
+        from stage_sumo.parallel import Backend
+
+        return Backend(workers=self.workers, ray_address=self.ray_address)
 
     @property
     def seed_list(self) -> list[int]:

@@ -8,16 +8,20 @@ is found here, up front, as a one-line UserError.
 from __future__ import annotations
 
 import hashlib
-import re
+import os
 from dataclasses import dataclass
 from pathlib import Path
 
+from stage_sumo.collect.format import EPISODE_ID_RE
 from stage_sumo.errors import UserError
 
 BASELINE_VARIANTS = ("bc", "cvae", "cvae-discrete", "bc-pref")
 """What `--baselines DIR` evaluates by default; `stage` may be named too (then DIR/stage is the STAGE row)."""
 
-ALL_VARIANTS = ("stage", *BASELINE_VARIANTS)
+ONLINE_VARIANTS = ("gail",)
+"""Variants trained online in the simulator (`stage-sumo gail`): named explicitly in --variants."""
+
+ALL_VARIANTS = ("stage", *BASELINE_VARIANTS, *ONLINE_VARIANTS)
 
 LABELS = {
     "bc": "BC (DETR-style)",
@@ -31,8 +35,6 @@ LABELS = {
 """The paper's row names (Table I)."""
 
 TABLE_ORDER = ("bc", "gail", "cvae", "cvae-discrete", "bc-pref", "stage", "expert")
-
-_EPISODE_ID = re.compile(r"^(?P<scenario>.+)__(?P<driver>[^_].*)__s(?P<seed>\d+)$")
 
 
 @dataclass(frozen=True)
@@ -65,6 +67,20 @@ class Method:
         return LABELS.get(self.name, self.name)
 
 
+def portable_checkpoint_path(checkpoint: str | Path, report_dir: Path) -> str:
+    """How a report names a checkpoint: `bundled:stage_cpu.pt`, or the path relative to the report directory.
+
+    Never the absolute path: a committed report must not carry the machine it ran on (the sha256
+    beside it identifies the weights).
+    """
+    from stage_sumo.drive import BUNDLED_MODEL
+
+    path = Path(checkpoint).resolve()
+    if path == BUNDLED_MODEL.resolve():
+        return f"bundled:{BUNDLED_MODEL.name}"
+    return Path(os.path.relpath(path, Path(report_dir).resolve())).as_posix()
+
+
 def file_digest(path: Path) -> str:
     digest = hashlib.sha256()
     with open(path, "rb") as handle:
@@ -74,13 +90,33 @@ def file_digest(path: Path) -> str:
 
 
 def training_episodes(path: Path) -> set[tuple[str, int]]:
-    """(scenario, seed) of every episode the checkpoint was trained or validated on (from its episode ids)."""
+    """(scenario, seed) of every episode the checkpoint was trained or validated on (from its episode ids).
+
+    Every checkpoint records its episode ids (`training_state.train_episodes` / `val_episodes`, kept
+    by scripts/bundle_model.py too); one that does not cannot be checked, so it is refused rather
+    than trusted.
+    """
     from training.checkpoint import load_checkpoint
 
     state = load_checkpoint(path).get("training_state", {}) or {}
+    if "train_episodes" not in state:
+        raise UserError(f"{path} does not record the episodes it was trained on, so its evaluation seeds cannot be "
+                        "checked as unseen; re-bundle it with scripts/bundle_model.py or retrain it")
+    return _episode_keys(state)
+
+
+def rollout_seed_range(path: Path) -> tuple[int, int] | None:
+    """[low, high) of the seeds an online method (GAIL) drove its own training episodes with, or None."""
+    from training.checkpoint import load_checkpoint
+
+    value = (load_checkpoint(path).get("training_state", {}) or {}).get("rollout_seed_range")
+    return (int(value[0]), int(value[1])) if value else None
+
+
+def _episode_keys(state: dict) -> set[tuple[str, int]]:
     seen = set()
-    for episode_id in list(state.get("train_episodes", []) or []) + list(state.get("val_episodes", []) or []):
-        match = _EPISODE_ID.match(str(episode_id))
+    for episode_id in list(state.get("train_episodes") or []) + list(state.get("val_episodes") or []):
+        match = EPISODE_ID_RE.match(str(episode_id))
         if match:
             seen.add((match["scenario"], int(match["seed"])))
     return seen
@@ -145,9 +181,19 @@ def _bundled() -> Method:
 
 
 def check_unseen(methods: list[Method], scenarios: list[str], seeds: list[int]) -> None:
-    """Fail if an evaluation seed of a scenario was in a checkpoint's training or validation data."""
+    """Fail if an evaluation seed of a scenario was in a checkpoint's training or validation data.
+
+    The one guard against evaluating on training data: episode seeds are hashed into 0-999,999
+    (`collect.format.episode_seed`), so no seed range is safe by itself; the checkpoint's own
+    episode ids decide.
+    """
     wanted = {(s, seed) for s in scenarios for seed in seeds}
     for method in methods:
+        seed_range = rollout_seed_range(Path(method.checkpoint))
+        inside = [seed for seed in seeds if seed_range and seed_range[0] <= seed < seed_range[1]]
+        if inside:
+            raise UserError(f"seed {inside[0]} is in the range of {method.checkpoint}'s own training rollouts "
+                            f"[{seed_range[0]}, {seed_range[1]}); choose another --first-seed")
         overlap = sorted(wanted & training_episodes(Path(method.checkpoint)))
         if overlap:
             scenario, seed = overlap[0]

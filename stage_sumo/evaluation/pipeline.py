@@ -20,12 +20,11 @@ from stage_sumo.errors import UserError
 from stage_sumo.evaluation import capability, plots, report
 from stage_sumo.evaluation.config import EvalConfig
 from stage_sumo.evaluation.experiments import alignment, behaviour, plan, safety
-from stage_sumo.evaluation.methods import Method, check_unseen
+from stage_sumo.evaluation.methods import Method, check_unseen, portable_checkpoint_path
 from stage_sumo.evaluation.runner import ResultCache, run_jobs
 
 RESULTS_FORMAT = "stage-sumo-eval"
 RESULTS_FORMAT_VERSION = 1
-STEP_LENGTH_S = 0.1
 REPORT_FILES = ("report.md", "results.json", "episodes.jsonl", "style_behaviour.png", "style_response.png",
                 "imitation.png", "scripted_encoding.png", "throttle_brake.png", "completion.png")
 
@@ -150,15 +149,17 @@ def evaluate(config: EvalConfig, methods: list[Method], scenarios: list[Scenario
     keys = {j.key for j in round_one}
     cached = sum(cache.path(k).is_file() for k in keys)
     if progress:
-        print(f"stage-sumo eval: {len(keys)} episodes in round one ({cached} cached), {config.workers} worker(s)",
+        print(f"stage-sumo eval: {len(keys)} episodes in round one ({cached} cached), {config.backend.describe()}",
               flush=True)
-    results = run_jobs(round_one, cache, config.workers, "episodes", progress)
+    results = run_jobs(round_one, cache, config.backend, "episodes", progress,
+                       torch_threads=config.torch_threads)
     sources = [j for j in round_one if j.tag == "imitation-source"]
     replays = plan.imitation_replay_jobs(config, methods, sources, results)
     replay_keys = {j.key for j in replays}
     cached += sum(cache.path(k).is_file() for k in replay_keys)
     if replays:
-        results.update(run_jobs(replays, cache, config.workers, "imitation replays", progress))
+        results.update(run_jobs(replays, cache, config.backend, "imitation replays", progress,
+                                torch_threads=config.torch_threads))
 
     # A fixed order (not the order workers finished in): sums, and so every number, match a serial run.
     rows = sorted(results.values(), key=_row_order)
@@ -176,7 +177,8 @@ def evaluate(config: EvalConfig, methods: list[Method], scenarios: list[Scenario
         "run": {"command": command, "episodes": len(results), "episodes_cached": cached,
                 "wall_s": round(time.perf_counter() - started, 1), "workers": config.workers},
         "config": clean(dataclasses.asdict(config)),
-        "methods": [{k: v for k, v in dataclasses.asdict(m).items() if k != "observation_shapes"} for m in methods],
+        "methods": [{**{k: v for k, v in dataclasses.asdict(m).items() if k != "observation_shapes"},
+                     "checkpoint": portable_checkpoint_path(m.checkpoint, out)} for m in methods],
         "scenarios": names, "seeds": config.seed_list,
         "table": clean(capability.headline_rows(analysed["alignment"], analysed["safety"], config)),
         "targets": clean(capability.targets(analysed["alignment"], analysed["safety"], config)),
@@ -210,6 +212,7 @@ def write_figures(directory: Path, rows: list[dict], payload: dict, config: Eval
     from stage_sumo.sim.netbuild import build_network
     from stage_sumo.sim.roadmap import RoadMap
     from stage_sumo.sim.scenario import load_scenario
+    from stage_sumo.sim.world import WorldConfig
 
     names = [s.name for s in scenarios]
     roadmaps = {}
@@ -218,9 +221,10 @@ def write_figures(directory: Path, rows: list[dict], payload: dict, config: Eval
         roadmaps[ref.name] = RoadMap(build_network(scenario), scenario)
     runs = behaviour.figure_runs(rows, config)
     by_key = {r["key"]: r for r in rows}
-    plots.behaviour_grid(directory / "style_behaviour.png", runs, roadmaps, STEP_LENGTH_S)
+    step_length_s = WorldConfig().step_length_s  # the worlds the evaluation's jobs drive in
+    plots.behaviour_grid(directory / "style_behaviour.png", runs, roadmaps, step_length_s)
     plots.style_response(directory / "style_response.png", payload["alignment"]["style_response"], names)
-    plots.imitation(directory / "imitation.png", by_key, payload["alignment"]["imitation"], STEP_LENGTH_S)
+    plots.imitation(directory / "imitation.png", by_key, payload["alignment"]["imitation"], step_length_s)
     plots.scripted_encoding(directory / "scripted_encoding.png", payload["alignment"]["scripted_encoding"], names)
     histograms = {name: e["throttle_brake"] for name, e in payload["safety"]["methods"].items()}
     histograms["expert"] = payload["safety"]["expert"]["throttle_brake"]

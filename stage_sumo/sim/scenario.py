@@ -141,10 +141,6 @@ class Scenario:
     netconvert_options: tuple[str, ...] = ()
     safety: SafetySpec = field(default_factory=SafetySpec)
 
-    @property
-    def max_steps(self) -> int:
-        return int(round(self.episode_length_s / 0.1))
-
 
 def list_scenarios(root: Path = NETWORKS_DIR) -> list[str]:
     """Names of the scenario folders (those with a scenario.yaml)."""

@@ -1,7 +1,7 @@
 """The co-simulation world: one SUMO (libsumo, or TraCI + sumo-gui) plus the project's ego.
 
 Per step: the ego's bicycle model integrates the action, the pose is written
-into SUMO with `moveToXY(keepRoute=2)` so IDM traffic sees and reacts to it,
+into SUMO with `moveToXY(keepRoute=3)` so IDM traffic sees and reacts to it,
 SUMO advances the traffic, and the world reads the traffic back through one
 context subscription around the ego (per-vehicle queries are slow over TraCI).
 Collisions are detected here with oriented boxes, because SUMO does not reliably
@@ -24,7 +24,7 @@ import traci.constants as tc
 
 from stage_sumo.errors import UserError
 from stage_sumo.sim.ego import Action, EgoParams, EgoState, step_bicycle
-from stage_sumo.sim.geometry import box_corners, boxes_overlap, heading_to_sumo_angle, sumo_angle_to_heading
+from stage_sumo.sim.geometry import box_corners, boxes_overlap, heading_to_sumo_angle
 from stage_sumo.sim.netbuild import build_network
 from stage_sumo.sim.roadmap import RoadMap
 from stage_sumo.sim.safety import SafetyEvent, SafetyMonitor, SafetyStep
@@ -62,7 +62,6 @@ class WorldConfig:
     """`gap` is +inf when no vehicle ahead is closer than this."""
     context_range_m: float = 100.0
     """Radius of the traffic subscription around the ego."""
-    history_steps: int = 10
     sumo_extra_args: tuple[str, ...] = ()
     conflict_ends_episode: bool | None = None
     """Override of the scenario's `safety.conflict_ends_episode` (None: the scenario's; False: record only)."""
@@ -181,8 +180,9 @@ class World:
         self._fatal_error = getattr(self.sumo, "FatalTraCIError", RuntimeError)
         self._started = False
         self.state: WorldState | None = None
-        self.history: deque[WorldState] = deque(maxlen=self.config.history_steps)
-        self._sumo_road = ""
+        # The whole episode (cleared at reset): each reader takes the steps it needs (the observations'
+        # history_steps, a driver's acceleration window), so no second history length can disagree with them.
+        self.history: deque[WorldState] = deque()
         self.safety = SafetyMonitor(self.roadmap, self.scenario.safety, self.params,
                                     self.scenario.traffic.idm.decel, self.config.step_length_s)
         ends = self.config.conflict_ends_episode
@@ -223,6 +223,11 @@ class World:
                 pass
             self._started = False
 
+    @property
+    def max_steps(self) -> int:
+        """The scenario's time limit in steps of this world's step length."""
+        return int(round(self.scenario.episode_length_s / self.config.step_length_s))
+
     def __enter__(self) -> "World":
         return self
 
@@ -235,7 +240,6 @@ class World:
         self._start(seed)
         rng = np.random.default_rng([int(seed), 0xE90])
         plan = plan_traffic(self.scenario, seed)
-        self.plan = plan
         veh = self.sumo.vehicle
         for pv in plan.vehicles:
             # A fixed departure speed above the vehicle's desired speed is a fatal SUMO error.
@@ -247,7 +251,6 @@ class World:
         warmup_s = self.scenario.traffic.warmup_s
         if warmup_s > 0:
             self.sumo.simulationStep(warmup_s)
-        self._t0 = self.sumo.simulation.getTime()
 
         x, y, heading = self.roadmap.spawn_pose()
         speed = float(rng.uniform(*self.scenario.ego.depart_speed_mps))
@@ -262,7 +265,6 @@ class World:
             veh.setSpeedFactor(leader.id, leader.speed_factor)
         self.ego = EgoState(x=x, y=y, heading=heading, speed=speed)
         self.history.clear()
-        self._sumo_road = ""
         self._s_last = self.roadmap.start_s
         self._step = 0
         self.safety.reset()
@@ -311,34 +313,18 @@ class World:
                 veh.setSpeedMode(EGO_ID, 0)
                 veh.setLaneChangeMode(EGO_ID, 0)
                 veh.subscribeContext(EGO_ID, tc.CMD_GET_VEHICLE_VARIABLE, self.config.context_range_m, list(_SUBSCRIBED))
-            veh.moveToXY(EGO_ID, "", -1, front_x, front_y, heading_to_sumo_angle(ego.heading), 2)
+            # keepRoute=3 = 2 (the exact pose) + 1 (matched to a lane of the ego's own route). With 2 alone
+            # SUMO re-routes the ego onto whatever lane is nearest (inside the right turn: the W2C -> C2E
+            # connection), and junction foes yield to the ego only along the route SUMO holds for it.
+            veh.moveToXY(EGO_ID, "", -1, front_x, front_y, heading_to_sumo_angle(ego.heading), 3)
             veh.setPreviousSpeed(EGO_ID, ego.speed)
             self.sumo.simulationStep()
-            self._keep_route()
         except self.sumo.TraCIException:
             return False
         except self._fatal_error:
             self.close()  # SUMO is gone; the next reset starts a new one
             return False
         return True
-
-    def _keep_route(self) -> None:
-        """moveToXY may re-route the ego onto the lane it matched; restore the scenario route.
-
-        A vehicle placed by moveToXY only registers at a junction if its route holds the
-        edges beyond it, so traffic yields to it only while its route is right.
-        """
-        road = self.sumo.vehicle.getRoadID(EGO_ID)
-        if road == self._sumo_road or not road or road.startswith(":"):
-            self._sumo_road = road
-            return
-        self._sumo_road = road
-        route = self.roadmap.route_edges
-        if road in route:
-            expected = list(route[route.index(road):])
-            current = self.sumo.vehicle.getRoute(EGO_ID)[self.sumo.vehicle.getRouteIndex(EGO_ID):]
-            if list(current) != expected:
-                self.sumo.vehicle.setRoute(EGO_ID, expected)
 
     def step(self, action: Action | np.ndarray | list) -> WorldState:
         """Apply one action for one step (0.1 s) and report the new state."""
@@ -412,7 +398,7 @@ class World:
                 outcome, event = "conflict", safety.conflict
             elif self._s_last >= rm.goal_s:
                 outcome = "completed"
-            elif self._step >= self.scenario.max_steps:
+            elif self._step >= self.max_steps:
                 outcome = "timeout"
         return WorldState(
             step=self._step, t=t, ego=ego, action=action,
