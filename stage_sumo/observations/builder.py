@@ -18,7 +18,8 @@ import math
 
 import numpy as np
 
-from stage_sumo.observations.spec import BEV_CHANNELS, ObservationConfig, observation_spec
+from stage_sumo.observations.reference import ReferenceObservationBuilder
+from stage_sumo.observations.spec import BEV_CHANNELS, ObservationConfig
 from stage_sumo.sim.roadmap import DRIVABLE_BIT, MARKING_BIT, ROUTE_BIT, WorldRaster
 from stage_sumo.sim.world import TrafficSnapshot, World, WorldState
 
@@ -26,52 +27,30 @@ _VEHICLES = BEV_CHANNELS.index("vehicles")
 _TWO_PI = 2 * math.pi
 
 
-class ObservationBuilder:
-    """Turns a world (its current state, history and map) into policy observations."""
+class ObservationBuilder(ReferenceObservationBuilder):
+    """Turns a world (its current state, history and map) into policy observations (the fast path).
+
+    The reference's `build`, `ego_vector` and sizes; faster BEV, lidar, route and history.
+    """
 
     def __init__(self, config: ObservationConfig | None = None):
-        self.config = c = config or ObservationConfig()
-        self.spec = observation_spec(c)
-        n, res = c.bev_size_px, c.bev_resolution_m
-        self._ego_row = ego_row = int(n * c.bev_ego_row_fraction)
-        rows, cols = np.meshgrid(np.arange(n), np.arange(n), indexing="ij")
-        # Pixel centres in the ego frame: x forward (up the image), y left (towards column 0).
-        self._bev_fwd = ((ego_row - rows) - 0.5) * res
-        self._bev_left = ((n // 2 - cols) - 0.5) * res
+        super().__init__(config)
+        self._ego_row = int(self.config.bev_size_px * self.config.bev_ego_row_fraction)
         self._fwd_flat = self._bev_fwd.reshape(-1)
         self._left_flat = self._bev_left.reshape(-1)
         self._fwd_rows = np.ascontiguousarray(self._bev_fwd[:, 0])  # fwd depends on the row only
         self._left_cols = np.ascontiguousarray(self._bev_left[0, :])  # left on the column only
-        angles = np.arange(c.lidar_beams) * (2 * math.pi / c.lidar_beams)
-        self._beam_cos, self._beam_sin = np.cos(angles), np.sin(angles)
-        # Road-edge march: 0.5 m steps to 20 m, 1 m beyond (the far edges matter less).
-        near = np.arange(0.5, min(20.0, c.lidar_range_m) + 1e-9, 0.5)
-        self._march = np.concatenate([near, np.arange(near[-1] + 1.0, c.lidar_range_m + 1e-9, 1.0)])
-        self._route_offsets = c.route_spacing_m * np.arange(1, c.route_points + 1)
+        self._route_offsets = self.config.route_spacing_m * np.arange(1, self.config.route_points + 1)
         self._window: tuple[int, np.ndarray, np.ndarray] | None = None
         self._rows_cache: dict[int, tuple] = {}
 
-    def build(self, world: World) -> dict[str, np.ndarray]:
-        state = world.state
-        return {
-            "bev": self.bev(world, state),
-            "lidar": self.lidar(world, state),
-            "ego": self.ego_vector(state),
-            "route": self.route(world, state),
-            "history": self.history(world, state),
-        }
-
     # -- pieces -------------------------------------------------------------
-    def ego_vector(self, s: WorldState) -> np.ndarray:
-        return np.array([s.ego.speed, s.ego.accel, s.ego.yaw_rate, s.lane_offset, s.heading_error,
-                         s.dist_left_edge, s.dist_right_edge, s.speed_limit, s.progress_fraction], dtype=np.float32)
-
     def _raster_index(self, raster: WorldRaster, x0: float, y0: float, col_rows: np.ndarray, col_cols: np.ndarray,
                       row_rows: np.ndarray, row_cols: np.ndarray) -> np.ndarray:
-        """Flat raster index of points x = x0 + col_rows[:, None] + col_cols[None, :] (and y likewise).
+        """Flat raster index of the BEV's sample grid around the ego at (x0, y0).
 
-        The sample grids are affine in two indices (BEV row and column, lidar beam and distance),
-        so each coordinate is one outer sum in raster pixels; `WorldRaster.lookup` picks the same
+        A pixel centre is affine in its row and column, so each raster coordinate is one outer
+        sum (col_rows[r] + col_cols[c], in raster pixels); `WorldRaster.lookup` picks the same
         pixels up to rounding in the last bit (the equivalence test checks that they agree).
         """
         scale = 1.0 / raster.resolution
