@@ -125,14 +125,8 @@ class ObservationBuilder(ReferenceObservationBuilder):
         layer[flat[hit]] = True
         return layer
 
-    def lidar(self, world: World, s: WorldState) -> np.ndarray:
-        c = self.config
-        ego = s.ego
-        cos_h, sin_h = math.cos(ego.heading), math.sin(ego.heading)
-        ray_x = self._beam_cos * cos_h - self._beam_sin * sin_h  # world-frame beam directions
-        ray_y = self._beam_cos * sin_h + self._beam_sin * cos_h
-        # Road edges: march each beam through the drivable raster; the first off-road sample is the edge.
-        raster = world.roadmap.raster
+    def _road_edges(self, raster: WorldRaster, ego, ray_x: np.ndarray, ray_y: np.ndarray) -> np.ndarray:
+        """The reference's march, as one gather: the first off-road sample of each beam is its edge."""
         k = 1.0 / raster.resolution
         march = self._march
         # Sample (beam b, distance m) sits at ego + march[m] * ray[b]: its raster (row, column), both at once.
@@ -143,20 +137,13 @@ class ObservationBuilder(ReferenceObservationBuilder):
         on_road = np.take(raster.layers.reshape(-1), index, mode="clip") & DRIVABLE_BIT
         first = on_road.argmin(axis=1)
         hit = on_road[np.arange(len(first)), first] == 0
-        dist = np.where(hit, march[first], c.lidar_range_m)
-        # Vehicles: ray / oriented-box slab intersection.
-        t = s.traffic
-        if len(t):
-            near = np.flatnonzero(np.hypot(t.x - ego.x, t.y - ego.y) < c.lidar_range_m + t.length)
-            if len(near):
-                dist = np.minimum(dist, self._ray_boxes(ego.x, ego.y, ray_x, ray_y, t, near))
-        return np.minimum(dist, c.lidar_range_m).astype(np.float32)
+        return np.where(hit, march[first], self.config.lidar_range_m)
 
     @staticmethod
     def _ray_boxes(ox, oy, ray_x, ray_y, t: TrafficSnapshot, near: np.ndarray) -> np.ndarray:
         """Distance along each ray to the nearest box (slab test), u and v slabs side by side: [B]."""
-        k = len(near)
         bh = t.heading[near]
+        k = len(bh)
         ch, sh = np.cos(bh), np.sin(bh)
         # Box frame axes (u along the box, v across) as columns [2, 2K]: ray direction and origin in one product.
         axes = np.empty((2, 2 * k))

@@ -99,13 +99,7 @@ class ReferenceObservationBuilder:
         cos_h, sin_h = math.cos(ego.heading), math.sin(ego.heading)
         ray_x = self._beam_cos * cos_h - self._beam_sin * sin_h  # world-frame beam directions
         ray_y = self._beam_cos * sin_h + self._beam_sin * cos_h
-        # Road edges: march each beam through the drivable raster.
-        raster = world.roadmap.raster
-        px = ego.x + ray_x[:, None] * self._march[None, :]
-        py = ego.y + ray_y[:, None] * self._march[None, :]
-        off_road = (raster.lookup(px, py) & DRIVABLE_BIT) == 0
-        first = np.where(off_road.any(axis=1), off_road.argmax(axis=1), len(self._march) - 1)
-        dist = np.where(off_road.any(axis=1), self._march[first], c.lidar_range_m)
+        dist = self._road_edges(world.roadmap.raster, ego, ray_x, ray_y)
         # Vehicles: ray / oriented-box slab intersection.
         t = s.traffic
         if len(t):
@@ -113,6 +107,14 @@ class ReferenceObservationBuilder:
             if near.any():
                 dist = np.minimum(dist, self._ray_boxes(ego.x, ego.y, ray_x, ray_y, t, near))
         return np.minimum(dist, c.lidar_range_m).astype(np.float32)
+
+    def _road_edges(self, raster, ego, ray_x: np.ndarray, ray_y: np.ndarray) -> np.ndarray:
+        """Per beam: metres to the first off-road sample of the march through the drivable raster."""
+        px = ego.x + ray_x[:, None] * self._march[None, :]
+        py = ego.y + ray_y[:, None] * self._march[None, :]
+        off_road = (raster.lookup(px, py) & DRIVABLE_BIT) == 0
+        first = np.where(off_road.any(axis=1), off_road.argmax(axis=1), len(self._march) - 1)
+        return np.where(off_road.any(axis=1), self._march[first], self.config.lidar_range_m)
 
     @staticmethod
     def _ray_boxes(ox, oy, ray_x, ray_y, t: TrafficSnapshot, near: np.ndarray) -> np.ndarray:
