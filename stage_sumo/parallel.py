@@ -187,11 +187,12 @@ def _run_in_processes(work: Work, jobs: list, workers: int, reruns: int, describ
                     index = worker.job_index
                     deaths[index] += 1
                     _discard(worker)
+                    worker.job_index = None  # nothing of it is left to stop
                     code = worker.process.exitcode
-                    pool[pool.index(worker)] = start()
                     if deaths[index] > reruns:
                         raise UserError(f"episode {describe(jobs[index])}: its worker process died "
                                         f"{deaths[index]} times (last exit code {code}); {RESUME_HINT}")
+                    pool[pool.index(worker)] = start()
                     print(f"stage-sumo: a worker process died (exit code {code}) during episode "
                           f"{describe(jobs[index])}; running it again ({deaths[index]} of {reruns})",
                           file=stream, flush=True)
