@@ -8,6 +8,7 @@ import multiprocessing
 import os
 import signal
 import sys
+import threading
 
 import pytest
 
@@ -16,6 +17,9 @@ from stage_sumo.collect.runner import collect
 from stage_sumo.errors import UserError
 from stage_sumo.parallel import Backend, Work, run_episodes
 
+HANG_DEADLINE_S = 300
+"""Far above the run's time on a loaded 2-core machine (~50 s), far below forever."""
+
 
 def test_collect_with_a_worker_killed_midway_writes_what_a_serial_run_writes(serial_dataset, tmp_path):
     expected = serial_dataset
@@ -23,10 +27,22 @@ def test_collect_with_a_worker_killed_midway_writes_what_a_serial_run_writes(ser
     killer = WorkerKiller(out, lambda: [p.pid for p in multiprocessing.active_children()])
     killer.start()
     messages = io.StringIO()
-    try:
-        result = collect(collect_config(out, workers=2), stream=messages)
-    finally:
-        killer.stop()
+    outcome = {}
+
+    def collect_in_pool():  # in a thread with a deadline: the defect guarded against is a run that never returns
+        try:
+            outcome["result"] = collect(collect_config(out, workers=2), stream=messages)
+        except BaseException as err:  # noqa: BLE001 - raised again below, in the test's thread
+            outcome["error"] = err
+
+    run = threading.Thread(target=collect_in_pool, daemon=True)
+    run.start()
+    run.join(HANG_DEADLINE_S)
+    killer.stop()
+    assert not run.is_alive(), f"collect hung after a worker was killed ({messages.getvalue().strip()})"
+    if "error" in outcome:
+        raise outcome["error"]
+    result = outcome["result"]
     assert killer.killed is not None, "no worker was killed: the test did not test anything"
     assert "a worker process died (exit code -9)" in messages.getvalue()
     assert len(result.collected) == len(expected) - 1  # every episode, the lost one included
