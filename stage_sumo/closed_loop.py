@@ -7,17 +7,14 @@ in training labels and in evaluation.
 
 from __future__ import annotations
 
-import json
 import math
-import os
-import tempfile
-from dataclasses import asdict, dataclass, field
-from pathlib import Path
+from dataclasses import dataclass, field
 from typing import Callable
 
 import numpy as np
 import pandas as pd
 
+from stage_sumo.drivers.base import Driver
 from stage_sumo.sim.world import World, WorldState
 
 BRAKE_USE_THRESHOLD = 0.05
@@ -61,7 +58,16 @@ class EpisodeTrace:
                              "brake": self.brake, "gap": self.gap, "lane_offset": self.lane_offset})
 
 
-def run_episode(world: World, driver, seed: int, on_step: Callable[[World], None] | None = None,
+def style_value(driver) -> float:
+    """The style value in [-1, 1] the driver acts with (the policy's knob); NaN for drivers without one.
+
+    ScriptedDriver.style is its DriverStyle parameters, not a style value: it records NaN too.
+    """
+    value = getattr(driver, "style", None)
+    return float(value) if isinstance(value, (int, float)) and not isinstance(value, bool) else math.nan
+
+
+def run_episode(world: World, driver: Driver, seed: int, on_step: Callable[[World], None] | None = None,
                 max_steps: int | None = None) -> EpisodeTrace:
     """Drive one episode to its end; `on_step` runs after every step (windows, live style)."""
     state = world.reset(seed)
@@ -72,7 +78,7 @@ def run_episode(world: World, driver, seed: int, on_step: Callable[[World], None
             on_step(world)
         action = driver.act(world)
         state = world.step(action)
-        trace.add(state, getattr(driver, "style", math.nan))
+        trace.add(state, style_value(driver))
         if max_steps is not None and state.step >= max_steps:
             break
     trace.outcome = state.outcome or "stopped"
@@ -105,13 +111,34 @@ def aggressiveness_score(trace: EpisodeTrace) -> float | None:
     return float(scored["score"].mean()) if len(scored) else None
 
 
+def style_sequence(styles: list[float]) -> list[list[float]]:
+    """The style as it was set step by step, compactly: [[step, style], ...] at the first step and every change."""
+    sequence: list[list[float]] = []
+    for step, value in enumerate(styles):
+        if math.isfinite(value) and (not sequence or value != sequence[-1][1]):
+            sequence.append([step, float(value)])
+    return sequence
+
+
+def style_statistics(styles: list[float]) -> dict:
+    """Mean / min / max of the style over the episode's steps and its sequence (None without a style input)."""
+    values = np.asarray([s for s in styles if math.isfinite(s)], dtype=np.float64)
+    if not len(values):
+        return {"style_mean": None, "style_min": None, "style_max": None, "style_sequence": []}
+    return {"style_mean": float(values.mean()), "style_min": float(values.min()), "style_max": float(values.max()),
+            "style_sequence": style_sequence(styles)}
+
+
 def summarize(trace: EpisodeTrace, style: float | None) -> dict:
+    """One episode's row. `style` is the style it started with; when a slider moved it during the episode,
+    `style_mean` / `style_min` / `style_max` and `style_sequence` ([[step, style], ...]) say what was driven."""
     gaps = np.asarray(trace.gap, dtype=np.float64)
     finite = gaps[np.isfinite(gaps)]
     return {
         "scenario": trace.scenario,
         "seed": trace.seed,
         "style": style,
+        **style_statistics(trace.style),
         "outcome": trace.outcome,
         # The fraction of the route driven safely: a failed episode keeps what it drove before failing.
         "route_completion": trace.route_completion,
@@ -152,17 +179,3 @@ def aggregate(episodes: list[dict]) -> dict:
                           for name in sorted({r["scenario"] for r in episodes})}
     return out
 
-
-def write_json_atomic(path: Path, payload: dict) -> None:
-    """Write JSON through a temporary file + rename, so a report is never half-written."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "w") as handle:
-            json.dump(payload, handle, indent=2, allow_nan=False)
-            handle.write("\n")
-        os.replace(tmp, path)
-    finally:
-        if os.path.exists(tmp):
-            os.unlink(tmp)

@@ -7,6 +7,7 @@ x forward / y left.
 
 from __future__ import annotations
 
+import bisect
 import math
 from dataclasses import dataclass
 
@@ -37,16 +38,20 @@ def to_ego_frame(points: np.ndarray, x: float, y: float, heading: float) -> np.n
     return out
 
 
+_CORNER_SIGNS = np.array([[1.0, 1.0], [-1.0, 1.0], [-1.0, -1.0], [1.0, -1.0]])
+"""Corner (length, width) signs, counter-clockwise from front-left."""
+
+
 def box_corners(x, y, heading, length, width) -> np.ndarray:
     """Corners [N, 4, 2] of oriented boxes centred at (x, y) (counter-clockwise from front-left)."""
     x, y, heading, length, width = (np.atleast_1d(np.asarray(v, dtype=np.float64)) for v in (x, y, heading, length, width))
-    c, s = np.cos(heading), np.sin(heading)
-    hl, hw = length / 2, width / 2
-    local = np.stack([np.stack([hl, hw], -1), np.stack([-hl, hw], -1),
-                      np.stack([-hl, -hw], -1), np.stack([hl, -hw], -1)], axis=1)  # [N,4,2]
-    rot_x = local[..., 0] * c[:, None] - local[..., 1] * s[:, None]
-    rot_y = local[..., 0] * s[:, None] + local[..., 1] * c[:, None]
-    return np.stack([rot_x + x[:, None], rot_y + y[:, None]], axis=-1)
+    c, s = np.cos(heading)[:, None], np.sin(heading)[:, None]
+    local_x = (length / 2)[:, None] * _CORNER_SIGNS[:, 0]  # [N, 4]; a sign flip is exact
+    local_y = (width / 2)[:, None] * _CORNER_SIGNS[:, 1]
+    out = np.empty(local_x.shape + (2,))
+    out[..., 0] = local_x * c - local_y * s + x[:, None]
+    out[..., 1] = local_x * s + local_y * c + y[:, None]
+    return out
 
 
 def boxes_overlap(box: np.ndarray, others: np.ndarray) -> np.ndarray:
@@ -100,12 +105,15 @@ class Polyline:
         self.seg_heading = np.arctan2(self.seg_dir[:, 1], self.seg_dir[:, 0])
         self.cum_s = np.concatenate([[0.0], np.cumsum(self.seg_len)])
         self.length = float(self.cum_s[-1])
+        self._cum_s_list = self.cum_s.tolist()  # scalar queries: bisect on a list beats numpy's call overhead
+        self._seg_heading_list = self.seg_heading.tolist()
 
     def project(self, x: float, y: float, s_min: float = -np.inf, s_max: float = np.inf) -> Projection:
         """Closest point on the polyline, optionally only among segments overlapping [s_min, s_max]."""
         a = self.points[:-1]
         rel_x, rel_y = x - a[:, 0], y - a[:, 1]
-        t = np.clip(rel_x * self.seg_dir[:, 0] + rel_y * self.seg_dir[:, 1], 0.0, self.seg_len)
+        # minimum/maximum, not np.clip: the same values at a fraction of the call overhead.
+        t = np.minimum(np.maximum(rel_x * self.seg_dir[:, 0] + rel_y * self.seg_dir[:, 1], 0.0), self.seg_len)
         fx = a[:, 0] + t * self.seg_dir[:, 0]
         fy = a[:, 1] + t * self.seg_dir[:, 1]
         dist2 = (x - fx) ** 2 + (y - fy) ** 2
@@ -120,14 +128,20 @@ class Polyline:
 
     def sample(self, s: np.ndarray) -> np.ndarray:
         """Points [len(s), 2] at arc lengths s (clamped to the ends)."""
-        s = np.clip(np.asarray(s, dtype=np.float64), 0.0, self.length)
+        s = np.minimum(np.maximum(np.asarray(s, dtype=np.float64), 0.0), self.length)
         x = np.interp(s, self.cum_s, self.points[:, 0])
         y = np.interp(s, self.cum_s, self.points[:, 1])
         return np.stack([x, y], axis=-1)
 
     def heading_at(self, s: float) -> float:
-        i = int(np.clip(np.searchsorted(self.cum_s, s, side="right") - 1, 0, len(self.seg_len) - 1))
-        return float(self.seg_heading[i])
+        """Heading of the segment holding arc length s (the first or last beyond the ends)."""
+        i = bisect.bisect_right(self._cum_s_list, s) - 1
+        return self._seg_heading_list[min(max(i, 0), len(self._seg_heading_list) - 1)]
+
+    def headings_at(self, s: np.ndarray) -> np.ndarray:
+        """`heading_at` for an array of arc lengths (one call instead of one per point)."""
+        i = np.searchsorted(self.cum_s, s, side="right") - 1
+        return self.seg_heading[np.minimum(np.maximum(i, 0), len(self.seg_len) - 1)]
 
     def offset(self, distance: float) -> np.ndarray:
         """The polyline shifted sideways (+ = left) by `distance`, with mitred corners."""

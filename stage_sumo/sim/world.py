@@ -24,7 +24,7 @@ import traci.constants as tc
 
 from stage_sumo.errors import UserError
 from stage_sumo.sim.ego import Action, EgoParams, EgoState, step_bicycle
-from stage_sumo.sim.geometry import box_corners, boxes_overlap, heading_to_sumo_angle, sumo_angle_to_heading
+from stage_sumo.sim.geometry import box_corners, boxes_overlap, heading_to_sumo_angle
 from stage_sumo.sim.netbuild import build_network
 from stage_sumo.sim.roadmap import RoadMap
 from stage_sumo.sim.safety import SafetyEvent, SafetyMonitor, SafetyStep
@@ -54,7 +54,6 @@ class WorldConfig:
     """`gap` is +inf when no vehicle ahead is closer than this."""
     context_range_m: float = 100.0
     """Radius of the traffic subscription around the ego."""
-    history_steps: int = 10
     sumo_extra_args: tuple[str, ...] = ()
     conflict_ends_episode: bool | None = None
     """Override of the scenario's `safety.conflict_ends_episode` (None: the scenario's; False: record only)."""
@@ -155,7 +154,9 @@ class World:
         self._fatal_error = getattr(self.sumo, "FatalTraCIError", RuntimeError)
         self._started = False
         self.state: WorldState | None = None
-        self.history: deque[WorldState] = deque(maxlen=self.config.history_steps)
+        # The whole episode (cleared at reset): each reader takes the steps it needs (the observations'
+        # history_steps, a driver's acceleration window), so no second history length can disagree with them.
+        self.history: deque[WorldState] = deque()
         self.safety = SafetyMonitor(self.roadmap, self.scenario.safety, self.params,
                                     self.scenario.traffic.idm.decel, self.config.step_length_s)
         ends = self.config.conflict_ends_episode
@@ -196,6 +197,11 @@ class World:
                 pass
             self._started = False
 
+    @property
+    def max_steps(self) -> int:
+        """The scenario's time limit in steps of this world's step length."""
+        return int(round(self.scenario.episode_length_s / self.config.step_length_s))
+
     def __enter__(self) -> "World":
         return self
 
@@ -208,7 +214,6 @@ class World:
         self._start(seed)
         rng = np.random.default_rng([int(seed), 0xE90])
         plan = plan_traffic(self.scenario, seed)
-        self.plan = plan
         veh = self.sumo.vehicle
         for pv in plan.vehicles:
             # A fixed departure speed above the vehicle's desired speed is a fatal SUMO error.
@@ -220,7 +225,6 @@ class World:
         warmup_s = self.scenario.traffic.warmup_s
         if warmup_s > 0:
             self.sumo.simulationStep(warmup_s)
-        self._t0 = self.sumo.simulation.getTime()
 
         x, y, heading = self.roadmap.spawn_pose()
         speed = float(rng.uniform(*self.scenario.ego.depart_speed_mps))
@@ -351,7 +355,7 @@ class World:
                 outcome, event = "conflict", safety.conflict
             elif self._s_last >= rm.goal_s:
                 outcome = "completed"
-            elif self._step >= self.scenario.max_steps:
+            elif self._step >= self.max_steps:
                 outcome = "timeout"
         return WorldState(
             step=self._step, t=t, ego=ego, action=action,
