@@ -108,9 +108,10 @@ import pytest  # noqa: E402
 
 from stage_sumo.collect.format import EPISODE_METADATA_KEY  # noqa: E402
 from stage_sumo.collect.store import (  # noqa: E402
-    DatasetStore, atomic_write_bytes, episode_file_bytes, read_manifest, write_episode_bytes,
+    DatasetStore, episode_file_bytes, file_stamp, read_manifest, write_episode_bytes,
 )
 from stage_sumo.errors import UserError  # noqa: E402
+from stage_sumo.files import atomic_write  # noqa: E402
 from stage_sumo.observations import observation_spec  # noqa: E402
 
 EPISODE_ID = "straight__normal__s000123"
@@ -139,24 +140,25 @@ def test_atomic_write_leaves_the_old_file_when_the_writer_fails(tmp_path):
         raise OSError("disk full")
 
     with pytest.raises(OSError):
-        atomic_write_bytes(target, failing)
+        atomic_write(target, failing)
     assert target.read_text() == "old" and [p.name for p in tmp_path.iterdir()] == ["manifest.json"]
-    atomic_write_bytes(target, lambda tmp: tmp.write_text("new"))
+    atomic_write(target, lambda tmp: tmp.write_text("new"))
     assert target.read_text() == "new" and [p.name for p in tmp_path.iterdir()] == ["manifest.json"]
 
 
 def test_store_adopts_complete_orphans_and_drops_temp_files(tmp_path):
     out = tmp_path / "data"
     store = DatasetStore(out, observation_spec(), 0.1)
-    store.add(_entry("straight__normal__s000001"))
     write_episode_file(out, "episodes/straight__normal__s000001.parquet", _episode_table(_entry("straight__normal__s000001")))
+    store.add(_entry("straight__normal__s000001"))  # the runner adds an entry once its file is in place
     write_episode_file(out, f"episodes/{EPISODE_ID}.parquet", _episode_table(_entry()))  # never added: an orphan
     (out / "episodes" / "straight__normal__s000009.parquet").write_bytes(b"PAR1 cut short")  # not complete
     (out / "episodes" / f".{EPISODE_ID}.parquet.tmp-99").write_bytes(b"partial")
     store._lock.close()
 
     again = DatasetStore(out, observation_spec(), 0.1)
-    assert again.get(EPISODE_ID) == _entry()  # adopted from the file's own metadata
+    orphan = out / "episodes" / f"{EPISODE_ID}.parquet"
+    assert again.get(EPISODE_ID) == {**_entry(), **file_stamp(orphan)}  # adopted from the file's own metadata
     assert again.get("straight__normal__s000001") is not None
     assert again.get("straight__normal__s000009") is None
     assert any("straight__normal__s000009" in note and "left alone" in note for note in again.notes)
@@ -171,8 +173,10 @@ def test_store_adopts_complete_orphans_and_drops_temp_files(tmp_path):
 def test_store_notes_listed_episodes_whose_file_is_gone(tmp_path):
     out = tmp_path / "data"
     store = DatasetStore(out, observation_spec(), 0.1)
+    write_episode_file(out, f"episodes/{EPISODE_ID}.parquet", _episode_table(_entry()))
     store.add(_entry())
     store._lock.close()
+    (out / "episodes" / f"{EPISODE_ID}.parquet").unlink()
     again = DatasetStore(out, observation_spec(), 0.1)
     assert again.get(EPISODE_ID) is None
     assert any(EPISODE_ID in n and "file is missing" in n for n in again.notes)
@@ -219,6 +223,7 @@ def test_broken_manifests_are_one_line_errors(tmp_path, text, needle):
 def test_non_finite_numbers_are_written_as_null(tmp_path):
     out = tmp_path / "data"
     store = DatasetStore(out, observation_spec(), 0.1)
+    write_episode_file(out, f"episodes/{EPISODE_ID}.parquet", _episode_table(_entry()))
     store.add(_entry(min_gap=float("inf"), mean=float("nan")))
     text = (out / "manifest.json").read_text()
     assert '"min_gap": null' in text and '"mean": null' in text

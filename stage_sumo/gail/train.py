@@ -28,8 +28,8 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
-from stage_sumo.closed_loop import write_json_atomic
 from stage_sumo.errors import UserError
+from stage_sumo.files import write_json_atomic
 from stage_sumo.gail.config import RESUMABLE_FIELDS, GailConfig
 
 LAST_CHECKPOINT = "last.pt"
