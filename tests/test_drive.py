@@ -14,7 +14,7 @@ from drive_fixtures import RecordingPolicy
 from stage_sumo.closed_loop import run_episode
 from stage_sumo.drive import load_policy_or_fail, window_hook
 from stage_sumo.drivers.policy import PolicyDriver
-from stage_sumo.sim.world import World
+from stage_sumo.sim.world import OUTCOMES, World
 from stage_sumo.ui.drive_window import DriveWindow
 
 
@@ -46,7 +46,7 @@ def test_short_closed_loop_run_per_scenario_with_report(checkpoint, tmp_path, ex
     for e in episodes:
         assert keys <= set(e)
         assert e["style"] == 0.5 and e["steps"] > 0
-        assert e["outcome"] in ("completed", "collision", "off_road", "off_route", "timeout")
+        assert e["outcome"] in OUTCOMES and e["outcome"] != "sumo_error"
         assert 0.0 <= e["route_completion"] <= 1.0
         assert 0.0 <= e["brake_fraction"] <= 1.0 and e["mean_speed"] >= 0.0
     summary = data["summary"]
