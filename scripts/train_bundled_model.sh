@@ -29,8 +29,9 @@ mkdir -p "$RUN"
 start=$(date +%s)
 stamp() { echo "[$(( $(date +%s) - start )) s] $*"; }
 
-# Training seeds are hashed from --seed (0, 1, 2+round); selection uses validation seeds from
-# 60000 (skipping the dataset's), evaluation 100000 on.
+# --seed 0 / 1 / 1+round are the bases of hashed episode seeds (0-999,999); the checkpoint records its
+# episode ids, and stage-sumo eval refuses any evaluation seed among them; selection uses validation
+# seeds from 60000 on, skipping the dataset's and the evaluation's.
 stamp "collect clean"
 stage-sumo collect --driver mixed --scenario all --episodes "$EPISODES" --seed 0 --out "$RUN/data" \
     --workers "$WORKERS" --no-progress

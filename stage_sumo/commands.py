@@ -17,6 +17,7 @@ COMMAND_MODULES = (
     "stage_sumo.collect.cli",
     "stage_sumo.evaluation.cli",
     "stage_sumo.evaluation.select_cli",
+    "stage_sumo.gail.cli",
 )
 
 

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import json
-import math
 import subprocess
 import sys
 
@@ -15,7 +14,7 @@ from drive_fixtures import RecordingPolicy
 from stage_sumo.closed_loop import run_episode
 from stage_sumo.drive import load_policy_or_fail, window_hook
 from stage_sumo.drivers.policy import PolicyDriver
-from stage_sumo.sim.world import World
+from stage_sumo.sim.world import OUTCOMES, World
 from stage_sumo.ui.drive_window import DriveWindow
 
 
@@ -43,12 +42,16 @@ def test_short_closed_loop_run_per_scenario_with_report(checkpoint, tmp_path, ex
     episodes = data["episodes"]
     assert [e["scenario"] for e in episodes] == ["left_turn", "right_turn", "straight"]
     keys = {"scenario", "seed", "style", "outcome", "route_completion", "mean_speed", "mean_throttle",
-            "brake_fraction", "min_gap", "lane_changes", "aggressiveness_score", "steps"}
+            "brake_fraction", "min_gap", "lane_changes", "aggressiveness_score", "steps",
+            "entry_speed", "stopped_before_junction", "accepted_gap_s", "max_decel_caused", "min_ttc_s", "conflicts"}
     for e in episodes:
         assert keys <= set(e)
         assert e["style"] == 0.5 and e["steps"] > 0
-        assert e["outcome"] in ("completed", "collision", "off_road", "off_route", "timeout")
+        assert e["outcome"] in OUTCOMES and e["outcome"] != "sumo_error"
         assert 0.0 <= e["route_completion"] <= 1.0
+        assert e["max_decel_caused"] >= 0.0 and e["conflicts"] >= (e["outcome"] == "conflict")
+        # The junction behaviour is measured on the two junction scenarios, not on the straight road.
+        assert (e["stopped_before_junction"] is None) == (e["scenario"] == "straight")
         assert 0.0 <= e["brake_fraction"] <= 1.0 and e["mean_speed"] >= 0.0
     summary = data["summary"]
     assert summary["episodes"] == 3 and set(summary["by_scenario"]) == {"left_turn", "right_turn", "straight"}
@@ -110,14 +113,23 @@ def test_bad_style_is_one_line(style, message):
 
 
 def test_bad_checkpoints_are_one_line(tmp_path, checkpoint):
-    corrupt = tmp_path / "corrupt.pt"
-    corrupt.write_bytes(b"not a checkpoint")
+    """Each way a checkpoint can be wrong gets its own complete sentence (no torch internals, no cut-off)."""
+    text = tmp_path / "notes.pt"
+    text.write_text("hello, not a checkpoint\n" * 5)
     truncated = tmp_path / "truncated.pt"
     truncated.write_bytes(checkpoint.read_bytes()[: checkpoint.stat().st_size // 2])
-    for path, message in ((tmp_path / "missing.pt", "does not exist"), (corrupt, "corrupt"), (truncated, "")):
+    run_dir = tmp_path / "run"
+    run_dir.mkdir()
+    (run_dir / "best.pt").write_bytes(checkpoint.read_bytes())
+    cases = ((tmp_path / "missing.pt", "checkpoint does not exist"),
+             (text, "not a checkpoint: it is not a PyTorch file"),
+             (truncated, f"truncated: the archive's end is missing ({truncated.stat().st_size} bytes)"),
+             (run_dir, f"is a directory, not a checkpoint file (did you mean {run_dir / 'best.pt'}?)"))
+    for path, message in cases:
         proc = _cli("--checkpoint", str(path), "--headless")
         assert proc.returncode == 2 and "Traceback" not in proc.stderr, proc.stderr
-        assert str(path) in proc.stderr and message in proc.stderr
+        assert proc.stderr.startswith(f"stage-sumo drive: error: {path}: {message}"), proc.stderr
+        assert "miniz" not in proc.stderr and "(101)" not in proc.stderr
         assert proc.stderr.strip().count("\n") == 0
 
 
@@ -139,6 +151,11 @@ def test_without_a_display_it_runs_headless_and_says_so(checkpoint):
     assert proc.stdout.splitlines()[0] == "stage-sumo drive: no display found, running headless"
 
 
+def test_bad_torch_threads_is_one_line():
+    proc = _cli("--torch-threads", "0", "--headless")
+    assert proc.returncode == 2 and "--torch-threads" in proc.stderr and proc.stderr.strip().count("\n") == 0
+
+
 def test_the_bundled_model_drives_without_a_checkpoint(tmp_path):
     """No --checkpoint: the bundled model drives, and its report is the episode SUMO ran.
 
@@ -148,10 +165,13 @@ def test_the_bundled_model_drives_without_a_checkpoint(tmp_path):
     run this on `--scenario all` and require `completed` on every scenario.
     """
     report = tmp_path / "bundled.json"
-    proc = _cli("--style", "0.8", "--scenario", "left_turn", "--headless", "--report", str(report))
+    # torch would take 2 threads from the environment; inference sets its own 1 (the default).
+    proc = _cli("--style", "0.8", "--scenario", "left_turn", "--headless", "--report", str(report),
+                env_extra={"OMP_NUM_THREADS": "2"})
     assert proc.returncode == 0, proc.stderr
     data = json.loads(report.read_text())
     assert data["checkpoint"].endswith("stage_cpu.pt")
+    assert data["torch_threads"] == 1
     episode = data["episodes"][0]
     assert episode["outcome"] == "completed" and episode["route_completion"] == pytest.approx(1.0)
     assert episode["style"] == 0.8 and episode["mean_speed"] > 3.0
@@ -164,3 +184,41 @@ def test_the_bundled_model_drives_without_a_checkpoint(tmp_path):
         assert world.state.outcome == episode["outcome"]
         assert world.state.step == episode["steps"]
         assert world.state.progress_fraction == pytest.approx(episode["route_completion"], abs=1e-6)
+
+
+def test_report_records_the_style_sequence_the_slider_set(checkpoint, tmp_path, monkeypatch, capsys):
+    """The slider moved mid-episode: the report and the printed table say what was driven, not the start."""
+    from stage_sumo.cli import main
+
+    monkeypatch.setenv("SDL_VIDEODRIVER", "dummy")
+    original_poll = DriveWindow.poll
+    calls = []
+
+    def poll_with_keys(self):
+        calls.append(1)
+        if len(calls) in (5, 6):  # two presses: +0.1 before step 4's action, +0.1 before step 5's
+            pygame.event.post(pygame.event.Event(pygame.KEYDOWN, key=pygame.K_RIGHT))
+        return original_poll(self)
+
+    monkeypatch.setattr(DriveWindow, "poll", poll_with_keys)
+    report = tmp_path / "run.json"
+    args = ["drive", "--checkpoint", str(checkpoint), "--scenario", "straight", "--style", "0.5",
+            "--realtime-factor", "1000", "--report", str(report)]
+    assert main(args) == 0
+    episode = json.loads(report.read_text())["episodes"][0]
+    assert episode["style"] == 0.5
+    assert episode["style_sequence"] == [[0, 0.5], [4, 0.6], [5, 0.7]]
+    steps = episode["steps"]
+    assert episode["style_min"] == 0.5 and episode["style_max"] == 0.7
+    assert episode["style_mean"] == pytest.approx((4 * 0.5 + 0.6 + 0.7 * (steps - 5)) / steps)
+    out = capsys.readouterr().out
+    assert f"~{episode['style_mean']:+.2f}" in out and "style moved 2 time(s): start +0.50" in out
+
+    before = report.read_bytes()
+    code = main(args)
+    assert code == 2 and "--overwrite" in capsys.readouterr().err
+    assert report.read_bytes() == before  # refused before anything ran: the old report is intact
+    monkeypatch.setattr(DriveWindow, "poll", original_poll)
+    assert main([*args, "--overwrite", "--headless"]) == 0
+    replaced = json.loads(report.read_text())["episodes"][0]
+    assert replaced["style_sequence"] == [[0, 0.5]] and replaced["style_min"] == replaced["style_max"] == 0.5

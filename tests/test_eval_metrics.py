@@ -132,17 +132,22 @@ def test_controllability_and_continuity_decisions():
     assert capability.controllability(good, strict).ok is False
 
 
-def test_headline_rows_mark_gail_absent_and_missing_baselines():
+def test_headline_rows_mark_methods_not_evaluated_and_gail_measured_without_style():
     config = EvalConfig(seeds=1)
     block = {"mean_pct": 90.0, "std_pct": 5.0, "episodes": 3}
     safety = {"methods": {"stage": {"overall": block}}, "expert": {"overall": {**block, "mean_pct": 100.0}}}
     alignment = {"style_response": {"stage": _response({"a": (0.9, 1e-6, 5, True)})}}
     rows = {r["method"]: r for r in capability.headline_rows(alignment, safety, config)}
     assert [r for r in rows] == ["bc", "gail", "cvae", "cvae-discrete", "bc-pref", "stage", "expert"]
-    assert rows["gail"]["status"] == "absent"
+    assert rows["gail"]["status"] == "not evaluated" and "stage-sumo gail" in rows["gail"]["note"]
     assert rows["bc"]["status"] == "not evaluated"
     assert rows["stage"]["controllability"] is True and rows["stage"]["completion_mean_pct"] == 90.0
     assert rows["expert"]["controllability"] is None and rows["expert"]["completion_mean_pct"] == 100.0
+    safety["methods"]["gail"] = {"overall": {**block, "mean_pct": 40.0}}
+    alignment["style_response"]["gail"] = {"style_input": False}
+    gail = {r["method"]: r for r in capability.headline_rows(alignment, safety, config)}["gail"]
+    assert gail["status"] == "measured" and gail["completion_mean_pct"] == 40.0
+    assert gail["controllability"] is False and gail["continuity"] is False
 
 
 # --- recording: encoder inputs match the dataset's definition ---------------------------------------
@@ -177,7 +182,8 @@ def test_eval_config_validation():
     assert config.styles == (-1.0, 0.0, 1.0)
     assert config.aggressiveness == (0.15, 0.3, 0.5, 0.85)  # the presets are always there
     assert config.seed_list[:2] == [100000, 100001]
-    for bad in ({"first_seed": 5}, {"styles": (0.0,)}, {"styles": (0.0, 2.0)}, {"styles": (0.5, 0.5)},
+    assert EvalConfig(first_seed=5).seed_list[0] == 5  # no seed range is "training" by itself: check_unseen decides
+    for bad in ({"first_seed": -1}, {"styles": (0.0,)}, {"styles": (0.0, 2.0)}, {"styles": (0.5, 0.5)},
                 {"seeds": 0}, {"workers": 0}, {"aggressiveness": (1.5,)}, {"max_steps": 0}):
         with pytest.raises(ValueError):
             EvalConfig(**bad)

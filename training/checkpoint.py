@@ -9,8 +9,10 @@ only, so it loads with `torch.load(weights_only=True)` (no pickled code runs on 
   style_calibration {"kind": "continuous", "raw_low", "raw_high", "percentiles"} |
                     {"kind": "discrete", "score_thresholds"} | {"kind": "none"}
   model_state       the network's weights (StagePolicyModel.state_dict())
-  training_state    step, optimizer, scheduler, torch RNG, best_val_loss, split episode ids
-                    (what `--resume` needs; the inference API ignores it)
+  training_state    step, optimizer, scheduler, torch RNG, best_val_loss (what `--resume` needs;
+                    the inference API ignores them), and `train_episodes` / `val_episodes`: the
+                    episode ids the model saw. Every checkpoint keeps the ids, the bundled one
+                    included: they are what `stage-sumo eval` checks its seeds against.
   metrics           the validation metrics at the time of writing
   sha256            digest of everything above: a flipped byte is an error, not a wrong weight
 """
@@ -19,7 +21,8 @@ from __future__ import annotations
 
 import hashlib
 import os
-import tempfile
+import uuid
+import zipfile
 from pathlib import Path
 from typing import Any
 
@@ -73,7 +76,9 @@ def save_checkpoint(path: str | Path, payload: dict[str, Any]) -> Path:
     path.parent.mkdir(parents=True, exist_ok=True)
     payload = {"format": CHECKPOINT_FORMAT, "format_version": CHECKPOINT_FORMAT_VERSION, **payload}
     payload[DIGEST_KEY] = payload_digest(payload)
-    handle, temporary = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    temporary = path.parent / f".{path.name}.{os.getpid()}.{uuid.uuid4().hex[:8]}.tmp"
+    # os.open with 0o666 (not mkstemp's 0o600): the checkpoint gets the user's umask like any other file.
+    handle = os.open(temporary, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o666)
     try:
         with os.fdopen(handle, "wb") as stream:
             torch.save(payload, stream)
@@ -87,16 +92,34 @@ def save_checkpoint(path: str | Path, payload: dict[str, Any]) -> Path:
     return path
 
 
+ZIP_MAGIC = b"PK\x03\x04"
+"""torch.save writes a zip archive; a file that does not start with this was never a checkpoint."""
+
+
+def _unreadable_reason(path: Path) -> str:
+    """Why torch could not read `path`, in words a user can act on (torch's own messages are internal)."""
+    with open(path, "rb") as handle:
+        head = handle.read(len(ZIP_MAGIC))
+    if head != ZIP_MAGIC:
+        return "not a checkpoint: it is not a PyTorch file (a checkpoint is the best.pt or last.pt of `stage-sumo train`)"
+    if not zipfile.is_zipfile(path):
+        return (f"truncated: the archive's end is missing ({path.stat().st_size} bytes); copy it again, "
+                "or use the other checkpoint of its run")
+    return "corrupted: the archive's content cannot be read; copy it again, or use the other checkpoint of its run"
+
+
 def load_checkpoint(path: str | Path) -> dict[str, Any]:
     """Read and validate a checkpoint; any problem is a CheckpointError naming the file."""
     path = Path(path)
+    if path.is_dir():
+        hint = next((f" (did you mean {path / name}?)" for name in ("best.pt", "last.pt") if (path / name).is_file()), "")
+        raise CheckpointError(f"{path}: is a directory, not a checkpoint file{hint}")
     if not path.is_file():
-        raise CheckpointError(f"{path}: checkpoint not found")
+        raise CheckpointError(f"{path}: checkpoint does not exist")
     try:
         payload = torch.load(path, map_location="cpu", weights_only=True)
-    except Exception as err:  # torch raises many types for a damaged zip/pickle  # noqa: BLE001
-        reason = str(err).strip().splitlines()[0] if str(err).strip() else type(err).__name__
-        raise CheckpointError(f"{path}: not a readable checkpoint, truncated or corrupted ({reason[:160]})") from None
+    except Exception:  # torch raises many types for a damaged zip/pickle  # noqa: BLE001
+        raise CheckpointError(f"{path}: {_unreadable_reason(path)}") from None
     if not isinstance(payload, dict) or payload.get("format") != CHECKPOINT_FORMAT:
         raise CheckpointError(f"{path}: not a stage-sumo checkpoint (field 'format' should be {CHECKPOINT_FORMAT!r})")
     if payload.get("format_version") != CHECKPOINT_FORMAT_VERSION:

@@ -16,17 +16,22 @@ from stage_sumo.collect.runner import HUMAN_DRIVERS, POLICY_DRIVER, CollectConfi
 from stage_sumo.drivers.recovery import ActionNoiseConfig, TakeoverConfig
 from stage_sumo.drivers.style import PRESET_AGGRESSIVENESS, SCRIPTED_DRIVERS
 from stage_sumo.errors import UserError
-from stage_sumo.parallel import require_ray
+from stage_sumo.parallel import connect_ray, require_ray
+from stage_sumo.sim.world import WorldConfig
 
 DRIVERS = (*SCRIPTED_DRIVERS, *HUMAN_DRIVERS, POLICY_DRIVER)
 EXPERTS = ("mixed", *PRESET_AGGRESSIVENESS)
+DEFAULT_OUT_ROOT = Path("data")
+"""Without --out, a driver's episodes go to data/<driver> (relative to the current directory)."""
 
 EXAMPLE = """\
 examples:
   stage-sumo collect --driver mixed --scenario all --episodes 60 --seed 0 --out data/
+  stage-sumo collect --driver aggressive                      # 10 episodes per scenario into data/aggressive
   stage-sumo collect --driver aggressive --scenario left_turn --episodes 20 --out data/ --workers 2
   stage-sumo collect --driver mixed --scenario all --episodes 600 --out data/ --ray          # on a Ray cluster
   stage-sumo collect --driver normal --aggressiveness 0.3 --scenario straight --episodes 5 --out data_a03/
+  stage-sumo collect --driver aggressive --scenario all --episodes 20 --out data/ --conflicts record
   stage-sumo collect --driver keyboard --scenario right_turn --episodes 3 --out human/    # a window opens
   stage-sumo collect --driver wheel --wheel-profile my_wheel.yaml --scenario all --episodes 2 --out human/
   stage-sumo collect --driver mixed --noise 0.1 --noise-steer 0.05 --noise-correlation-s 0.5 --seed 1 --out data/
@@ -42,7 +47,7 @@ Episode i of a scenario gets a seed derived from (--seed, scenario, i), the same
 drivers meet the same traffic. Re-running the same command resumes: finished episodes are skipped.
 Several drivers may share one --out; --overwrite deletes the dataset in --out first. Episode ids keep the
 preset's name with --aggressiveness, so collect different values into different --out directories.
-Details: docs/collect.md; the file format: docs/dataset-format.md.
+Details: the README, sections "Collecting data" and "File formats".
 """
 
 
@@ -57,7 +62,8 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
                    help="left_turn, right_turn, straight, all (default), or a scenario folder")
     p.add_argument("--episodes", default="10", metavar="N", help="episodes per scenario (default 10)")
     p.add_argument("--seed", default="0", metavar="S", help="base seed of the episode seeds (default 0)")
-    p.add_argument("--out", required=True, metavar="DIR", help="dataset directory (created; resumed if it exists)")
+    p.add_argument("--out", metavar="DIR", help=f"dataset directory (created; resumed if it exists; default: "
+                   f"{DEFAULT_OUT_ROOT}/DRIVER, e.g. {DEFAULT_OUT_ROOT}/aggressive)")
     p.add_argument("--workers", default="1", metavar="K", help="parallel processes, one SUMO each (default 1)")
     p.add_argument("--ray", nargs="?", const="auto", metavar="ADDRESS",
                    help="run the episodes on a Ray cluster: the running one (`ray start`; default), HOST:PORT, "
@@ -82,6 +88,9 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
                    help=f"--driver policy: the expert takes over beyond this lane offset (default {TakeoverConfig.max_lane_offset_m})")
     p.add_argument("--takeover-heading-rad", default=str(TakeoverConfig.max_heading_error_rad), metavar="RAD",
                    help=f"--driver policy: ...or this heading error (default {TakeoverConfig.max_heading_error_rad})")
+    p.add_argument("--conflicts", choices=("end", "record"), default=None,
+                   help="a conflict (docs/safety.md) ends the episode (end) or is only recorded in the data (record); "
+                        "default: each scenario's safety.conflict_ends_episode (end unless it says otherwise)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.set_defaults(func=run)
     p.error = lambda message: _usage_error(p, message)
@@ -164,14 +173,16 @@ def config_from_args(args) -> CollectConfig:
         raise UserError(f"--checkpoint '{args.checkpoint}' does not exist")
     takeover = TakeoverConfig(max_lane_offset_m=_positive(args.takeover_offset_m, "--takeover-offset-m"),
                               max_heading_error_rad=_positive(args.takeover_heading_rad, "--takeover-heading-rad"))
-    return CollectConfig(driver=driver, scenarios=scenarios, scenario_sources=sources, episodes=episodes, seed=seed, out=Path(args.out),
+    out = Path(args.out) if args.out else DEFAULT_OUT_ROOT / driver
+    return CollectConfig(driver=driver, scenarios=scenarios, scenario_sources=sources, episodes=episodes, seed=seed, out=out,
                          aggressiveness=aggressiveness, workers=workers, ray_address=args.ray, gui=args.gui, overwrite=args.overwrite,
                          progress=not args.no_progress, realtime_factor=realtime,
                          wheel_profile=Path(args.wheel_profile) if args.wheel_profile else None,
-                         joystick_index=joystick, noise=noise,
-                         checkpoint=Path(args.checkpoint) if args.checkpoint else None, expert=args.expert,
+                         joystick_index=joystick,
+                         world=WorldConfig(conflict_ends_episode=None if args.conflicts is None
+                                           else args.conflicts == "end"),
+                         noise=noise, checkpoint=Path(args.checkpoint) if args.checkpoint else None, expert=args.expert,
                          takeover=takeover)
-
 
 def _positive(value: str, name: str) -> float:
     number = _float(value, name)
@@ -209,6 +220,8 @@ def run(args) -> int:
     driver = make_human_driver(config) if config.human else None  # checks display, profile, joystick
     try:
         check_output_dir(config.out)
+        if config.ray_address is not None:
+            connect_ray(config.ray_address)  # an unreachable cluster is reported before --out is touched
         result = collect(config, driver=driver)
     finally:
         if driver is not None:

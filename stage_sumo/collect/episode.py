@@ -77,7 +77,7 @@ def record_episode(world, driver, builder: ObservationBuilder, job: EpisodeJob, 
     state = world.reset(job.seed)
     driver.reset(world, job.seed)
     spec = builder.spec
-    capacity = world.scenario.max_steps + 1
+    capacity = world.max_steps + 1
     obs_buffers = {name: np.empty((capacity, int(np.prod(e["shape"]))), dtype=e["dtype"]) for name, e in spec.items()}
     scalars: dict[str, list] = {name: [] for name, _ in SCALAR_COLUMNS}
     poses = [(state.ego.x, state.ego.y, state.ego.heading)]
@@ -163,3 +163,7 @@ def _append_scalars(cols: dict[str, list], s, labelled: LabelledAction) -> None:
     cols["gap"].append(s.gap)
     cols["progress"].append(s.progress_m)
     cols["progress_fraction"].append(s.progress_fraction)
+    ttc = s.safety.min_ttc_s
+    cols["min_ttc_s"].append(ttc if math.isfinite(ttc) else None)  # null: nobody on a collision course
+    cols["max_decel_caused"].append(s.safety.max_decel_caused)
+    cols["conflict"].append(s.safety.conflict is not None)
