@@ -139,3 +139,56 @@ def test_shadow_expert_labels_the_policys_states_and_takes_over_on_drift(world):
     np.testing.assert_array_equal(_replayed_labels(world, rows, shadow), _labels(rows))
     # deterministic: the same seed gives the same episode
     np.testing.assert_array_equal(_executed(_record(world, make())), _executed(rows))
+
+
+@pytest.mark.parametrize("argv, message", [
+    (["--driver", "mixed", "--noise", "-0.1"], "--noise must be >= 0"),
+    (["--driver", "mixed", "--noise-steer", "x"], "--noise-steer must be a number"),
+    (["--driver", "policy", "--noise", "0.1"], "--noise applies to the scripted drivers"),
+    (["--driver", "normal", "--expert", "aggressive"], "--checkpoint and --expert apply to --driver policy"),
+    (["--driver", "policy", "--expert", "wild"], "unknown --expert 'wild'"),
+    (["--driver", "policy", "--checkpoint", "/no/such.pt"], "does not exist"),
+])
+def test_recovery_options_are_checked_before_anything_is_written(argv, message, tmp_path):
+    import argparse
+
+    from stage_sumo.collect.cli import add_parser, config_from_args
+    from stage_sumo.errors import UserError
+
+    parser = argparse.ArgumentParser()
+    add_parser(parser.add_subparsers())
+    args = parser.parse_args(["collect", *argv, "--scenario", "straight", "--out", str(tmp_path / "out")])
+    with pytest.raises(UserError, match=message.replace("(", r"\(")):
+        config_from_args(args)
+    assert not (tmp_path / "out").exists()
+
+
+def test_noise_options_set_every_channel_and_override_one():
+    import argparse
+
+    from stage_sumo.collect.cli import add_parser, config_from_args
+
+    parser = argparse.ArgumentParser()
+    add_parser(parser.add_subparsers())
+    args = parser.parse_args(["collect", "--driver", "mixed", "--noise", "0.1", "--noise-steer", "0.03",
+                              "--noise-correlation-s", "0.5", "--scenario", "straight", "--out", "unused"])
+    noise = config_from_args(args).noise
+    assert (noise.steer_sigma, noise.throttle_sigma, noise.brake_sigma, noise.correlation_s) == (0.03, 0.1, 0.1, 0.5)
+
+
+def test_correlated_noise_is_an_ou_process_with_the_configured_std_and_time_constant():
+    class _Quiet:  # the noise stream alone: the wrapped driver is not consulted by _next_noise
+        name, aggressiveness = "normal", 0.5
+
+        def reset(self, world, seed):
+            pass
+
+    noisy = NoisyDriver(_Quiet(), ActionNoiseConfig(steer_sigma=0.05, throttle_sigma=0.1, correlation_s=1.0))
+    noisy.reset(None, 7)
+    series = np.array([noisy._next_noise(0.1).copy() for _ in range(20000)])
+    assert series[:, 0].std() == pytest.approx(0.05, rel=0.1) and series[:, 1].std() == pytest.approx(0.1, rel=0.1)
+    assert np.all(series[:, 2] == 0.0)
+    lag1 = np.corrcoef(series[:-1, 0], series[1:, 0])[0, 1]
+    assert lag1 == pytest.approx(np.exp(-0.1 / 1.0), abs=0.02)
+    noisy.reset(None, 7)
+    np.testing.assert_array_equal(noisy._next_noise(0.1), series[0])  # same seed, same stream
