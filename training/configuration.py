@@ -38,6 +38,12 @@ def variant_uses_discrete_style(variant: str) -> bool:
     return variant == "cvae-discrete"
 
 
+def standardises_controls(config: "StageConfig") -> bool:
+    """Whether the control head is linear in standardised units (`normalize_controls`). GAIL's actor
+    is PPO over the squashed head (training.adversarial), so `gail` keeps bounded controls always."""
+    return bool(config.normalize_controls) and config.variant in OFFLINE_VARIANTS
+
+
 def variant_uses_latent(variant: str) -> bool:
     """A VAE latent z with a KL term to N(0, I)."""
     return variant in ("stage", "cvae", "cvae-discrete")
@@ -105,7 +111,8 @@ class StageConfig:
         training split, std floored at min_std = 1e-2, as the STAGE authors' code), so a
         lane-keeping steer of ~0.01 is as visible to the loss as a throttle of ~0.3; the
         decoder's control head is then linear and inference un-standardises and clips. False:
-        the decoder emits them in their ranges (tanh, sigmoid; checkpoints before this field).
+        the decoder emits them in their ranges (tanh, sigmoid; checkpoints before this field,
+        and always for `gail`, whose PPO actor squashes the head: `standardises_controls`).
 
     Bookkeeping
     -----------

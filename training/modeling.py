@@ -39,6 +39,7 @@ from torch.nn import functional as F
 
 from training.configuration import (
     StageConfig,
+    standardises_controls,
     variant_uses_discrete_style,
     variant_uses_latent,
     variant_uses_modality,
@@ -317,7 +318,7 @@ class StagePolicyModel(nn.Module):
         decoded = self.decode(tokens)
         trajectory = self.trajectory_head(decoded[:, : self.chunk_size])
         raw_controls = self.control_head(decoded[:, self.chunk_size])
-        if self.config.normalize_controls:  # standardised units; the Normalizer maps them back
+        if standardises_controls(self.config):  # standardised units; the Normalizer maps them back
             controls = raw_controls
         else:
             controls = squash_controls(raw_controls)

@@ -26,6 +26,7 @@ from training.checkpoint import checkpoint_config_values, load_checkpoint, save_
 from training.configuration import (
     OFFLINE_VARIANTS,
     StageConfig,
+    standardises_controls,
     variant_needs_pairs,
     variant_uses_discrete_style,
     variant_uses_latent,
@@ -406,7 +407,7 @@ def _train(data_dir: Path, pairs_path: Path | None, scores_path: Path | None, ou
     train_arrays = dataset.gather(split.train_samples)
     normalizer = Normalizer.fit(train_arrays["observation"], dataset.observation_spec, train_arrays["trajectory"],
                                 train_arrays["trajectory_valid"], config.min_std,
-                                controls=train_arrays["controls"] if config.normalize_controls else None)
+                                controls=train_arrays["controls"] if standardises_controls(config) else None)
     del train_arrays
     if saved is not None:
         normalizer = Normalizer.from_state_dict(saved["normalization"])
