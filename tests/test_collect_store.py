@@ -112,6 +112,7 @@ from stage_sumo.collect.store import (  # noqa: E402
 )
 from stage_sumo.files import atomic_write  # noqa: E402
 from stage_sumo.errors import UserError  # noqa: E402
+from stage_sumo.files import atomic_write  # noqa: E402
 from stage_sumo.observations import observation_spec  # noqa: E402
 
 EPISODE_ID = "straight__normal__s000123"
