@@ -14,7 +14,7 @@ from drive_fixtures import RecordingPolicy
 from stage_sumo.closed_loop import run_episode
 from stage_sumo.drive import load_policy_or_fail, window_hook
 from stage_sumo.drivers.policy import PolicyDriver
-from stage_sumo.sim.world import OUTCOMES, World
+from stage_sumo.sim.world import OUTCOMES, World, WorldConfig
 from stage_sumo.ui.drive_window import DriveWindow
 
 
@@ -81,7 +81,8 @@ def test_slider_events_change_the_style_used_on_the_next_step(checkpoint, monkey
         seen_styles.append(driver.style)
 
     try:
-        with World("straight") as world:
+        # The tiny (2-step) policy may cut into the left lane early; record conflicts so the episode lasts.
+        with World("straight", config=WorldConfig(conflict_ends_episode=False)) as world:
             trace = run_episode(world, driver, seed=100, on_step=on_step, max_steps=12)
     finally:
         window.close()
@@ -159,7 +160,9 @@ def test_bad_torch_threads_is_one_line():
 def test_the_bundled_model_drives_without_a_checkpoint(tmp_path):
     """No --checkpoint: the bundled model drives, and its report is the episode SUMO ran.
 
-    The left turn is a scenario the bundled model completes at style 0.8 on the default seed.
+    The left turn is a scenario the bundled model drove to the goal at style 0.8 on the default seed;
+    since conflicts are measured (issue 10) it ends there with `conflict` instead: it turns in front of
+    an oncoming car that has to brake harder than 6 m/s² (no collision).
     NOTE for the lead: at style 0.8 the current bundled model leaves the road on `straight`
     (35 % of the route) and off route on right_turn seed 100000; once the retrained model lands,
     run this on `--scenario all` and require `completed` on every scenario.
@@ -173,7 +176,8 @@ def test_the_bundled_model_drives_without_a_checkpoint(tmp_path):
     assert data["checkpoint"].endswith("stage_cpu.pt")
     assert data["torch_threads"] == 1
     episode = data["episodes"][0]
-    assert episode["outcome"] == "completed" and episode["route_completion"] == pytest.approx(1.0)
+    assert episode["outcome"] in ("completed", "conflict") and episode["route_completion"] > 0.3
+    assert (episode["outcome"] == "conflict") == (episode["conflicts"] > 0)
     assert episode["style"] == 0.8 and episode["mean_speed"] > 3.0
     # The same episode in this process (same seed, same model) ends the same way, at the same step.
     from stage_sumo.drive import BUNDLED_MODEL
