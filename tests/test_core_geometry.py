@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 
 from stage_sumo.sim.geometry import (
-    Polyline, box_corners, boxes_overlap, heading_to_sumo_angle, sumo_angle_to_heading, to_ego_frame, wrap_angle,
+    Polyline, box_corners, boxes_overlap, boxes_overlap_pairwise, heading_to_sumo_angle, sumo_angle_to_heading, to_ego_frame, wrap_angle,
 )
 
 CAR_L, CAR_W = 4.5, 1.8
@@ -224,3 +224,11 @@ def test_polyline_offset_with_left_and_right_corners_and_a_hairpin():
     np.testing.assert_allclose(offset[1], [9, 1], atol=1e-9)
     assert math.hypot(offset[2][0] - 10.0, offset[2][1] - 10.0) == pytest.approx(1.0 / 0.3, rel=1e-6)
     assert offset[2][1] < 10.0  # pulled back inside the bend
+
+
+def test_boxes_overlap_pairwise_compares_box_i_with_box_i():
+    a = box_corners([0.0, 0.0, 0.0], [0.0, 0.0, 0.0], [0.0, 0.0, 0.0], CAR_L, CAR_W)
+    b = box_corners([4.0, 10.0, 3.0], [0.0, 0.0, 0.0], [0.0, 0.0, math.pi / 2], CAR_L, CAR_W)
+    assert boxes_overlap_pairwise(a, b).tolist() == [True, False, True]
+    empty = boxes_overlap_pairwise(np.zeros((0, 4, 2)), np.zeros((0, 4, 2)))
+    assert empty.shape == (0,) and empty.dtype == bool
