@@ -179,3 +179,16 @@ def test_label_pairs_refusals(a, b, margin, needle):
     with pytest.raises(ScoringError) as err:
         label_pairs(a, b, tie_margin=margin)
     assert needle in str(err.value)
+
+
+def test_boundary_values_are_valid_and_outputs_keep_integer_steps():
+    validate_signals(np.zeros(3), np.ones(3), np.zeros(3), np.zeros(3), source="x")  # throttle 1, gap 0: allowed
+    out = score_episode(_episode())
+    assert out["step"].dtype == np.int64
+    assert score_episode(_episode(steps=3))["step"].dtype == np.int64
+    two = pd.DataFrame({"step": [0, 2], "speed": 1.0, "throttle": 0.0, "gap": np.inf, "lane_offset": 0.0})
+    with pytest.raises(ScoringError, match=r"step 0 is followed by 2"):
+        score_episode(two, source="ep")
+    with pytest.raises(ScoringError) as err:
+        label_pairs([math.nan], [0.0])
+    assert str(err.value) == "label_pairs: scores must not be NaN"
