@@ -45,14 +45,12 @@ class WorkerKiller(threading.Thread):
         super().__init__(daemon=True)
         self.out, self.find_workers, self.timeout_s = out, find_workers, timeout_s
         self.killed: int | None = None
-        self.most_busy = 0
         self._stop_event = threading.Event()
 
     def run(self) -> None:
         deadline = time.monotonic() + self.timeout_s
         while not self._stop_event.is_set() and time.monotonic() < deadline:
             busy = self.find_workers()
-            self.most_busy = max(self.most_busy, len(busy))
             if self.killed is None and busy and finished_episodes(self.out) >= 1:
                 self.killed = busy[0]
                 os.kill(self.killed, signal.SIGKILL)

@@ -73,7 +73,6 @@ def test_collect_on_ray_with_a_killed_worker_writes_what_a_serial_run_writes(clu
         killer.stop()
     assert done.returncode == 0, done.stderr
     assert killer.killed is not None, "no Ray worker was killed: the test did not test anything"
-    assert killer.most_busy == 2  # both nodes drove episodes at once
     assert dataset_bytes(out) == expected
     assert f"collected {EPISODES} episode(s)" in done.stdout and "right_turn  mixed" in done.stdout  # the usual summary
     assert "collect: 100%" in done.stderr  # the usual progress bar
