@@ -14,7 +14,7 @@ from drive_fixtures import RecordingPolicy
 from stage_sumo.closed_loop import run_episode
 from stage_sumo.drive import load_policy_or_fail, window_hook
 from stage_sumo.drivers.policy import PolicyDriver
-from stage_sumo.sim.world import OUTCOMES, World
+from stage_sumo.sim.world import OUTCOMES, World, WorldConfig
 from stage_sumo.ui.drive_window import DriveWindow
 
 
@@ -77,7 +77,9 @@ def test_slider_events_change_the_style_used_on_the_next_step(checkpoint, monkey
         seen_styles.append(driver.style)
 
     try:
-        with World("straight") as world:
+        # The untrained tiny policy meets a conflict (which ends an episode) at step 9 on this seed; the slider
+        # needs 12 steps, so the conflict is recorded without ending it.
+        with World("straight", config=WorldConfig(conflict_ends_episode=False)) as world:
             trace = run_episode(world, driver, seed=100, on_step=on_step, max_steps=12)
     finally:
         window.close()
