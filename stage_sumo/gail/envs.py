@@ -88,12 +88,12 @@ class ScenarioCycleEnv(gym.Env):
             self._active.close()  # libsumo: one simulation per process
         self._active = env
         observation, info = env.reset(seed=episode_seed)
-        info.update(scenario=scenario, seed=episode_seed, max_steps=env.world.scenario.max_steps)
+        info.update(scenario=scenario, seed=episode_seed, max_steps=env.world.max_steps)
         return observation, info
 
     def step(self, action):
         observation, reward, terminated, truncated, info = self._active.step(action)
-        info.update(scenario=self._active.world.scenario.name, max_steps=self._active.world.scenario.max_steps)
+        info.update(scenario=self._active.world.scenario.name, max_steps=self._active.world.max_steps)
         return observation, reward, terminated, truncated, info
 
     def close(self):
