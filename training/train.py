@@ -22,7 +22,7 @@ import torch
 import torch.distributed as dist
 from tqdm import tqdm
 
-from training.checkpoint import load_checkpoint, save_checkpoint
+from training.checkpoint import checkpoint_config_values, load_checkpoint, save_checkpoint
 from training.configuration import (
     OFFLINE_VARIANTS,
     StageConfig,
@@ -33,6 +33,7 @@ from training.configuration import (
     variant_uses_style_value,
 )
 from training.data import (
+    CONTROL_COLUMNS,
     BatchPlan,
     BatchSampler,
     DatasetSplit,
@@ -52,9 +53,13 @@ from training.processing import Normalizer
 METRICS_FILE = "metrics.jsonl"
 BEST_CHECKPOINT = "best.pt"
 LAST_CHECKPOINT = "last.pt"
+SNAPSHOT_DIR = "snapshots"
+"""`snapshots/step_NNNNNN.pt` at every validation pass (weights, no optimiser): the candidates
+`stage-sumo select` drives in closed loop to choose best.pt (validation loss says little about
+whether a policy stays on the road)."""
 EVAL_BATCH = 256
 #: Fields a resumed run may change; any other difference from the checkpoint's config is an error.
-RESUMABLE_FIELDS = ("max_steps", "log_interval", "eval_interval", "device", "num_threads")
+RESUMABLE_FIELDS = ("max_steps", "log_interval", "eval_interval", "device", "num_threads", "keep_snapshots")
 
 
 @dataclass
@@ -122,7 +127,7 @@ def forward_and_loss(model: torch.nn.Module, normalizer: Normalizer, batch: dict
     """One training forward pass (modality encoder on the recorded action) and its loss terms."""
     observation = normalizer.normalize_observation(batch["observation"])
     target_trajectory = normalizer.normalize_trajectory(batch["trajectory"])
-    action = {"trajectory": target_trajectory, "controls": batch["control_window"]}
+    action = {"trajectory": target_trajectory, "controls": normalizer.normalize_controls(batch["control_window"])}
     latent_noise = None
     if variant_uses_latent(config.variant):
         latent_noise = torch.from_numpy(plan.latent_noise).to(target_trajectory.device)
@@ -135,7 +140,8 @@ def forward_and_loss(model: torch.nn.Module, normalizer: Normalizer, batch: dict
         pair_label = torch.from_numpy(plan.pair_label).to(target_trajectory.device)
     return stage_loss(
         trajectory=output.trajectory, target_trajectory=target_trajectory, trajectory_valid=batch["trajectory_valid"],
-        controls=output.controls, target_controls=batch["controls"], global_samples=plan.global_samples,
+        controls=output.controls, target_controls=normalizer.normalize_controls(batch["controls"]),
+        global_samples=plan.global_samples,
         global_trajectory_points=plan.global_trajectory_points, pref_weight=config.pref_weight,
         kl_weight=config.kl_weight, latent_mean=output.latent_mean, latent_logvar=output.latent_logvar,
         style_a=style_a, style_b=style_b, pair_label=pair_label, global_pairs=plan.global_pairs,
@@ -165,7 +171,7 @@ def raw_style_values(model: StagePolicyModel, normalizer: Normalizer, dataset: E
         batch = batch_tensors(dataset, samples[start: start + EVAL_BATCH], device)
         observation = normalizer.normalize_observation(batch["observation"])
         action = {"trajectory": normalizer.normalize_trajectory(batch["trajectory"]),
-                  "controls": batch["control_window"]}
+                  "controls": normalizer.normalize_controls(batch["control_window"])}
         posterior = model.encode_modality(observation, action)
         if posterior.style_value is not None:
             values.append(posterior.style_value.cpu().numpy())
@@ -215,14 +221,16 @@ def evaluate(model: StagePolicyModel, normalizer: Normalizer, dataset: EpisodeDa
     was_training = model.training
     model.eval()
     samples = _subset(split.val_samples, config.eval_max_samples, config.seed, 19)
-    sums = {"trajectory": 0.0, "trajectory_m": 0.0, "points": 0, "controls": 0.0, "kl": 0.0}
+    sums = {"trajectory": 0.0, "trajectory_m": 0.0, "points": 0, "controls": 0.0, "kl": 0.0,
+            "controls_raw": np.zeros(len(CONTROL_COLUMNS)), "controls_normalised": np.zeros(len(CONTROL_COLUMNS))}
     for start in range(0, len(samples), EVAL_BATCH):
         batch = batch_tensors(dataset, samples[start: start + EVAL_BATCH], device, style_class)
         observation = normalizer.normalize_observation(batch["observation"])
         target = normalizer.normalize_trajectory(batch["trajectory"])
         style_value = None
         if variant_uses_modality(config.variant):
-            posterior = model.encode_modality(observation, {"trajectory": target, "controls": batch["control_window"]})
+            posterior = model.encode_modality(observation, {
+                "trajectory": target, "controls": normalizer.normalize_controls(batch["control_window"])})
             style_value = posterior.style_value
             if posterior.latent_mean is not None:
                 sums["kl"] += float(kl_to_standard_normal(posterior.latent_mean, posterior.latent_logvar).sum())
@@ -233,7 +241,13 @@ def evaluate(model: StagePolicyModel, normalizer: Normalizer, dataset: EpisodeDa
         metres = normalizer.denormalize_trajectory(output.trajectory)
         sums["trajectory_m"] += float((((metres - batch["trajectory"]) ** 2).sum(-1).sqrt() * mask[..., 0]).sum())
         sums["points"] += int(batch["trajectory_valid"].sum())
-        sums["controls"] += float((output.controls - batch["controls"]).abs().sum())
+        target_controls = normalizer.normalize_controls(batch["controls"])
+        sums["controls"] += float((output.controls - target_controls).abs().sum())
+        raw = normalizer.denormalize_controls(output.controls)
+        sums["controls_raw"] += (raw - batch["controls"]).abs().sum(0).double().cpu().numpy()
+        # the same error in units of each channel's training-split std (1e-2 floor): what the loss weighs
+        scale = normalizer.control_std if normalizer.normalizes_controls else torch.ones(3, device=raw.device)
+        sums["controls_normalised"] += ((raw - batch["controls"]).abs() / scale).sum(0).double().cpu().numpy()
     count = max(len(samples), 1)
     metrics: dict[str, Any] = {
         "split": "val",
@@ -244,6 +258,11 @@ def evaluate(model: StagePolicyModel, normalizer: Normalizer, dataset: EpisodeDa
         "pref_loss": None,
         "pref_accuracy": None,
         "val_samples": int(len(samples)),
+        # the per-channel report: mean |error| of the executed controls in their own units and in
+        # training-split standard deviations (a steer error of 0.01 is large when the std is 0.02)
+        "control_mae_per_channel": {c: float(v / count) for c, v in zip(CONTROL_COLUMNS, sums["controls_raw"])},
+        "control_mae_per_channel_std": {c: float(v / count)
+                                        for c, v in zip(CONTROL_COLUMNS, sums["controls_normalised"])},
     }
     metrics["mae"] = metrics["trajectory_mae"] + metrics["control_mae"]
     pairs = split.val_pairs
@@ -286,6 +305,20 @@ def _check_resume_config(saved: StageConfig, config: StageConfig, path: Path) ->
                               f"{getattr(config, field.name)!r} now; resume with the same config")
 
 
+def _check_initial(initial: dict, config: StageConfig, observation_spec: dict, path) -> None:
+    """`--init-from` needs the same network (every config field but the schedule and bookkeeping) and inputs."""
+    saved = StageConfig.from_dict(checkpoint_config_values(initial), source=str(path))
+    free = set(RESUMABLE_FIELDS) | {"learning_rate", "warmup_steps", "seed", "eval_max_samples", "eval_max_pairs",
+                                    "calibration_max_samples", "val_fraction", "pref_weight", "kl_weight", "dropout"}
+    for field in dataclasses.fields(StageConfig):
+        if field.name not in free and getattr(saved, field.name) != getattr(config, field.name):
+            raise ConfigError(f"{path}: field {field.name!r} is {getattr(saved, field.name)!r} in the checkpoint but "
+                              f"{getattr(config, field.name)!r} now; --init-from needs the same network")
+    shapes = {k: list(v["shape"]) for k, v in initial["observation_spec"].items()}
+    if shapes != {k: list(v["shape"]) for k, v in observation_spec.items()}:
+        raise DatasetError(f"{path}: trained on observations shaped {shapes}, which this dataset does not have")
+
+
 def _restart_metrics(path: Path, resume_step: int | None) -> None:
     """Keep the lines up to the resumed step (later ones came after the last checkpoint); else start empty."""
     kept = []
@@ -310,38 +343,44 @@ def default_scores_path(pairs_path: str | Path | None) -> Path | None:
 
 def train(data_dir: str | Path, pairs_path: str | Path | None, out_dir: str | Path, config: StageConfig, *,
           resume: bool = False, overwrite: bool = False, progress: bool = True,
-          scores_path: str | Path | None = None) -> TrainResult:
+          scores_path: str | Path | None = None, init_from: str | Path | None = None) -> TrainResult:
     """Train (or, with resume, continue) a policy; write metrics.jsonl, best.pt and last.pt into out_dir.
 
     `scores_path` (cvae-discrete only; default: scores.parquet beside `pairs_path`) is checked
     before any data is read, so a missing one is a one-line error, not a failure after loading.
+    `init_from`: start from another run's weights and normalisation (a fresh optimiser and step 0),
+    e.g. a DAgger round on the aggregated dataset, whose changed split `resume` would refuse.
     """
     if config.variant not in OFFLINE_VARIANTS:
         raise ConfigError(f"variant {config.variant!r} learns online in the simulator: train it with "
                           f"`stage-sumo gail DATA_DIR --out DIR` (see stage_sumo/gail/README.md)")
     out_dir = Path(out_dir)
     _check_output_dir(out_dir, resume, overwrite)
+    if resume and init_from is not None:
+        raise ConfigError("--resume and --init-from contradict each other; pick one")
     scores_path = Path(scores_path) if scores_path else default_scores_path(pairs_path)
     if variant_uses_discrete_style(config.variant) and (scores_path is None or not scores_path.is_file()):
         where = f"{scores_path} does not exist" if scores_path else "no --pairs or --scores was given"
         raise DatasetError(f"variant {config.variant!r} needs the per-sample rule scores (scores.parquet of "
                            f"`stage-sumo score`) but {where}; pass --scores FILE")
+    initial = load_checkpoint(init_from) if init_from is not None else None
     saved = None
     if resume:
         saved = load_checkpoint(out_dir / LAST_CHECKPOINT)
-        _check_resume_config(StageConfig.from_dict(saved["config"], source=str(out_dir / LAST_CHECKPOINT)), config,
+        _check_resume_config(StageConfig.from_dict(checkpoint_config_values(saved), source=str(out_dir / LAST_CHECKPOINT)), config,
                              out_dir / LAST_CHECKPOINT)
     group = setup_process_group(config)
     try:
         return _train(Path(data_dir), Path(pairs_path) if pairs_path else None, scores_path, out_dir, config, saved,
-                      group, progress)
+                      group, progress, initial, init_from)
     finally:
         if group.world_size > 1 and dist.is_initialized():
             dist.destroy_process_group()
 
 
 def _train(data_dir: Path, pairs_path: Path | None, scores_path: Path | None, out_dir: Path, config: StageConfig,
-           saved: dict | None, group: ProcessGroup, progress: bool) -> TrainResult:
+           saved: dict | None, group: ProcessGroup, progress: bool, initial: dict | None = None,
+           init_from: str | Path | None = None) -> TrainResult:
     torch.manual_seed(config.seed)
     device = group.device
 
@@ -366,10 +405,14 @@ def _train(data_dir: Path, pairs_path: Path | None, scores_path: Path | None, ou
         style_class = style_classes(scores, score_thresholds)
     train_arrays = dataset.gather(split.train_samples)
     normalizer = Normalizer.fit(train_arrays["observation"], dataset.observation_spec, train_arrays["trajectory"],
-                                train_arrays["trajectory_valid"], config.min_std)
+                                train_arrays["trajectory_valid"], config.min_std,
+                                controls=train_arrays["controls"] if config.normalize_controls else None)
     del train_arrays
     if saved is not None:
         normalizer = Normalizer.from_state_dict(saved["normalization"])
+    elif initial is not None:
+        _check_initial(initial, config, dataset.observation_spec, init_from)
+        normalizer = Normalizer.from_state_dict(initial["normalization"])  # the weights expect its scaling
     normalizer.to(device)
 
     # --- model, optimiser, schedule (restored exactly when resuming)
@@ -377,6 +420,8 @@ def _train(data_dir: Path, pairs_path: Path | None, scores_path: Path | None, ou
     optimizer = torch.optim.AdamW(model.parameters(), lr=config.learning_rate, weight_decay=config.weight_decay)
     scheduler = torch.optim.lr_scheduler.LambdaLR(optimizer, warmup_then_constant(config.warmup_steps))
     start_step, best_val_loss = 0, float("inf")
+    if initial is not None:
+        model.load_state_dict(initial["model_state"])
     if saved is not None:
         state = saved["training_state"]
         model.load_state_dict(saved["model_state"])
@@ -400,6 +445,8 @@ def _train(data_dir: Path, pairs_path: Path | None, scores_path: Path | None, ou
         if saved is None:
             for name in (BEST_CHECKPOINT, LAST_CHECKPOINT):
                 (out_dir / name).unlink(missing_ok=True)
+            for stale in (out_dir / SNAPSHOT_DIR).glob("step_*.pt"):
+                stale.unlink()
         _restart_metrics(metrics_path, start_step if saved is not None else None)
 
     def write_metrics(record: dict[str, Any]) -> None:
@@ -429,6 +476,8 @@ def _train(data_dir: Path, pairs_path: Path | None, scores_path: Path | None, ou
                 "pairs_path": str(pairs_path) if pairs_path else None,
                 "scores_path": str(scores_path) if style_class is not None else None,
                 "world_size": group.world_size,
+                "init_from": str(init_from) if init_from is not None else
+                (saved["training_state"].get("init_from") if saved is not None else None),
             },
             "metrics": val_metrics,
         }
@@ -481,6 +530,10 @@ def _train(data_dir: Path, pairs_path: Path | None, scores_path: Path | None, ou
             save_checkpoint(out_dir / LAST_CHECKPOINT, payload)
             if improved:
                 save_checkpoint(out_dir / BEST_CHECKPOINT, payload)
+            if config.keep_snapshots:
+                snapshot = {**payload, "training_state": {k: v for k, v in payload["training_state"].items()
+                                                          if k not in ("optimizer", "scheduler")}}
+                save_checkpoint(out_dir / SNAPSHOT_DIR / f"step_{done:06d}.pt", snapshot)
     bar.close()
     if group.world_size > 1:
         dist.barrier()
