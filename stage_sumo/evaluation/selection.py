@@ -148,7 +148,7 @@ def select_best(ckpt_dir: Path, config: SelectionConfig, completion: Callable[[d
     report = {"criterion": f"{completion.__name__} Average Completion Rate on validation seeds",
               "seeds": config.seed_list(), "styles": list(config.styles), "scenarios": list(config.scenarios),
               "best": best, "candidates": rows}
-    from stage_sumo.closed_loop import write_json_atomic
+    from stage_sumo.files import write_json_atomic
 
     write_json_atomic(ckpt_dir / SELECTION_FILE, report)
     return report
@@ -169,9 +169,9 @@ def training_seeds(ckpt_dir: Path) -> set[int]:
 
 
 def _copy_atomic(source: Path, target: Path) -> None:
-    from stage_sumo.collect.store import atomic_write_bytes
+    from stage_sumo.files import atomic_write
 
-    atomic_write_bytes(target, lambda tmp: shutil.copyfile(source, tmp))
+    atomic_write(target, lambda tmp: shutil.copyfile(source, tmp))
 
 
 def _count(values) -> dict[str, int]:
