@@ -6,6 +6,7 @@ import argparse
 import time
 
 from stage_sumo.errors import UserError
+from stage_sumo.scenarios.resolve import SCENARIO_HELP
 
 EXAMPLE = "example:\n  stage-sumo bench --steps 2000 --scenario all\n"
 
@@ -13,18 +14,21 @@ EXAMPLE = "example:\n  stage-sumo bench --steps 2000 --scenario all\n"
 def add_parser(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("bench", help="benchmark env steps/s (full observations) against bare libsumo",
                        description=__doc__, epilog=EXAMPLE, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--scenario", default="all", help="scenario name or 'all' (default: all)")
+    p.add_argument("--scenario", default="all", help=SCENARIO_HELP)
     p.add_argument("--steps", type=int, default=2000, help="env steps per scenario (default: 2000)")
     p.add_argument("--seed", type=int, default=0)
     p.set_defaults(func=run)
 
 
-def bench_scenario(name: str, steps: int, seed: int) -> dict:
+def bench_scenario(source, steps: int, seed: int) -> dict:
+    """`source`: a ScenarioSource (or spec); a per-episode family changes map at every reset, which is timed too."""
     from stage_sumo.drivers.lane_keeping import LaneKeepingDriver
     from stage_sumo.observations import ObservationBuilder
-    from stage_sumo.sim.world import World
+    from stage_sumo.scenarios import EpisodeWorlds, resolve_scenario
 
-    world = World(name)
+    source = resolve_scenario(source) if isinstance(source, str) else source
+    worlds = EpisodeWorlds()
+    world = worlds.get(source, seed)
     builder = ObservationBuilder()
     driver = LaneKeepingDriver()
     try:
@@ -40,12 +44,14 @@ def bench_scenario(name: str, steps: int, seed: int) -> dict:
             driver_s += time.perf_counter() - td  # the driver is not part of the env's cost
             state = world.step(action)
             builder.build(world)
-            if state.done:  # resets are part of the cost: they happen in every real run
+            if state.done:  # resets (and map changes) are part of the cost: they happen in every real run
                 episode_seed += 1
+                world = worlds.get(source, episode_seed)
                 world.reset(episode_seed)
                 driver.reset(world, episode_seed)
         env_rate = steps / (time.perf_counter() - t0 - driver_s)
 
+        world = worlds.get(source, seed)
         world.reset(seed)
         vehicles = len(world.sumo.vehicle.getIDList())
         t0 = time.perf_counter()
@@ -53,19 +59,19 @@ def bench_scenario(name: str, steps: int, seed: int) -> dict:
             world.sumo.simulationStep()
         bare_rate = steps / (time.perf_counter() - t0)
     finally:
-        world.close()
-    return {"scenario": name, "env_steps_per_s": env_rate, "bare_steps_per_s": bare_rate,
+        worlds.close()
+    return {"scenario": source.label, "env_steps_per_s": env_rate, "bare_steps_per_s": bare_rate,
             "vehicles_at_start": vehicles, "ratio": env_rate / bare_rate}
 
 
 def run(args: argparse.Namespace) -> int:
-    from stage_sumo.sim.scenario import list_scenarios, load_scenario
+    from stage_sumo.scenarios import resolve_scenarios
 
     if args.steps < 1:
         raise UserError(f"--steps must be >= 1, got {args.steps}")
-    names = list_scenarios() if args.scenario == "all" else [load_scenario(args.scenario).name]
-    print(f"{'scenario':<12} {'env steps/s':>12} {'bare libsumo':>13} {'ratio':>7} {'vehicles':>9}")
-    for name in names:
-        r = bench_scenario(name, args.steps, args.seed)
-        print(f"{name:<12} {r['env_steps_per_s']:>12.0f} {r['bare_steps_per_s']:>13.0f} {r['ratio']:>7.3f} {r['vehicles_at_start']:>9d}")
+    sources = resolve_scenarios(args.scenario)
+    print(f"{'scenario':<16} {'env steps/s':>12} {'bare libsumo':>13} {'ratio':>7} {'vehicles':>9}")
+    for source in sources:
+        r = bench_scenario(source, args.steps, args.seed)
+        print(f"{source.label:<16} {r['env_steps_per_s']:>12.0f} {r['bare_steps_per_s']:>13.0f} {r['ratio']:>7.3f} {r['vehicles_at_start']:>9d}")
     return 0

@@ -16,6 +16,7 @@ COMMAND_MODULES = (
     "stage_sumo.drive",
     "stage_sumo.collect.cli",
     "stage_sumo.evaluation.cli",
+    "stage_sumo.scenarios.cli",
 )
 
 

@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 
 from stage_sumo.errors import UserError
+from stage_sumo.scenarios.resolve import SCENARIO_HELP
 
 EXAMPLE = "example:\n  stage-sumo demo --scenario all --driver normal --episodes 2\n"
 
@@ -12,7 +13,7 @@ EXAMPLE = "example:\n  stage-sumo demo --scenario all --driver normal --episodes
 def add_parser(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("demo", help="headless scripted drive with a printed summary", description=__doc__,
                        epilog=EXAMPLE, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--scenario", default="all", help="scenario name or 'all' (default: all)")
+    p.add_argument("--scenario", default="all", help=SCENARIO_HELP)
     p.add_argument("--driver", default="normal", help="conservative, normal, aggressive, mixed or lane_keeping (default: normal)")
     p.add_argument("--episodes", type=int, default=1, help="episodes per scenario (default: 1)")
     p.add_argument("--seed", type=int, default=0)
@@ -34,19 +35,22 @@ def make_driver(name: str):
 
 def run(args: argparse.Namespace) -> int:
     from stage_sumo.closed_loop import run_episode, summarize
-    from stage_sumo.sim.scenario import list_scenarios, load_scenario
-    from stage_sumo.sim.world import World
+    from stage_sumo.scenarios import EpisodeWorlds, resolve_scenarios
 
     if args.episodes < 1:
         raise UserError(f"--episodes must be >= 1, got {args.episodes}")
-    names = list_scenarios() if args.scenario == "all" else [load_scenario(args.scenario).name]
+    sources = resolve_scenarios(args.scenario)
     driver = make_driver(args.driver)
-    print(f"{'scenario':<11} {'seed':>5} {'outcome':<10} {'route':>6} {'steps':>6} {'mean v':>7} {'min gap':>8}")
-    for name in names:
-        with World(name) as world:
+    worlds = EpisodeWorlds()
+    print(f"{'scenario':<16} {'seed':>5} {'outcome':<10} {'route':>6} {'steps':>6} {'mean v':>7} {'min gap':>8}")
+    try:
+        for source in sources:
             for k in range(args.episodes):
-                row = summarize(run_episode(world, driver, args.seed + k), style=None)
+                seed = args.seed + k
+                row = summarize(run_episode(worlds.get(source, seed), driver, seed), style=None)
                 gap = "-" if row["min_gap"] is None else f"{row['min_gap']:.1f}"
-                print(f"{name:<11} {row['seed']:>5} {row['outcome']:<10} {row['route_completion']:>6.0%} "
+                print(f"{source.label:<16} {row['seed']:>5} {row['outcome']:<10} {row['route_completion']:>6.0%} "
                       f"{row['steps']:>6} {row['mean_speed']:>6.1f}  {gap:>7}")
+    finally:
+        worlds.close()
     return 0

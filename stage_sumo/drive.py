@@ -7,6 +7,7 @@ import math
 from pathlib import Path
 
 from stage_sumo.errors import UserError
+from stage_sumo.scenarios.resolve import SCENARIO_HELP
 
 EXAMPLE = """\
 examples:
@@ -27,7 +28,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
                        epilog=EXAMPLE, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--style", default="0.0", help="style value in [-1, 1]: -1 conservative, 0 regular, +1 aggressive")
     p.add_argument("--checkpoint", help="a checkpoint from `stage-sumo train` (default: the bundled model)")
-    p.add_argument("--scenario", default="all", help="left_turn, right_turn, straight or all (default: all)")
+    p.add_argument("--scenario", default="all", help=SCENARIO_HELP)
     p.add_argument("--episodes", type=int, default=1, help="episodes per scenario (default: 1)")
     p.add_argument("--seed", type=int, default=FIRST_EVAL_SEED, help=f"first episode seed (default: {FIRST_EVAL_SEED})")
     p.add_argument("--headless", action="store_true", help="no window; run as fast as possible")
@@ -57,21 +58,15 @@ def load_policy_or_fail(checkpoint: str | None):
         raise UserError(f"{path}: not a stage-sumo checkpoint ({type(err).__name__})") from None
 
 
-def scenario_names(arg: str) -> list[str]:
-    from stage_sumo.sim.scenario import list_scenarios, load_scenario
-
-    return list_scenarios() if arg == "all" else [load_scenario(arg).name]
-
-
 def format_row(r: dict) -> str:
     gap = "   -" if r["min_gap"] is None else f"{r['min_gap']:5.1f}"
     score = "   -" if r["aggressiveness_score"] is None else f"{r['aggressiveness_score']:5.2f}"
-    return (f"{r['scenario']:<11} {r['seed']:>7} {r['style']:>+6.2f} {r['outcome']:<10} {r['route_completion']:>6.0%} "
+    return (f"{r['scenario']:<16} {r['seed']:>7} {r['style']:>+6.2f} {r['outcome']:<10} {r['route_completion']:>6.0%} "
             f"{r['mean_speed']:>6.2f} {r['mean_throttle']:>6.2f} {r['brake_fraction']:>6.0%} {gap} "
             f"{r['lane_changes']:>3} {score} {r['steps']:>5}")
 
 
-HEADER = (f"{'scenario':<11} {'seed':>7} {'style':>6} {'outcome':<10} {'route':>6} {'v m/s':>6} {'thr':>6} "
+HEADER = (f"{'scenario':<16} {'seed':>7} {'style':>6} {'outcome':<10} {'route':>6} {'v m/s':>6} {'thr':>6} "
           f"{'brake':>6} {'gap':>5} {'lc':>3} {'aggr':>5} {'steps':>5}")
 
 
@@ -92,7 +87,7 @@ def window_hook(window, driver):
 def run(args: argparse.Namespace) -> int:
     from stage_sumo.closed_loop import aggregate, run_episode, summarize, write_json_atomic
     from stage_sumo.drivers.policy import PolicyDriver, check_style
-    from stage_sumo.sim.world import World
+    from stage_sumo.scenarios import EpisodeWorlds, resolve_scenarios
     from stage_sumo.ui.display import display_available
 
     style = check_style(args.style)
@@ -100,7 +95,7 @@ def run(args: argparse.Namespace) -> int:
         raise UserError(f"--episodes must be >= 1, got {args.episodes}")
     if not (math.isfinite(args.realtime_factor) and args.realtime_factor > 0):
         raise UserError(f"--realtime-factor must be > 0, got {args.realtime_factor}")
-    names = scenario_names(args.scenario)
+    sources = resolve_scenarios(args.scenario)
     if args.report and Path(args.report).is_dir():
         raise UserError(f"--report '{args.report}' is a directory; give a file name")
     policy = load_policy_or_fail(args.checkpoint)
@@ -116,21 +111,25 @@ def run(args: argparse.Namespace) -> int:
 
         window = DriveWindow(style, realtime_factor=args.realtime_factor)
     episodes = []
+    worlds = EpisodeWorlds(gui=args.gui)
     print(HEADER)
     try:
-        for name in names:
-            with World(name, gui=args.gui) as world:
-                for k in range(args.episodes):
-                    seed = args.seed + k
-                    on_step = window_hook(window, driver) if window is not None else None
-                    trace = run_episode(world, driver, seed, on_step=on_step)
-                    row = summarize(trace, style=trace.style[0] if trace.style else style)
-                    episodes.append(row)
-                    print(format_row(row), flush=True)
+        for source in sources:
+            for k in range(args.episodes):
+                seed = args.seed + k
+                on_step = window_hook(window, driver) if window is not None else None
+                trace = run_episode(worlds.get(source, seed), driver, seed, on_step=on_step)
+                row = summarize(trace, style=trace.style[0] if trace.style else style)
+                row["scenario"] = source.label
+                if source.per_episode:
+                    row["map"] = trace.scenario
+                episodes.append(row)
+                print(format_row(row), flush=True)
     except KeyboardInterrupt:
         if window is None or not window.closed:
             raise
     finally:
+        worlds.close()
         if window is not None:
             window.close()
     summary = aggregate(episodes)

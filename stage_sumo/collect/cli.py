@@ -15,6 +15,7 @@ from pathlib import Path
 from stage_sumo.collect.runner import HUMAN_DRIVERS, CollectConfig, collect
 from stage_sumo.drivers.style import PRESET_AGGRESSIVENESS, SCRIPTED_DRIVERS
 from stage_sumo.errors import UserError
+from stage_sumo.scenarios.resolve import SCENARIO_HELP
 
 DRIVERS = (*SCRIPTED_DRIVERS, *HUMAN_DRIVERS)
 
@@ -23,6 +24,7 @@ examples:
   stage-sumo collect --driver mixed --scenario all --episodes 60 --seed 0 --out data/
   stage-sumo collect --driver aggressive --scenario left_turn --episodes 20 --out data/ --workers 2
   stage-sumo collect --driver normal --aggressiveness 0.3 --scenario straight --episodes 5 --out data_a03/
+  stage-sumo collect --driver mixed --scenario left_turn:random --episodes 100 --out data/   # a new map per episode
   stage-sumo collect --driver keyboard --scenario right_turn --episodes 3 --out human/    # a window opens
   stage-sumo collect --driver wheel --wheel-profile my_wheel.yaml --scenario all --episodes 2 --out human/
 
@@ -41,8 +43,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
                    help=f"one of {', '.join(DRIVERS)} (presets: " +
                         ", ".join(f"{k} {v}" for k, v in PRESET_AGGRESSIVENESS.items()) + "; mixed: uniform per episode)")
     p.add_argument("--aggressiveness", metavar="X", help="scripted presets only: use this aggressiveness in [0, 1]")
-    p.add_argument("--scenario", default="all", metavar="NAME",
-                   help="left_turn, right_turn, straight, all (default), or a scenario folder")
+    p.add_argument("--scenario", default="all", metavar="NAME", help=SCENARIO_HELP)
     p.add_argument("--episodes", default="10", metavar="N", help="episodes per scenario (default 10)")
     p.add_argument("--seed", default="0", metavar="S", help="base seed of the episode seeds (default 0)")
     p.add_argument("--out", required=True, metavar="DIR", help="dataset directory (created; resumed if it exists)")
@@ -85,7 +86,7 @@ def _float(value: str, name: str) -> float:
 
 def config_from_args(args) -> CollectConfig:
     """Validate every argument (no side effects) into a CollectConfig."""
-    from stage_sumo.sim.scenario import list_scenarios, load_scenario
+    from stage_sumo.scenarios import resolve_scenarios
 
     driver = args.driver
     if driver not in DRIVERS:
@@ -98,11 +99,9 @@ def config_from_args(args) -> CollectConfig:
         aggressiveness = _float(args.aggressiveness, "--aggressiveness")
         if not 0.0 <= aggressiveness <= 1.0:
             raise UserError(f"--aggressiveness must be in [0, 1], got {args.aggressiveness}")
-    if args.scenario == "all":
-        sources = tuple(list_scenarios())
-    else:
-        sources = (args.scenario,)
-    scenarios = tuple(load_scenario(s).name for s in sources)  # one-line UserError for unknown names
+    resolved = resolve_scenarios(args.scenario)  # one-line UserError for unknown names or bad family files
+    scenarios = tuple(s.label for s in resolved)
+    sources = tuple(s.spec for s in resolved)
     episodes = _int(args.episodes, "--episodes", 1)
     seed = _int(args.seed, "--seed", 0)
     workers = _int(args.workers, "--workers", 1)

@@ -18,6 +18,7 @@ import pyarrow as pa
 from stage_sumo.collect.format import EPISODE_METADATA_KEY, FUTURE_STEPS, SCALAR_COLUMNS, arrow_schema, episode_id
 from stage_sumo.collect.metrics import EpisodeMetrics
 from stage_sumo.observations import ObservationBuilder
+from stage_sumo.scenarios.generate import map_record
 from stage_sumo.sim.ego import Action
 
 
@@ -107,6 +108,8 @@ def record_episode(world, driver, builder: ObservationBuilder, job: EpisodeJob, 
         "seed": int(job.seed), "steps": int(k), "outcome": outcome, "human": bool(job.human),
         "base_seed": int(job.base_seed), "index": int(job.index), "metrics": metrics.finish(),
     }
+    if world.scenario.generated:  # a generated map: which one, so the dataset can rebuild it
+        entry["map"] = map_record(world.scenario)
     columns = {
         "episode_id": [job.episode_id] * k, "scenario": [job.scenario] * k, "driver": [job.driver] * k,
         "aggressiveness": np.full(k, aggressiveness), "seed": np.full(k, job.seed, dtype=np.int64),

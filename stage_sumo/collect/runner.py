@@ -24,6 +24,7 @@ from stage_sumo.drivers.human import HumanStop
 from stage_sumo.drivers.style import PRESET_AGGRESSIVENESS
 from stage_sumo.errors import UserError
 from stage_sumo.observations import ObservationBuilder, ObservationConfig, observation_spec
+from stage_sumo.scenarios import EpisodeWorlds
 from stage_sumo.sim.world import World, WorldConfig
 
 HUMAN_DRIVERS = ("keyboard", "wheel")
@@ -40,7 +41,8 @@ class CollectConfig:
     seed: int
     out: Path
     scenario_sources: tuple[str, ...] = ()
-    """What to load each scenario from (a name under networks/ or a folder); default: the names."""
+    """What to load each scenario from (a `ScenarioSource.spec`: a name under networks/, a folder, or
+    `<family>:random` for a map per episode); default: the names."""
     aggressiveness: float | None = None
     """Overrides the preset's aggressiveness (scripted presets only)."""
     workers: int = 1
@@ -103,22 +105,17 @@ def _check_same_job(existing: dict, job: EpisodeJob) -> None:
 
 
 class EpisodeCollector:
-    """Drives episodes in this process: one World at a time (libsumo), rebuilt when the scenario changes."""
+    """Drives episodes in this process: one World at a time (libsumo), changed when the scenario or map changes."""
 
     def __init__(self, config: CollectConfig, driver=None):
         self.config = config
         self.builder = ObservationBuilder(config.observation)
-        self._world: World | None = None
+        self._worlds = EpisodeWorlds(config=config.world, gui=config.gui)
         self._driver = driver
         self.steps = 0
 
-    def world_for(self, scenario: str) -> World:
-        if self._world is None or self._world.scenario.name != scenario:
-            if self._world is not None:
-                self._world.close()
-                self._world = None
-            self._world = World(self.config.scenario_source(scenario), config=self.config.world, gui=self.config.gui)
-        return self._world
+    def world_for(self, scenario: str, seed: int) -> World:
+        return self._worlds.get(self.config.scenario_source(scenario), seed)
 
     def driver(self):
         if self._driver is None:
@@ -128,7 +125,7 @@ class EpisodeCollector:
         return self._driver
 
     def run(self, job: EpisodeJob) -> dict:
-        world = self.world_for(job.scenario)
+        world = self.world_for(job.scenario, job.seed)
 
         def count(_world):
             self.steps += 1
@@ -148,9 +145,7 @@ class EpisodeCollector:
         return recorded.entry
 
     def close(self) -> None:
-        if self._world is not None:
-            self._world.close()
-            self._world = None
+        self._worlds.close()
 
 
 # -- worker processes -----------------------------------------------------------------

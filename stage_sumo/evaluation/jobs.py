@@ -84,8 +84,7 @@ class EpisodeJob:
 
 
 # --- worker side -------------------------------------------------------------------------------
-_WORLDS: dict = {}
-_ACTIVE: list = []
+_WORLDS = None
 _POLICIES: dict = {}
 
 
@@ -97,24 +96,18 @@ def init_worker() -> None:
 
 
 def close_worlds() -> None:
-    for world in _WORLDS.values():
-        world.close()
-    _WORLDS.clear()
-    _ACTIVE.clear()
+    if _WORLDS is not None:
+        _WORLDS.close()
 
 
-def _world(scenario: str):
-    from stage_sumo.sim.world import World
+def _world(scenario: str, seed: int):
+    """The job's World (a per-episode family: the map of this seed); one SUMO per process."""
+    global _WORLDS
+    from stage_sumo.scenarios import EpisodeWorlds
 
-    world = _WORLDS.get(scenario)
-    if _ACTIVE and _ACTIVE[0] is not world:
-        _ACTIVE[0].close()  # libsumo holds one simulation per process
-        _ACTIVE.clear()
-    if world is None:
-        world = _WORLDS[scenario] = World(scenario)
-    if not _ACTIVE:
-        _ACTIVE.append(world)
-    return world
+    if _WORLDS is None:
+        _WORLDS = EpisodeWorlds()
+    return _WORLDS.get(scenario, seed)
 
 
 def _policy(path: str):
@@ -159,13 +152,16 @@ def run_job(job: EpisodeJob) -> dict:
     from stage_sumo.evaluation.recording import InstrumentedDriver
 
     started = time.perf_counter()
-    world = _world(job.scenario)
+    from stage_sumo.scenarios import resolve_scenario
+
+    source = resolve_scenario(job.scenario)
+    world = _world(job.scenario, job.seed)
     builders, key_of = _builders(job)
     driver = InstrumentedDriver(_driver(job), builders, job.style_schedule,
                                 job.plan_every_steps if job.record_path else 0)
     trace = run_episode(world, driver, job.seed, max_steps=job.max_steps)
     result = {
-        "key": job.key, "tag": job.tag, "method": job.method, "scenario": trace.scenario, "seed": job.seed,
+        "key": job.key, "tag": job.tag, "method": job.method, "scenario": source.label, "seed": job.seed,
         "style": job.style, "aggressiveness": driver.aggressiveness if job.method in ("scripted", "mixed") else None,
         "source": job.source,
         "summary": summarize(trace, job.style),
@@ -186,6 +182,10 @@ def run_job(job: EpisodeJob) -> dict:
                                               {k: v[part] for k, v in action.items()}))
         encoded[encoder.name] = [float(v) for v in np.concatenate(values)]
     result["encoded"] = encoded
+    if world.scenario.generated:
+        from stage_sumo.scenarios.generate import map_record
+
+        result["map"] = map_record(world.scenario)
     if job.record_path:
         result["path"] = {"x": _round(trace.x), "y": _round(trace.y), "speed": _round(trace.speed),
                           "start": _round(driver.poses[0]) if driver.poses else None}

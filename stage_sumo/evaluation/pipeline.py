@@ -32,10 +32,11 @@ REPORT_FILES = ("report.md", "results.json", "episodes.jsonl", "style_behaviour.
 
 @dataclasses.dataclass(frozen=True)
 class ScenarioRef:
-    """A scenario as jobs name it (name or folder), as results name it, and a digest of its definition.
+    """A scenario as jobs name it (a `ScenarioSource.spec`), as results name it (its label), and a digest.
 
-    The digest (parameters + network sources) is part of every episode's cache key: an edited
-    scenario.yaml must not let an interrupted run resume with episodes of the old scenario.
+    The digest (parameters + network sources, or family file + generator version) is part of every
+    episode's cache key: an edited scenario.yaml must not let an interrupted run resume with episodes
+    of the old scenario.
     """
 
     spec: str
@@ -43,35 +44,11 @@ class ScenarioRef:
     sha256: str = ""
 
 
-def scenario_digest(scenario) -> str:
-    import hashlib
-
-    fields = {k: v for k, v in dataclasses.asdict(scenario).items() if k not in ("folder", "sources")}
-    digest = hashlib.sha256(json.dumps(fields, sort_keys=True, default=str).encode())
-    for source in scenario.sources:
-        digest.update(Path(source).read_bytes())
-    return digest.hexdigest()[:16]
-
-
 def resolve_scenarios(arg: str) -> list[ScenarioRef]:
-    """`all`, or comma-separated names / folders, each checked now (a one-line error if unknown)."""
-    from stage_sumo.sim.scenario import list_scenarios, load_scenario
+    """`--scenario` (see `stage_sumo.scenarios.resolve`), each item checked now (a one-line error if unknown)."""
+    from stage_sumo.scenarios import resolve_scenarios as resolve
 
-    refs = []
-    for item in [p.strip() for p in arg.split(",") if p.strip()]:
-        if item == "all":
-            refs += [ScenarioRef(n, n, scenario_digest(load_scenario(n))) for n in list_scenarios()]
-        else:
-            scenario = load_scenario(item)
-            # A folder is passed on as an absolute path: workers may not share the caller's idea of "here".
-            spec = item if item in list_scenarios() else str(Path(item).resolve())
-            refs.append(ScenarioRef(spec, scenario.name, scenario_digest(scenario)))
-    if not refs:
-        raise UserError("--scenario is empty")
-    names = [r.name for r in refs]
-    if len(set(names)) != len(names):
-        raise UserError(f"--scenario names a scenario twice: {','.join(names)}")
-    return refs
+    return [ScenarioRef(s.spec, s.label, s.digest()) for s in resolve(arg)]
 
 
 def prepare_output(out: Path, overwrite: bool, fresh: bool) -> Path:
@@ -207,14 +184,14 @@ def _row_order(r: dict) -> tuple:
 
 def write_figures(directory: Path, rows: list[dict], payload: dict, config: EvalConfig,
                   scenarios: list[ScenarioRef]) -> None:
+    from stage_sumo.scenarios import resolve_scenario
     from stage_sumo.sim.netbuild import build_network
     from stage_sumo.sim.roadmap import RoadMap
-    from stage_sumo.sim.scenario import load_scenario
 
     names = [s.name for s in scenarios]
     roadmaps = {}
     for ref in scenarios:
-        scenario = load_scenario(ref.spec)
+        scenario = resolve_scenario(ref.spec).scenario(config.first_seed)  # the figure's episodes use first_seed
         roadmaps[ref.name] = RoadMap(build_network(scenario), scenario)
     runs = behaviour.figure_runs(rows, config)
     by_key = {r["key"]: r for r in rows}

@@ -108,6 +108,9 @@ class Scenario:
     description: str = ""
     episode_length_s: float = 45.0
     netconvert_options: tuple[str, ...] = ()
+    generated: dict | None = None
+    """For a map written by a network-family generator: family, seed, generator version and the drawn
+    parameters (the `generated` section of scenario.yaml, see `stage_sumo.scenarios`); None otherwise."""
 
     @property
     def max_steps(self) -> int:
@@ -265,7 +268,11 @@ def _parse(raw: dict, yaml_path: Path) -> Scenario:
         speed_factor=speed_factor, idm=idm, flows=tuple(flows), slow_leaders=tuple(leaders),
     )
     t.finish()
+    generated = top.take("generated", dict, None)
+    if generated is not None and not all(k in generated for k in ("family", "seed", "parameters")):
+        raise UserError(f"{yaml_path}:generated: needs family, seed and parameters (written by "
+                        "`stage-sumo scenarios generate`)")
     top.finish()
     return Scenario(name=name, folder=folder, sources=tuple(sources), ego=ego, traffic=traffic,
                     description=description, episode_length_s=episode_length_s,
-                    netconvert_options=netconvert_options)
+                    netconvert_options=netconvert_options, generated=generated)

@@ -1,0 +1,71 @@
+"""The geometry check of a generated map: what was drawn is what netconvert built, and the ego can drive it.
+
+- the ego route exists and joins up (RoadMap checks edges and connections, spawn and goal);
+- every edge the generator lays out has the drawn lane count and lane width;
+- on junction maps the conflict with the priority stream is found on the ego's lane path
+  (the scripted drivers' gap acceptance and the safety measures rely on it), on the
+  straight family there is none and the route's curvature is the drawn one.
+"""
+
+from __future__ import annotations
+
+import math
+
+from stage_sumo.scenarios.generators import generator
+from stage_sumo.sim.geometry import wrap_angle
+from stage_sumo.sim.scenario import Scenario
+
+WIDTH_TOLERANCE_M = 0.011
+"""Widths are written with two decimals."""
+HEADING_TOLERANCE_RAD = 0.05
+HEADING_TOLERANCE_FRACTION = 0.08
+"""A lane's heading change over its length matches the drawn curvature up to these: a lane beside the
+centre line has a slightly different radius, and netconvert trims the ends at the nodes."""
+
+
+def check_map(scenario: Scenario) -> list[str]:
+    """Problems with a generated map's built network (empty: it passes). Builds the network if needed."""
+    from stage_sumo.drivers.junction import JunctionModel
+    from stage_sumo.drivers.paths import LanePath
+    from stage_sumo.sim.netbuild import build_network
+    from stage_sumo.sim.roadmap import RoadMap
+    from stage_sumo.errors import UserError
+
+    if not scenario.generated:
+        return ["not a generated map (scenario.yaml has no 'generated' section)"]
+    gen = generator(scenario.generated["family"])
+    params = scenario.generated["parameters"]
+    try:
+        roadmap = RoadMap(build_network(scenario), scenario)
+    except UserError as err:
+        return [f"ego route: {err}"]
+    problems = []
+    for edge, (lanes, width) in gen.lane_layout(params).items():
+        got = roadmap.lanes_of_edge(edge)
+        if len(got) != lanes:
+            problems.append(f"edge {edge}: {len(got)} lanes built, {lanes} drawn")
+        for lane in got:
+            if abs(lane.width - width) > WIDTH_TOLERANCE_M:
+                problems.append(f"lane {lane.id}: width {lane.width:.2f} m built, {width:.2f} m drawn")
+    x, y, _ = roadmap.spawn_pose()
+    if not roadmap.on_drivable(x, y):
+        problems.append("the ego's spawn point is off the road")
+    path = LanePath.build(roadmap, roadmap.default_lane_path())
+    models = [JunctionModel(roadmap, path, a, b, scenario.ego.width_m) for a, b in path.junctions]
+    conflicts = [(m, c) for m in models for c in m.conflicts]
+    if gen.PRIORITY_STREAM is not None:
+        streams = {roadmap.lanes[m.foe_paths[c.foe].lane_ids[0]].edge_id for m, c in conflicts}
+        if gen.PRIORITY_STREAM not in streams:
+            problems.append(f"no conflict area with the priority stream from {gen.PRIORITY_STREAM} on the ego's path "
+                            f"(found: {sorted(streams) or 'none'})")
+    else:
+        if conflicts:
+            problems.append(f"{len(conflicts)} conflict area(s) on a route without junctions")
+        for edge, key in (("A2B", "first_curvature_per_m"), ("B2D", "second_curvature_per_m")):
+            line = roadmap.lanes_of_edge(edge)[0].line
+            turned = float(wrap_angle(line.heading_at(line.length - 1.0) - line.heading_at(1.0)))
+            drawn = params[key] * (line.length - 2.0)
+            if abs(turned - drawn) > HEADING_TOLERANCE_RAD + HEADING_TOLERANCE_FRACTION * abs(drawn):
+                problems.append(f"edge {edge}: turns {math.degrees(turned):.1f} deg, the drawn curvature "
+                                f"{params[key]:+.4f} 1/m turns {math.degrees(drawn):.1f} deg")
+    return problems
