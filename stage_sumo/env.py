@@ -29,13 +29,18 @@ def _box(spec: dict) -> spaces.Box:
 
 
 class StageSumoEnv(gym.Env):
-    """One scenario; action = [steer in -1..1, throttle 0..1, brake 0..1]; libsumo, or TraCI + sumo-gui."""
+    """One scenario (any `--scenario` item: a name, a folder, `left_turn:random` for a new map per reset seed);
+    action = [steer in -1..1, throttle 0..1, brake 0..1]; libsumo, or TraCI + sumo-gui."""
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": 10}
 
     def __init__(self, scenario: str = "left_turn", gui: bool = False, render_mode: str | None = None,
                  observation_config: ObservationConfig | None = None, world_config: WorldConfig | None = None):
-        self.world = World(scenario, config=world_config, gui=gui)
+        from stage_sumo.scenarios import EpisodeWorlds, resolve_scenario
+
+        self._source = resolve_scenario(scenario)
+        self._worlds = EpisodeWorlds(config=world_config, gui=gui)
+        self.world: World = self._worlds.get(self._source, 0)
         self.builder = ObservationBuilder(observation_config)
         self.render_mode = render_mode
         self.observation_space = spaces.Dict({name: _box(spec) for name, spec in self.builder.spec.items()})
@@ -46,6 +51,7 @@ class StageSumoEnv(gym.Env):
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         super().reset(seed=seed)
         episode_seed = int(seed) if seed is not None else int(self.np_random.integers(0, 2**31 - 1))
+        self.world = self._worlds.get(self._source, episode_seed)  # the same world unless the map changes
         state = self.world.reset(episode_seed)
         self._last_obs = self.builder.build(self.world)
         return self._last_obs, self._info(state)
@@ -77,7 +83,7 @@ class StageSumoEnv(gym.Env):
         return bev_to_rgb(self._last_obs["bev"], scale=4)
 
     def close(self):
-        self.world.close()
+        self._worlds.close()
 
 
 def bev_to_rgb(bev: np.ndarray, scale: int = 4) -> np.ndarray:

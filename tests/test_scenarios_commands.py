@@ -43,12 +43,23 @@ def test_a_generated_folder_works_with_every_command(maps, tmp_path, capsys):
                  "--report", str(report)]) == 0
     assert json.loads(report.read_text())["episodes"][0]["scenario"] == "right_turn_s000500"
     out = tmp_path / "report"
-    # The directory of maps: both of them, in one evaluation.
-    assert main(["eval", "--no-progress", "--checkpoint", str(ckpt), "--scenario", str(maps), "--seeds", "1",
-                 "--styles", "-1", "1", "--aggressiveness", "0.5", "--imitation-episodes", "0", "--max-steps", "15",
-                 "--out", str(out)]) == 0
+    # The directory of maps (both of them), the fixed map and unseen generated maps, in one evaluation.
+    assert main(["eval", "--no-progress", "--checkpoint", str(ckpt), "--scenario", f"{maps},right_turn,right_turn:random",
+                 "--seeds", "2", "--styles", "-1", "1", "--aggressiveness", "0.5", "--imitation-episodes", "0",
+                 "--max-steps", "15", "--out", str(out)]) == 0
     results = json.loads((out / "results.json").read_text())
-    assert results["scenarios"] == ["right_turn_s000500", "right_turn_s000501"]
+    assert results["scenarios"] == ["right_turn_s000500", "right_turn_s000501", "right_turn", "right_turn_random"]
+    episodes = [json.loads(line) for line in (out / "episodes.jsonl").read_text().splitlines()]
+    unseen = [e for e in episodes if e["scenario"] == "right_turn_random"]
+    assert {e["map"]["seed"] for e in unseen} == {100000, 100001}  # a map per evaluation seed
+    side_by_side = results["maps"]["right_turn"]
+    assert side_by_side["fixed"] == "right_turn" and side_by_side["unseen"] == "right_turn_random"
+    for method in ("stage", "expert"):
+        for side in ("fixed", "unseen"):
+            assert side_by_side["methods"][method][side]["episodes"] > 0
+    assert side_by_side["methods"]["stage"]["unseen"]["rho"] is not None or \
+        side_by_side["methods"]["stage"]["unseen"]["levels"] is not None
+    assert "## (D) Unseen maps" in (out / "report.md").read_text()
 
 
 def test_family_random_draws_and_records_a_map_per_episode(tmp_path, capsys):
@@ -79,3 +90,19 @@ def test_one_resolution_for_every_spelling(maps, tmp_path):
                         ("nowhere", "unknown scenario 'nowhere'"), (str(tmp_path), "holds no scenario.yaml")):
         with pytest.raises(UserError, match=expect):
             resolve_scenarios(bad)
+
+
+def test_eval_refuses_generated_maps_seen_in_training(tmp_path, monkeypatch):
+    from stage_sumo.evaluation import methods
+
+    ckpt = tiny_checkpoint(tmp_path / "ckpt")
+    stage = methods.resolve_methods(str(ckpt), None, None)
+    # Trained on the folder of map 100000 (as `scenarios generate` writes it): its episodes say so.
+    monkeypatch.setattr(methods, "training_episodes", lambda path: {("left_turn_s100000", 7)})
+    with pytest.raises(UserError, match="generated map 'left_turn_s100000' is in the training data"):
+        methods.check_unseen(stage, ["left_turn_random"], [100000, 100001])
+    methods.check_unseen(stage, ["left_turn_random"], [100001])
+    # Trained on `left_turn:random` episode 100001: the same map.
+    monkeypatch.setattr(methods, "training_episodes", lambda path: {("left_turn_random", 100001)})
+    with pytest.raises(UserError, match="in the training data"):
+        methods.check_unseen(stage, ["left_turn_random"], [100001])

@@ -19,12 +19,12 @@ parameters:
   main_lanes: {integers: [1, 3]}                # target lanes (and lanes of the opposite direction)
   main_lane_width_m: {range: [3.0, 3.75]}
   side_lane_width_m: {range: [3.0, 3.75]}
-  main_speed_kmh: {range: [30.0, 60.0]}
+  main_speed_kmh: {range: [40.0, 60.0]}         # slower priority traffic holds the merge zone longer
   side_speed_kmh: {range: [30.0, 50.0]}
   corner_radius_m: {range: [4.0, 15.0]}         # turning radius of the junction corners
   approach_length_m: {range: [60.0, 150.0]}     # ego spawn point to the junction centre
   arm_length_m: {range: [150.0, 250.0]}
-  from_left_vehicles_per_hour: {range: [250.0, 550.0]}   # eastbound: the traffic the ego merges into
-  from_right_vehicles_per_hour: {range: [150.0, 450.0]}  # westbound
+  from_left_vehicles_per_hour_per_lane: {range: [120.0, 280.0]}   # eastbound: the traffic the ego merges into
+  from_right_vehicles_per_hour_per_lane: {range: [80.0, 220.0]}    # westbound
 traffic:
   density_range: [0.6, 1.4]

@@ -145,11 +145,20 @@ def _bundled() -> Method:
 
 
 def check_unseen(methods: list[Method], scenarios: list[str], seeds: list[int]) -> None:
-    """Fail if an evaluation seed of a scenario was in a checkpoint's training or validation data."""
+    """Fail if an evaluation seed of a scenario was in a checkpoint's training or validation data, or if a
+    generated map the evaluation drives (`<family>_random`) was (as `<family>_random` or as a map folder)."""
+    from stage_sumo.scenarios.resolve import RANDOM, map_identity
+
     wanted = {(s, seed) for s in scenarios for seed in seeds}
+    wanted_maps = {map_identity(s, seed) for s in scenarios if s.endswith(f"_{RANDOM}") for seed in seeds}
     for method in methods:
-        overlap = sorted(wanted & training_episodes(Path(method.checkpoint)))
+        trained = training_episodes(Path(method.checkpoint))
+        overlap = sorted(wanted & trained)
         if overlap:
             scenario, seed = overlap[0]
             raise UserError(f"seed {seed} of '{scenario}' is in the training data of {method.checkpoint} "
                             f"({len(overlap)} overlapping episodes); choose another --first-seed")
+        maps = sorted(wanted_maps & {map_identity(s, seed) for s, seed in trained})
+        if maps:
+            raise UserError(f"generated map '{maps[0]}' is in the training data of {method.checkpoint} "
+                            f"({len(maps)} overlapping maps); choose another --first-seed")

@@ -19,7 +19,7 @@ from stage_sumo import __version__
 from stage_sumo.errors import UserError
 from stage_sumo.evaluation import capability, plots, report
 from stage_sumo.evaluation.config import EvalConfig
-from stage_sumo.evaluation.experiments import alignment, behaviour, plan, safety
+from stage_sumo.evaluation.experiments import alignment, behaviour, maps, plan, safety
 from stage_sumo.evaluation.methods import Method, check_unseen
 from stage_sumo.evaluation.runner import ResultCache, run_jobs
 
@@ -146,6 +146,7 @@ def evaluate(config: EvalConfig, methods: list[Method], scenarios: list[Scenario
                       "scripted_encoding": alignment.scripted_encoding(rows, methods, names)},
         "safety": safety.analyse(rows, methods, config, names),
     }
+    analysed["maps"] = maps.analyse(analysed["alignment"], analysed["safety"], names)
     analysed = clean(analysed)
     payload = {
         "format": RESULTS_FORMAT, "format_version": RESULTS_FORMAT_VERSION,

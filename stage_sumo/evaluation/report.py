@@ -189,6 +189,31 @@ def _safety(results: dict, config: EvalConfig) -> list[str]:
     return lines
 
 
+def _maps(results: dict) -> list[str]:
+    lines = ["Per network family: the fixed map beside generated maps never seen in training (a new map per "
+             "evaluation seed, `--scenario FAMILY:random`). Strict ACR: episodes completed (%); lenient: mean route "
+             "completion (%); ρ: Spearman ρ(style, rule aggressiveness); levels: monotone style levels.", ""]
+    for family, block in results["maps"].items():
+        rows = []
+        for name, cells in block["methods"].items():
+            row = [LABELS.get(name, name)]
+            for side in ("fixed", "unseen"):
+                c = cells[side]
+                if c is None:
+                    row += ["-"] * 4
+                    continue
+                levels = "-" if c.get("levels") is None else f"{c['levels']}{'' if c['monotone'] else ' (not monotone)'}"
+                row += [_num(c["strict_acr_pct"], ".1f"), _acr({"mean_pct": c["lenient_acr_pct"],
+                                                                  "std_pct": c["lenient_std_pct"]}),
+                        _num(c.get("rho"), "+.3f", "-"), levels]
+            rows.append(row)
+        fixed = block["fixed"] or "(not in this run)"
+        lines += [f"**{family}**: fixed `{fixed}` | unseen `{block['unseen']}`", ""]
+        lines += _table(["Method", "fixed strict ACR", "fixed lenient ACR", "fixed ρ", "fixed levels",
+                         "unseen strict ACR", "unseen lenient ACR", "unseen ρ", "unseen levels"], rows)
+    return lines
+
+
 def render(results: dict, config: EvalConfig) -> str:
     lines = ["# STAGE on SUMO: evaluation report", ""]
     lines += ["## Comparison (the paper's Table I, measured here)", ""]
@@ -198,5 +223,7 @@ def render(results: dict, config: EvalConfig) -> str:
     lines += ["## (A) Style behaviour", ""] + _behaviour(results)
     lines += ["## (B) Style alignment", ""] + _alignment(results)
     lines += ["## (C) Safety", ""] + _safety(results, config)
+    if results.get("maps"):
+        lines += ["## (D) Unseen maps", ""] + _maps(results)
     lines += ["Raw per-episode summaries: `episodes.jsonl`; every number above: `results.json`.", ""]
     return "\n".join(lines)

@@ -82,6 +82,16 @@ def map_seed_of(episode_seed: int) -> int:
     return int(episode_seed)
 
 
+def map_identity(label: str, seed: int) -> str:
+    """The map an episode (scenario label, seed) drove: `<family>_random` episodes drove the map named
+    `<family>_s<seed>`; every other scenario is its own map (a generated folder is named so too)."""
+    if label.endswith(f"_{RANDOM}"):
+        from stage_sumo.scenarios.generate import map_name
+
+        return map_name(label[: -len(RANDOM) - 1], map_seed_of(seed))
+    return label
+
+
 def scenario_digest(scenario: Scenario) -> str:
     """Digest of a scenario's parameters and network sources."""
     import json

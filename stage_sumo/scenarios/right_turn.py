@@ -25,8 +25,8 @@ PARAMETERS = {
     "corner_radius_m": Real(1.0, 30.0),
     "approach_length_m": Real(50.0, 400.0),
     "arm_length_m": Real(150.0, 500.0),
-    "from_left_vehicles_per_hour": Real(0.0, 1200.0),
-    "from_right_vehicles_per_hour": Real(0.0, 1200.0),
+    "from_left_vehicles_per_hour_per_lane": Real(0.0, 600.0),
+    "from_right_vehicles_per_hour_per_lane": Real(0.0, 600.0),
 }
 
 SPAWN_BACK_M = 40.0
@@ -63,8 +63,10 @@ def build(p: dict, name: str, traffic: dict) -> MapSources:
         connections.append(Connection("S2C", "C2N", 0, 0))
     connections.append(Connection("S2C", "C2W", 0, n - 1))
     flows = [
-        {"id": "from_left", "route": ["W2C", "C2E"], "vehicles_per_hour": p["from_left_vehicles_per_hour"]},
-        {"id": "from_right", "route": ["E2C", "C2W"], "vehicles_per_hour": p["from_right_vehicles_per_hour"]},
+        {"id": "from_left", "route": ["W2C", "C2E"],
+         "vehicles_per_hour": round(n * p["from_left_vehicles_per_hour_per_lane"], 2)},
+        {"id": "from_right", "route": ["E2C", "C2W"],
+         "vehicles_per_hour": round(n * p["from_right_vehicles_per_hour_per_lane"], 2)},
         {"id": "from_right_turning", "route": ["E2C", "C2S"], "vehicles_per_hour": 40.0},
     ]
     if four_way:
@@ -75,7 +77,7 @@ def build(p: dict, name: str, traffic: dict) -> MapSources:
         "description": f"Right turn from a minor road onto a {n}-lane priority road ({shape} junction, "
                        f"{p['turn_angle_deg']:.0f} deg, corner radius {p['corner_radius_m']:.1f} m).",
         "network": {"sources": [f"{name}.nod.xml", f"{name}.edg.xml", f"{name}.con.xml"]},
-        "episode_length_s": round(40.0 + p["approach_length_m"] / 5.0, 1),
+        "episode_length_s": round(50.0 + p["approach_length_m"] / 5.0, 1),
         "ego": {"route": ["S2C", "C2E"], "depart_pos_m": SPAWN_BACK_M, "depart_lane": 0,
                 "depart_speed_mps": [4.0, 8.0], "goal_pos_m": GOAL_M},
         "traffic": {"warmup_s": 20.0, **traffic, "flows": flows},
