@@ -123,6 +123,8 @@ class ScriptedDriver:
         self._accel_noise = 0.0
         self._steer_noise = 0.0
         rm = world.roadmap
+        if any(key[0] != str(rm.net_file) for key in self._path_cache):
+            self._path_cache.clear()  # another map (a map per episode): paths of the old one are dead weight
         lane = world.state.lane_id
         if lane not in rm.lanes or rm.lanes[lane].internal or rm.lanes[lane].edge_id not in rm.route_edges:
             lane = rm.default_lane_path()[0]
