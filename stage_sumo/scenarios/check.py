@@ -25,8 +25,8 @@ centre line has a slightly different radius, and netconvert trims the ends at th
 
 def check_map(scenario: Scenario) -> list[str]:
     """Problems with a generated map's built network (empty: it passes). Builds the network if needed."""
-    from stage_sumo.drivers.junction import JunctionModel
-    from stage_sumo.drivers.paths import LanePath
+    from stage_sumo.sim.junction import JunctionModel
+    from stage_sumo.sim.lanes import LanePath
     from stage_sumo.sim.netbuild import build_network
     from stage_sumo.sim.roadmap import RoadMap
     from stage_sumo.errors import UserError
