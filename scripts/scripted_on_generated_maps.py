@@ -1,4 +1,6 @@
-"""Scripted drivers on generated maps: completion and outcomes per family and preset (issue 12's driver check).
+"""Scripted drivers on generated maps: completion, conflicts and outcomes per family and preset (issue 12).
+
+A conflict (docs/safety.md) ends the episode with outcome `conflict`, as in collect.
 
     python scripts/scripted_on_generated_maps.py --maps 50 --first-seed 5000 --out results.json [--families left_turn]
 
@@ -45,14 +47,15 @@ def main(argv=None) -> int:
                     print(f"  {family} {name} seed {seed}: {row['outcome']} at {row['route_completion']:.0%}",
                           file=sys.stderr, flush=True)
     worlds.close()
-    print(f"{'family':<11} {'driver':<13} {'maps':>5} {'completed':>10} {'route':>7}  outcomes")
+    print(f"{'family':<11} {'driver':<13} {'maps':>5} {'completed':>10} {'conflicts':>10} {'route':>7}  outcomes")
     for family in args.families.split(","):
         for name in args.drivers.split(","):
             cell = [r for r in rows if r["family"] == family and r["driver"] == name]
             done = sum(r["outcome"] == "completed" for r in cell) / len(cell)
             route = sum(r["route_completion"] for r in cell) / len(cell)
+            conflicts = sum(r["outcome"] == "conflict" for r in cell) / len(cell)
             outcomes = dict(Counter(r["outcome"] for r in cell))
-            print(f"{family:<11} {name:<13} {len(cell):>5} {done:>10.1%} {route:>7.1%}  {outcomes}")
+            print(f"{family:<11} {name:<13} {len(cell):>5} {done:>10.1%} {conflicts:>10.1%} {route:>7.1%}  {outcomes}")
     with open(args.out, "w") as handle:
         json.dump({"wall_s": round(time.perf_counter() - started, 1), "episodes": rows}, handle, indent=1)
     return 0

@@ -106,3 +106,18 @@ def test_eval_refuses_generated_maps_seen_in_training(tmp_path, monkeypatch):
     monkeypatch.setattr(methods, "training_episodes", lambda path: {("left_turn_random", 100001)})
     with pytest.raises(UserError, match="in the training data"):
         methods.check_unseen(stage, ["left_turn_random"], [100001])
+
+
+def test_gym_env_draws_the_map_of_each_reset_seed():
+    from stage_sumo.env import StageSumoEnv
+
+    env = StageSumoEnv("left_turn:random")
+    try:
+        env.reset(seed=3)
+        assert env.world.scenario.name == "left_turn_s000003"
+        obs, *_ = env.step(env.action_space.sample())
+        env.reset(seed=4)
+        assert env.world.scenario.name == "left_turn_s000004" and env.world.state.step == 0
+        assert set(obs) == set(env.observation_space.spaces)
+    finally:
+        env.close()

@@ -106,6 +106,8 @@ def config_from_args(args) -> CollectConfig:
             raise UserError(f"--aggressiveness must be in [0, 1], got {args.aggressiveness}")
     resolved = resolve_scenarios(args.scenario)  # one-line UserError for unknown names or bad family files
     scenarios = tuple(s.label for s in resolved)
+    # Workers (Ray: on other machines, in other directories) resolve the specs again: folders are absolute
+    # paths, and a family's maps are generated wherever they are needed (the same bytes from the same seed).
     sources = tuple(s.spec for s in resolved)
     episodes = _int(args.episodes, "--episodes", 1)
     seed = _int(args.seed, "--seed", 0)
@@ -123,9 +125,6 @@ def config_from_args(args) -> CollectConfig:
         if workers > 1:
             raise UserError("--ray and --workers exclude each other: on Ray the cluster's CPUs set the parallelism")
         require_ray()  # one line on how to install it, before anything is written
-    # Workers (Ray: on other machines, in other directories) get folders as absolute paths, as eval's do.
-    known = set(list_scenarios())
-    sources = tuple(s if s in known else str(Path(s).resolve()) for s in sources)
     if args.wheel_profile and driver != "wheel":
         raise UserError("--wheel-profile applies to --driver wheel")
     return CollectConfig(driver=driver, scenarios=scenarios, scenario_sources=sources, episodes=episodes, seed=seed, out=Path(args.out),

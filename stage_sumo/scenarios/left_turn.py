@@ -3,8 +3,8 @@
 The main road runs west-east through the origin; the side road's northern arm leaves the
 junction at `turn_angle_deg` from the ego's (western) approach arm, the southern arm (on
 four-way maps) continues it straight. The ego starts `approach_length_m` before the junction
-centre in the leftmost main-road lane, 40 m from the road's start so traffic can queue
-behind it, and turns left; the straight-on oncoming flow has priority.
+centre in the leftmost main-road lane, 100 m from the road's start, and turns left; the
+straight-on oncoming flow has priority.
 """
 
 from __future__ import annotations
@@ -30,8 +30,9 @@ PARAMETERS = {
 """Hard limits: below 50 m of approach the ego spawns inside the junction's influence; the exit arm
 must hold the 60 m goal plus the junction."""
 
-SPAWN_BACK_M = 40.0
-"""Road behind the ego's spawn point."""
+SPAWN_BACK_M = 100.0
+"""Road behind the ego's spawn point: vehicles entering the network at full speed closer behind the
+ego than this had to brake hard for it at its appearance (a conflict the ego did not cause)."""
 GOAL_M = 60.0
 """Goal along the exit arm, from its start."""
 

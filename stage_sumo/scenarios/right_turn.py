@@ -29,7 +29,8 @@ PARAMETERS = {
     "from_right_vehicles_per_hour_per_lane": Real(0.0, 600.0),
 }
 
-SPAWN_BACK_M = 40.0
+SPAWN_BACK_M = 100.0
+"""Road behind the ego's spawn point (as left_turn's)."""
 GOAL_M = 80.0
 
 

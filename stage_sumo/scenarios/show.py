@@ -34,7 +34,7 @@ def draw_map(ax, roadmap, title: str) -> None:
     ax.set_aspect("equal")
     ax.set_xticks([])
     ax.set_yticks([])
-    ax.set_title(title, fontsize=7)
+    ax.set_title(title, fontsize=6.5)
 
 
 def map_title(scenario) -> str:
@@ -65,7 +65,7 @@ def thumbnail_grid(scenarios: list, out: Path) -> Path:
 
     cols = min(3, len(scenarios)) if len(scenarios) <= 9 else math.ceil(math.sqrt(len(scenarios)))
     rows = math.ceil(len(scenarios) / cols)
-    fig, axes = plt.subplots(rows, cols, figsize=(4.2 * cols, 4.6 * rows), squeeze=False)
+    fig, axes = plt.subplots(rows, cols, figsize=(4.4 * cols, 5.4 * rows), squeeze=False)
     for ax in axes.flat[len(scenarios):]:
         ax.axis("off")
     for ax, scenario in zip(axes.flat, scenarios):

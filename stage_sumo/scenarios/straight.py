@@ -33,7 +33,9 @@ PARAMETERS = {
 leaves no room to overtake."""
 
 SHAPE_STEP_M = 5.0
-DEPART_M = 40.0
+DEPART_M = 100.0
+"""The ego's spawn, metres along the road: traffic entering at the road's start has settled into its lanes
+by then (40 m, as the fixed map, had fresh passing vehicles closing in on the ego's first lane change)."""
 GOAL_BEFORE_END_M = 60.0
 
 
