@@ -15,8 +15,12 @@ from pathlib import Path
 from stage_sumo.collect.runner import HUMAN_DRIVERS, CollectConfig, collect
 from stage_sumo.drivers.style import PRESET_AGGRESSIVENESS, SCRIPTED_DRIVERS
 from stage_sumo.errors import UserError
+<<<<<<< HEAD
 from stage_sumo.parallel import require_ray
 from stage_sumo.scenarios.resolve import SCENARIO_HELP
+=======
+from stage_sumo.parallel import connect_ray, require_ray
+>>>>>>> main
 
 DRIVERS = (*SCRIPTED_DRIVERS, *HUMAN_DRIVERS)
 
@@ -146,6 +150,8 @@ def run(args) -> int:
     driver = make_human_driver(config) if config.human else None  # checks display, profile, joystick
     try:
         check_output_dir(config.out)
+        if config.ray_address is not None:
+            connect_ray(config.ray_address)  # an unreachable cluster is reported before --out is touched
         result = collect(config, driver=driver)
     finally:
         if driver is not None:
