@@ -35,19 +35,12 @@ PARTS = ("env", "policy", "eval")
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
-<<<<<<< HEAD
-    p = sub.add_parser("bench", help="benchmark env steps/s (full observations) against bare libsumo",
-                       description=__doc__, epilog=EXAMPLE, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--scenario", default="all", help=SCENARIO_HELP)
-    p.add_argument("--steps", type=int, default=2000, help="env steps per scenario (default: 2000)")
-=======
     p = sub.add_parser("bench", help="benchmark env steps/s (full observations) against bare libsumo, the policy "
                        "step and closed-loop eval", description=__doc__, epilog=EXAMPLE,
                        formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--part", default="env", help=f"comma-separated parts: {', '.join(PARTS)} or all (default: env)")
-    p.add_argument("--scenario", default="all", help="scenario name or 'all' (default: all)")
+    p.add_argument("--scenario", default="all", help="env: " + SCENARIO_HELP)
     p.add_argument("--steps", type=int, default=2000, help="env: steps per scenario (default: 2000)")
->>>>>>> main
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--checkpoint", help="policy/eval: a checkpoint (default: the bundled model)")
     p.add_argument("--calls", type=int, default=500, help="policy: timed steps per setting (default: 500)")
@@ -56,13 +49,9 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.set_defaults(func=run)
 
 
-<<<<<<< HEAD
+# --- env ----------------------------------------------------------------------------------------
 def bench_scenario(source, steps: int, seed: int) -> dict:
     """`source`: a ScenarioSource (or spec); a per-episode family changes map at every reset, which is timed too."""
-=======
-# --- env ----------------------------------------------------------------------------------------
-def bench_scenario(name: str, steps: int, seed: int) -> dict:
->>>>>>> main
     from stage_sumo.drivers.lane_keeping import LaneKeepingDriver
     from stage_sumo.observations import ObservationBuilder
     from stage_sumo.scenarios import EpisodeWorlds, resolve_scenario
@@ -87,52 +76,21 @@ def bench_scenario(name: str, steps: int, seed: int) -> dict:
             driver_s += time.perf_counter() - td  # the driver is not part of the env's cost
             state = world.step(action)
             builder.build(world)
-<<<<<<< HEAD
-            if state.done:  # resets (and map changes) are part of the cost: they happen in every real run
-=======
             episodes[-1][1] += 1
             if k % VEHICLE_SAMPLE_STEPS == 0:
                 env_vehicles.append(world.sumo.vehicle.getIDCount())
-            if state.done and k < steps:  # resets are part of the cost: they happen in every real run
->>>>>>> main
+            if state.done and k < steps:  # resets (and map changes) are part of the cost: they happen in every real run
                 episode_seed += 1
                 world = worlds.get(source, episode_seed)
                 world.reset(episode_seed)
                 driver.reset(world, episode_seed)
-<<<<<<< HEAD
-        env_rate = steps / (time.perf_counter() - t0 - driver_s)
-
-        world = worlds.get(source, seed)
-        world.reset(seed)
-        vehicles = len(world.sumo.vehicle.getIDList())
-        t0 = time.perf_counter()
-        for _ in range(steps):
-            world.sumo.simulationStep()
-        bare_rate = steps / (time.perf_counter() - t0)
-    finally:
-        worlds.close()
-    return {"scenario": source.label, "env_steps_per_s": env_rate, "bare_steps_per_s": bare_rate,
-            "vehicles_at_start": vehicles, "ratio": env_rate / bare_rate}
-
-
-def run(args: argparse.Namespace) -> int:
-    from stage_sumo.scenarios import resolve_scenarios
-
-    if args.steps < 1:
-        raise UserError(f"--steps must be >= 1, got {args.steps}")
-    sources = resolve_scenarios(args.scenario)
-    print(f"{'scenario':<16} {'env steps/s':>12} {'bare libsumo':>13} {'ratio':>7} {'vehicles':>9}")
-    for source in sources:
-        r = bench_scenario(source, args.steps, args.seed)
-        print(f"{source.label:<16} {r['env_steps_per_s']:>12.0f} {r['bare_steps_per_s']:>13.0f} {r['ratio']:>7.3f} {r['vehicles_at_start']:>9d}")
-=======
                 episodes.append([episode_seed, 0])
         env_s = time.perf_counter() - t0 - driver_s
-        bare = bare_libsumo(world, episodes)
+        bare = bare_libsumo(lambda episode_seed: worlds.get(source, episode_seed), episodes)
     finally:
-        world.close()
+        worlds.close()
     env_rate = steps / env_s
-    return {"scenario": name, "env_steps_per_s": env_rate, "bare_steps_per_s": bare["steps_per_s"],
+    return {"scenario": source.label, "env_steps_per_s": env_rate, "bare_steps_per_s": bare["steps_per_s"],
             "ratio": env_rate / bare["steps_per_s"], "episodes": len(episodes),
             "env_vehicles_mean": float(np.mean(env_vehicles or [0])), "bare_vehicles_mean": bare["vehicles_mean"]}
 
@@ -141,14 +99,16 @@ VEHICLE_SAMPLE_STEPS = 100
 """Both loops count SUMO's vehicles every this many steps (the printed means)."""
 
 
-def bare_libsumo(world, episodes: list) -> dict:
+def bare_libsumo(world_for, episodes: list) -> dict:
     """SUMO alone on the env run's traffic: each of its episodes again, same seed (flows, warm-up,
-    ego insertion) and same number of steps, with nothing but `simulationStep` in the timed loop.
-    The ego stays in SUMO as an ordinary vehicle, so the network holds what the env run held."""
-    sumo = world.sumo
+    ego insertion), same map and same number of steps, with nothing but `simulationStep` in the timed
+    loop. The ego stays in SUMO as an ordinary vehicle, so the network holds what the env run held.
+    `world_for(seed)`: the World of that episode."""
     counts, total_s, k = [], 0.0, 0
     for episode_seed, n in episodes:
+        world = world_for(episode_seed)
         world.reset(episode_seed)
+        sumo = world.sumo
         for _ in range(n):
             t0 = time.perf_counter()
             sumo.simulationStep()
@@ -160,15 +120,15 @@ def bare_libsumo(world, episodes: list) -> dict:
 
 
 def run_env(args) -> None:
-    from stage_sumo.sim.scenario import list_scenarios, load_scenario
+    from stage_sumo.scenarios import resolve_scenarios
 
-    names = list_scenarios() if args.scenario == "all" else [load_scenario(args.scenario).name]
+    sources = resolve_scenarios(args.scenario)
     print(f"env: lane-keeping driver (its own time excluded), all observations, resets included, {args.steps} steps")
-    print(f"{'scenario':<12} {'env steps/s':>12} {'bare libsumo':>13} {'ratio':>7} {'episodes':>9} "
+    print(f"{'scenario':<16} {'env steps/s':>12} {'bare libsumo':>13} {'ratio':>7} {'episodes':>9} "
           f"{'vehicles env':>13} {'bare':>6}")
-    for name in names:
-        r = bench_scenario(name, args.steps, args.seed)
-        print(f"{name:<12} {r['env_steps_per_s']:>12.0f} {r['bare_steps_per_s']:>13.0f} {r['ratio']:>7.3f} "
+    for source in sources:
+        r = bench_scenario(source, args.steps, args.seed)
+        print(f"{source.label:<16} {r['env_steps_per_s']:>12.0f} {r['bare_steps_per_s']:>13.0f} {r['ratio']:>7.3f} "
               f"{r['episodes']:>9d} {r['env_vehicles_mean']:>13.1f} {r['bare_vehicles_mean']:>6.1f}", flush=True)
 
 
@@ -293,5 +253,4 @@ def run(args: argparse.Namespace) -> int:
             raise UserError(f"--{flag} must be >= 1, got {getattr(args, flag)}")
     for part in parts:
         {"env": run_env, "policy": run_policy, "eval": run_eval}[part](args)
->>>>>>> main
     return 0

@@ -16,11 +16,8 @@ COMMAND_MODULES = (
     "stage_sumo.drive",
     "stage_sumo.collect.cli",
     "stage_sumo.evaluation.cli",
-<<<<<<< HEAD
-    "stage_sumo.scenarios.cli",
-=======
     "stage_sumo.gail.cli",
->>>>>>> main
+    "stage_sumo.scenarios.cli",
 )
 
 

@@ -15,12 +15,8 @@ from pathlib import Path
 from stage_sumo.collect.runner import HUMAN_DRIVERS, CollectConfig, collect
 from stage_sumo.drivers.style import PRESET_AGGRESSIVENESS, SCRIPTED_DRIVERS
 from stage_sumo.errors import UserError
-<<<<<<< HEAD
-from stage_sumo.parallel import require_ray
-from stage_sumo.scenarios.resolve import SCENARIO_HELP
-=======
 from stage_sumo.parallel import connect_ray, require_ray
->>>>>>> main
+from stage_sumo.scenarios.resolve import SCENARIO_HELP
 
 DRIVERS = (*SCRIPTED_DRIVERS, *HUMAN_DRIVERS)
 
