@@ -11,10 +11,15 @@ from __future__ import annotations
 
 import math
 
+import numpy as np
+
 from stage_sumo.scenarios.generators import generator
 from stage_sumo.sim.geometry import wrap_angle
 from stage_sumo.sim.scenario import Scenario
 
+LANE_SAMPLE_M = 1.0
+EDGE_MARGIN_M = 0.2
+"""The drivable area must hold every lane up to this far from its borders (the raster is 0.25 m/px)."""
 WIDTH_TOLERANCE_M = 0.011
 """Widths are written with two decimals."""
 HEADING_TOLERANCE_RAD = 0.05
@@ -50,6 +55,7 @@ def check_map(scenario: Scenario) -> list[str]:
     x, y, _ = roadmap.spawn_pose()
     if not roadmap.on_drivable(x, y):
         problems.append("the ego's spawn point is off the road")
+    problems += _off_road_spots(roadmap)
     path = LanePath.build(roadmap, roadmap.default_lane_path())
     models = [JunctionModel(roadmap, path, a, b, scenario.ego.width_m) for a, b in path.junctions]
     conflicts = [(m, c) for m in models for c in m.conflicts]
@@ -69,3 +75,25 @@ def check_map(scenario: Scenario) -> list[str]:
                 problems.append(f"edge {edge}: turns {math.degrees(turned):.1f} deg, the drawn curvature "
                                 f"{params[key]:+.4f} 1/m turns {math.degrees(drawn):.1f} deg")
     return problems
+
+
+def _off_road_spots(roadmap) -> list[str]:
+    """Lanes whose inside the world's drivable raster misses (a car there would be `off_road`)."""
+    from stage_sumo.sim.geometry import Polyline
+    from stage_sumo.sim.roadmap import DRIVABLE_BIT
+
+    problems = []
+    for lane in roadmap.lanes.values():
+        if lane.internal:
+            continue
+        reach = lane.width / 2 - EDGE_MARGIN_M
+        for offset in (-reach, 0.0, reach):
+            line = Polyline(lane.line.offset(offset))
+            points = line.sample(np.arange(EDGE_MARGIN_M, line.length - EDGE_MARGIN_M, LANE_SAMPLE_M))
+            holes = (roadmap.raster.lookup(points[:, 0], points[:, 1]) & DRIVABLE_BIT) == 0
+            if holes.any():
+                problems.append(f"lane {lane.id}: {int(holes.sum())} off-road spot(s) inside the lane "
+                                f"({offset:+.2f} m from its centre)")
+                break
+    return problems
+

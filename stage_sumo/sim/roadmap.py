@@ -324,11 +324,29 @@ class RoadMap:
         for lane_id in self.route_lane_ids:
             rdraw.polygon(lane_polygon(self.lanes[lane_id]), fill=1)
 
-        layers = (np.asarray(drivable, dtype=np.uint8) * DRIVABLE_BIT
+        layers = (_close_seams(np.asarray(drivable, dtype=np.uint8)) * DRIVABLE_BIT
                   | np.asarray(markings, dtype=np.uint8) * MARKING_BIT
-                  | np.asarray(route, dtype=np.uint8) * ROUTE_BIT)
+                  | _close_seams(np.asarray(route, dtype=np.uint8)) * ROUTE_BIT)
         layers[0, :] = layers[-1, :] = layers[:, 0] = layers[:, -1] = 0
         return WorldRaster(x0=float(x0), y1=float(y1), resolution=res, layers=layers)
 
     def on_drivable(self, x: float, y: float) -> bool:
         return bool(self.raster.bits_at(x, y) & DRIVABLE_BIT)
+
+
+def _close_seams(layer: np.ndarray) -> np.ndarray:
+    """Fill the one-pixel seams that the polygons of neighbouring lanes leave between them.
+
+    Each lane's polygon is rasterised on its own; on a curved road the shared border of two lanes
+    then sometimes belongs to neither, and a car driving along the lane line would be "off the road".
+    A pixel is filled when both its neighbours across some direction are set: a seam, never a real
+    gap (roads are not laid out 0.25 m apart).
+    """
+    on = layer.astype(bool)
+    seam = np.zeros_like(on)
+    c = on[1:-1, 1:-1]
+    across = ((on[1:-1, :-2] & on[1:-1, 2:]) | (on[:-2, 1:-1] & on[2:, 1:-1])
+              | (on[:-2, :-2] & on[2:, 2:]) | (on[:-2, 2:] & on[2:, :-2]))
+    seam[1:-1, 1:-1] = ~c & across
+    return (on | seam).astype(np.uint8)
+
