@@ -33,6 +33,7 @@ def main(argv=None) -> int:
 
     rows, started = [], time.perf_counter()
     worlds = EpisodeWorlds()
+    progress = open(args.out + ".partial.jsonl", "w")  # every episode as it ends: a long run can be read early
     for family in args.families.split(","):
         source = resolve_scenario(f"{family}:random")
         for seed in range(args.first_seed, args.first_seed + args.maps):
@@ -43,6 +44,8 @@ def main(argv=None) -> int:
                 row = summarize(trace, style=None)
                 row.update(family=family, driver=name, map=world.scenario.name)
                 rows.append(row)
+                progress.write(json.dumps(row) + "\n")
+                progress.flush()
                 if row["outcome"] != "completed":
                     print(f"  {family} {name} seed {seed}: {row['outcome']} at {row['route_completion']:.0%}",
                           file=sys.stderr, flush=True)

@@ -83,6 +83,9 @@ def test_one_resolution_for_every_spelling(maps, tmp_path):
     assert names == ["left_turn", "right_turn_s000500", "right_turn_s000501", "right_turn_random", "straight_s000007"]
     (fixed, folder) = resolve_scenarios(f"straight,{maps / 'right_turn_s000500' / 'scenario.yaml'}")
     assert fixed.scenario().name == "straight" and folder.scenario().generated["seed"] == 500
+    # The labels a dataset gives generated scenarios resolve back to their source.
+    assert [s.spec for s in resolve_scenarios("left_turn_random,right_turn_s000500")] == ["left_turn:random",
+                                                                                          "right_turn:500"]
     random_source, = resolve_scenarios("left_turn:random")
     assert random_source.scenario(11).name == "left_turn_s000011"
     assert random_source.scenario(11).folder == random_source.scenario(11).folder  # cached, not rewritten

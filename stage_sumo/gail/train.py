@@ -132,14 +132,14 @@ def _expert_absorbing_share(dataset) -> np.ndarray:
 
 
 def _scenarios(config: GailConfig, dataset) -> list[str]:
-    from stage_sumo.sim.scenario import load_scenario
+    from stage_sumo.scenarios import resolve_scenario
 
     names = list(config.scenarios) or sorted({str(e.get("scenario")) for e in dataset.manifest["episodes"]
                                               if e.get("scenario")})
     if not names:
         raise UserError("the demonstrations name no scenario; pass --scenario")
     for name in names:
-        load_scenario(name)  # a one-line UserError for an unknown one
+        resolve_scenario(name)  # a one-line UserError for an unknown one (labels of generated maps resolve)
     return names
 
 

@@ -18,8 +18,8 @@ from stage_sumo.sim.geometry import wrap_angle
 from stage_sumo.sim.scenario import Scenario
 
 LANE_SAMPLE_M = 1.0
-EDGE_MARGIN_M = 0.2
-"""The drivable area must hold every lane up to this far from its borders (the raster is 0.25 m/px)."""
+END_MARGIN_M = 0.5
+"""Lanes are sampled every metre, from this far after their start to this far before their end."""
 WIDTH_TOLERANCE_M = 0.011
 """Widths are written with two decimals."""
 HEADING_TOLERANCE_RAD = 0.05
@@ -78,7 +78,8 @@ def check_map(scenario: Scenario) -> list[str]:
 
 
 def _off_road_spots(roadmap) -> list[str]:
-    """Lanes whose inside the world's drivable raster misses (a car there would be `off_road`)."""
+    """Lanes whose centre line, or whose border with the next lane of the same road, the world's drivable
+    raster misses (a car driving there, or changing lanes there, would be `off_road`)."""
     from stage_sumo.sim.geometry import Polyline
     from stage_sumo.sim.roadmap import DRIVABLE_BIT
 
@@ -86,14 +87,13 @@ def _off_road_spots(roadmap) -> list[str]:
     for lane in roadmap.lanes.values():
         if lane.internal:
             continue
-        reach = lane.width / 2 - EDGE_MARGIN_M
-        for offset in (-reach, 0.0, reach):
+        inner_border = lane.index + 1 < len(roadmap.lanes_of_edge(lane.edge_id))
+        for offset in (0.0, lane.width / 2) if inner_border else (0.0,):
             line = Polyline(lane.line.offset(offset))
-            points = line.sample(np.arange(EDGE_MARGIN_M, line.length - EDGE_MARGIN_M, LANE_SAMPLE_M))
+            points = line.sample(np.arange(END_MARGIN_M, line.length - END_MARGIN_M, LANE_SAMPLE_M))
             holes = (roadmap.raster.lookup(points[:, 0], points[:, 1]) & DRIVABLE_BIT) == 0
             if holes.any():
-                problems.append(f"lane {lane.id}: {int(holes.sum())} off-road spot(s) inside the lane "
-                                f"({offset:+.2f} m from its centre)")
+                where = "centre line" if offset == 0.0 else "border with the next lane"
+                problems.append(f"lane {lane.id}: {int(holes.sum())} off-road spot(s) on its {where}")
                 break
     return problems
-

@@ -6,7 +6,8 @@ An item is one of
 - `<family>:random`: a fresh map of the family for every episode, drawn from the episode seed
   (the family is a name under `networks/families/` or a family .yaml file);
 - `<family>:<seed>`: one map of the family (the same as `scenarios generate --seed <seed>` writes);
-- `all`: every scenario under `networks/`.
+- `all`: every scenario under `networks/`;
+- the label a dataset or report gives a generated scenario (`left_turn_random`, `left_turn_s000123`).
 Items can be joined by commas. Each is checked when it is resolved, so a typo is one line
 before anything runs.
 """
@@ -15,6 +16,7 @@ from __future__ import annotations
 
 import dataclasses
 import hashlib
+import re
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -22,6 +24,8 @@ from stage_sumo.errors import UserError
 from stage_sumo.sim.scenario import Scenario, list_scenarios, load_scenario
 
 RANDOM = "random"
+LABEL_RE = re.compile(rf"^(?P<family>[a-z_]+?)_(?:(?P<random>{RANDOM})|s(?P<seed>\d{{6,}}))$")
+"""Labels of generated scenarios (`left_turn_random`, `left_turn_s000123`): they resolve back to their source."""
 
 SCENARIO_HELP = ("left_turn, right_turn, straight, all (default), a scenario folder or scenario.yaml, a directory of "
                  "them (`stage-sumo scenarios generate`), or FAMILY:random (a fresh map per episode) / FAMILY:SEED; "
@@ -144,6 +148,10 @@ def _resolve_item(item: str) -> list[ScenarioSource]:
         scenario = load_scenario(path)  # one-line error naming the file if it is not a scenario
         return [ScenarioSource(str(path.resolve()), scenario.name)]
     from stage_sumo.scenarios.family import family_names
+
+    label = LABEL_RE.match(item)
+    if label and label["family"] in family_names():  # a label from a dataset or report names its source
+        return [_family_source(label["family"], RANDOM if label["random"] else str(int(label["seed"])))]
 
     known = ", ".join(list_scenarios())
     raise UserError(f"unknown scenario '{item}' (known: {known}; a scenario folder; or a family with a suffix: "
