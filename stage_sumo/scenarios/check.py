@@ -4,7 +4,8 @@
 - every edge the generator lays out has the drawn lane count and lane width;
 - on junction maps the conflict with the priority stream is found on the ego's lane path
   (the scripted drivers' gap acceptance and the safety measures rely on it), on the
-  straight family there is none and the route's curvature is the drawn one.
+  straight family there is none and each section turns as its drawn curvature says;
+- the world's drivable raster holds every lane's centre line and its border with the next lane.
 """
 
 from __future__ import annotations
