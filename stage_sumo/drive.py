@@ -14,26 +14,37 @@ examples:
   stage-sumo drive --style 0.8                          # window with a live style slider (headless without a display)
   stage-sumo drive --style -0.5 --scenario left_turn --episodes 5 --headless --report run.json
   stage-sumo drive --style 0 --checkpoint ckpt/best.pt --execute trajectory
+
+the window (opened when a display is available and neither --headless nor --gui is given):
+  style slider     drag or click with the mouse; → or D +0.1, ← or A -0.1, 0 or Home back to 0
+                   (a change applies from the next 0.1 s step; the report records every change)
+  Esc, or close    stop (episodes finished so far are printed and reported)
+  view             top-down, heading up; red: the planned 1 s trajectory at the current style,
+                   blue / orange: the plans at style -1 / +1
 """
 
 BUNDLED_MODEL = Path(__file__).resolve().parent / "models" / "stage_cpu.pt"
 """The default model shipped in the package, trained by scripts/train_bundled_model.sh."""
 
 FIRST_EVAL_SEED = 100_000
-"""Default seeds start here; the bundled model was trained on seeds below 10,000."""
+"""Default first seed of `drive` and `eval`. Not a guard by itself (training seeds are hashed into
+0-999,999): evaluation checks its seeds against the checkpoint's episode ids (`check_unseen`)."""
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("drive", help="drive the trained policy with a chosen style value", description=__doc__,
                        epilog=EXAMPLE, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--style", default="0.0", help="style value in [-1, 1]: -1 conservative, 0 regular, +1 aggressive")
+    p.add_argument("--style", default="0.0", help="starting style value in [-1, 1]: -1 conservative, 0 regular, "
+                   "+1 aggressive (default: 0)")
     p.add_argument("--checkpoint", help="a checkpoint from `stage-sumo train` (default: the bundled model)")
     p.add_argument("--scenario", default="all", help=SCENARIO_HELP)
     p.add_argument("--episodes", type=int, default=1, help="episodes per scenario (default: 1)")
     p.add_argument("--seed", type=int, default=FIRST_EVAL_SEED, help=f"first episode seed (default: {FIRST_EVAL_SEED})")
     p.add_argument("--headless", action="store_true", help="no window; run as fast as possible")
     p.add_argument("--gui", action="store_true", help="watch in sumo-gui (TraCI) instead of the pygame window")
-    p.add_argument("--report", help="write the per-episode summary and totals to this JSON file")
+    p.add_argument("--report", help="write the per-episode summary and totals to this JSON file (with the style "
+                   "sequence of each episode); an existing file is kept unless --overwrite")
+    p.add_argument("--overwrite", action="store_true", help="replace an existing --report file")
     p.add_argument("--execute", default="controls", choices=("controls", "trajectory"),
                    help="apply the predicted controls (default, as the paper) or track the predicted trajectory")
     p.add_argument("--realtime-factor", type=float, default=1.0, help="window speed: 2 = twice real time")
@@ -66,27 +77,30 @@ def _threads_in_use() -> int:
 def load_policy_or_fail(checkpoint: str | None):
     """The checkpoint (or the bundled model) as a Policy, with a one-line error if it cannot be used."""
     path = Path(checkpoint) if checkpoint else BUNDLED_MODEL
-    if not path.is_file():
-        if checkpoint:
-            raise UserError(f"checkpoint '{path}' does not exist")
+    if not checkpoint and not path.is_file():
         raise UserError(f"no bundled model at {path}: pass --checkpoint CKPT (see scripts/train_bundled_model.sh)")
     from training import load_policy
     from training.errors import TrainingError
 
     try:
-        return load_policy(path)
+        return load_policy(path)  # missing, directory, truncated, foreign: one line each (training.checkpoint)
     except TrainingError as err:
         raise UserError(str(err).strip().splitlines()[0]) from None
-    except Exception as err:  # a file torch cannot read at all
-        raise UserError(f"{path}: not a stage-sumo checkpoint ({type(err).__name__})") from None
 
 
 def format_row(r: dict) -> str:
+    """One table line; an episode whose style was moved shows its mean style, marked `~`, and a second line."""
+    moved = r.get("style_min") is not None and r["style_min"] != r["style_max"]
+    style = f"~{r['style_mean']:+.2f}" if moved else f"{r['style']:>+6.2f}"
     gap = "   -" if r["min_gap"] is None else f"{r['min_gap']:5.1f}"
     score = "   -" if r["aggressiveness_score"] is None else f"{r['aggressiveness_score']:5.2f}"
-    return (f"{r['scenario']:<16} {r['seed']:>7} {r['style']:>+6.2f} {r['outcome']:<10} {r['route_completion']:>6.0%} "
+    line = (f"{r['scenario']:<16} {r['seed']:>7} {style:>6} {r['outcome']:<10} {r['route_completion']:>6.0%} "
             f"{r['mean_speed']:>6.2f} {r['mean_throttle']:>6.2f} {r['brake_fraction']:>6.0%} {gap} "
             f"{r['lane_changes']:>3} {score} {r['steps']:>5}")
+    if moved:
+        line += (f"\n{'':<16} style moved {len(r['style_sequence']) - 1} time(s): start {r['style']:+.2f}, "
+                 f"mean {r['style_mean']:+.2f}, min {r['style_min']:+.2f}, max {r['style_max']:+.2f}")
+    return line
 
 
 HEADER = (f"{'scenario':<16} {'seed':>7} {'style':>6} {'outcome':<10} {'route':>6} {'v m/s':>6} {'thr':>6} "
@@ -108,7 +122,8 @@ def window_hook(window, driver):
 
 
 def run(args: argparse.Namespace) -> int:
-    from stage_sumo.closed_loop import aggregate, run_episode, summarize, write_json_atomic
+    from stage_sumo.closed_loop import aggregate, run_episode, summarize
+    from stage_sumo.files import write_json_atomic
     from stage_sumo.drivers.policy import PolicyDriver, check_style
     from stage_sumo.scenarios import EpisodeWorlds, resolve_scenarios
     from stage_sumo.ui.display import display_available
@@ -121,6 +136,9 @@ def run(args: argparse.Namespace) -> int:
     sources = resolve_scenarios(args.scenario)
     if args.report and Path(args.report).is_dir():
         raise UserError(f"--report '{args.report}' is a directory; give a file name")
+    if args.report and Path(args.report).exists() and not args.overwrite:
+        raise UserError(f"--report '{args.report}' already exists; pass --overwrite to replace it or choose another "
+                        "file")
     apply_torch_threads(args.torch_threads)
     policy = load_policy_or_fail(args.checkpoint)
     windowed = not args.headless and not args.gui

@@ -66,6 +66,7 @@ def test_killed_run_leaves_a_valid_dataset_and_resumes(tmp_path):
     third = run_cli(*args)
     assert third.returncode == 0 and "6 of 6 episodes already" in third.stderr
     assert manifest(out) == final
+    assert sorted(p.name for p in out.iterdir()) == ["episodes", "manifest.json"]  # no lock file left
 
 
 def test_two_workers_write_what_one_writes(tmp_path):
@@ -99,6 +100,7 @@ def test_drivers_share_a_dataset_and_meet_the_same_traffic(tmp_path):
                       "--episodes", "2", "--out", str(out), "--no-progress")
     assert refused.returncode == 2 and "aggressiveness" in refused.stderr
     assert len(refused.stderr.strip().splitlines()) == 1 and manifest(out) == m
+    assert not (out / ".collect.lock").exists()
 
     before = {p.name: p.stat().st_mtime_ns for p in episode_files(out)}
     redo = run_cli("collect", "--driver", "aggressive", "--aggressiveness", "0.6", "--scenario", "straight",
@@ -119,8 +121,51 @@ def test_a_second_collection_into_the_same_dataset_is_refused(tmp_path):
     first = DatasetStore(tmp_path / "data", observation_spec(), 0.1)
     with pytest.raises(UserError, match="another `stage-sumo collect`"):
         DatasetStore(tmp_path / "data", observation_spec(), 0.1)
-    first._lock.close()
+    first.close()
+    assert not (tmp_path / "data" / ".collect.lock").exists()  # a finished collection leaves no lock file
     DatasetStore(tmp_path / "data", observation_spec(), 0.1)  # free again once the first is gone
+
+
+def test_resume_recollects_an_episode_whose_file_was_damaged(tmp_path):
+    """A file whose body is corrupted (header, footer and schema intact) is not a finished episode."""
+    from training_fixtures import damage_column_body
+
+    out = tmp_path / "data"
+    args = ["collect", "--driver", "aggressive", "--scenario", "straight", "--episodes", "2", "--out", str(out),
+            "--no-progress"]
+    first = run_cli(*args)
+    assert first.returncode == 0, first.stderr
+    recorded = manifest(out)
+    for entry in recorded["episodes"]:
+        assert entry["bytes"] == (out / entry["file"]).stat().st_size and len(entry["sha256"]) == 64
+    victim, intact = episode_files(out)
+    original, intact_mtime = victim.read_bytes(), intact.stat().st_mtime_ns
+    damage_column_body(victim, "obs_lidar")
+    pq.read_schema(victim)  # still looks like a Parquet file
+
+    again = run_cli(*args)
+    assert again.returncode == 0, again.stderr
+    assert victim.stem in again.stderr and "damaged" in again.stderr and "1 of 2 episodes already" in again.stderr
+    assert victim.read_bytes() == original  # re-collected: same seed, same bytes
+    assert (out / "episodes" / (victim.name + ".damaged")).is_file()  # kept aside, not deleted
+    assert intact.stat().st_mtime_ns == intact_mtime
+    assert manifest(out) == recorded
+
+
+def test_out_defaults_to_data_slash_driver_and_resumes_there(tmp_path):
+    """`stage-sumo collect --driver aggressive` (no --out) works, says where the data went, and resumes there."""
+    import os
+
+    env = dict(os.environ, SDL_VIDEODRIVER="dummy", PYTHONPATH=os.pathsep.join([str(REPO), os.environ.get("PYTHONPATH", "")]))
+    args = [sys.executable, "-m", "stage_sumo.cli", "collect", "--driver", "aggressive", "--scenario", "straight",
+            "--episodes", "1", "--no-progress"]
+    first = subprocess.run(args, cwd=tmp_path, env=env, capture_output=True, text=True, timeout=240)
+    assert first.returncode == 0, first.stderr
+    out = tmp_path / "data" / "aggressive"
+    assert manifest(out)["drivers"] == ["aggressive"] and len(episode_files(out)) == 1
+    assert f"dataset: {os.path.join('data', 'aggressive')}" in first.stdout
+    again = subprocess.run(args, cwd=tmp_path, env=env, capture_output=True, text=True, timeout=240)
+    assert again.returncode == 0 and "1 of 1 episodes already in data/aggressive" in again.stderr
 
 
 def test_workers_drive_the_preset_and_aggressiveness_asked_for(tmp_path):

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import json
-import math
 import subprocess
 import sys
 
@@ -110,14 +109,23 @@ def test_bad_style_is_one_line(style, message):
 
 
 def test_bad_checkpoints_are_one_line(tmp_path, checkpoint):
-    corrupt = tmp_path / "corrupt.pt"
-    corrupt.write_bytes(b"not a checkpoint")
+    """Each way a checkpoint can be wrong gets its own complete sentence (no torch internals, no cut-off)."""
+    text = tmp_path / "notes.pt"
+    text.write_text("hello, not a checkpoint\n" * 5)
     truncated = tmp_path / "truncated.pt"
     truncated.write_bytes(checkpoint.read_bytes()[: checkpoint.stat().st_size // 2])
-    for path, message in ((tmp_path / "missing.pt", "does not exist"), (corrupt, "corrupt"), (truncated, "")):
+    run_dir = tmp_path / "run"
+    run_dir.mkdir()
+    (run_dir / "best.pt").write_bytes(checkpoint.read_bytes())
+    cases = ((tmp_path / "missing.pt", "checkpoint does not exist"),
+             (text, "not a checkpoint: it is not a PyTorch file"),
+             (truncated, f"truncated: the archive's end is missing ({truncated.stat().st_size} bytes)"),
+             (run_dir, f"is a directory, not a checkpoint file (did you mean {run_dir / 'best.pt'}?)"))
+    for path, message in cases:
         proc = _cli("--checkpoint", str(path), "--headless")
         assert proc.returncode == 2 and "Traceback" not in proc.stderr, proc.stderr
-        assert str(path) in proc.stderr and message in proc.stderr
+        assert proc.stderr.startswith(f"stage-sumo drive: error: {path}: {message}"), proc.stderr
+        assert "miniz" not in proc.stderr and "(101)" not in proc.stderr
         assert proc.stderr.strip().count("\n") == 0
 
 
@@ -172,3 +180,41 @@ def test_the_bundled_model_drives_without_a_checkpoint(tmp_path):
         assert world.state.outcome == episode["outcome"]
         assert world.state.step == episode["steps"]
         assert world.state.progress_fraction == pytest.approx(episode["route_completion"], abs=1e-6)
+
+
+def test_report_records_the_style_sequence_the_slider_set(checkpoint, tmp_path, monkeypatch, capsys):
+    """The slider moved mid-episode: the report and the printed table say what was driven, not the start."""
+    from stage_sumo.cli import main
+
+    monkeypatch.setenv("SDL_VIDEODRIVER", "dummy")
+    original_poll = DriveWindow.poll
+    calls = []
+
+    def poll_with_keys(self):
+        calls.append(1)
+        if len(calls) in (5, 6):  # two presses: +0.1 before step 4's action, +0.1 before step 5's
+            pygame.event.post(pygame.event.Event(pygame.KEYDOWN, key=pygame.K_RIGHT))
+        return original_poll(self)
+
+    monkeypatch.setattr(DriveWindow, "poll", poll_with_keys)
+    report = tmp_path / "run.json"
+    args = ["drive", "--checkpoint", str(checkpoint), "--scenario", "straight", "--style", "0.5",
+            "--realtime-factor", "1000", "--report", str(report)]
+    assert main(args) == 0
+    episode = json.loads(report.read_text())["episodes"][0]
+    assert episode["style"] == 0.5
+    assert episode["style_sequence"] == [[0, 0.5], [4, 0.6], [5, 0.7]]
+    steps = episode["steps"]
+    assert episode["style_min"] == 0.5 and episode["style_max"] == 0.7
+    assert episode["style_mean"] == pytest.approx((4 * 0.5 + 0.6 + 0.7 * (steps - 5)) / steps)
+    out = capsys.readouterr().out
+    assert f"~{episode['style_mean']:+.2f}" in out and "style moved 2 time(s): start +0.50" in out
+
+    before = report.read_bytes()
+    code = main(args)
+    assert code == 2 and "--overwrite" in capsys.readouterr().err
+    assert report.read_bytes() == before  # refused before anything ran: the old report is intact
+    monkeypatch.setattr(DriveWindow, "poll", original_poll)
+    assert main([*args, "--overwrite", "--headless"]) == 0
+    replaced = json.loads(report.read_text())["episodes"][0]
+    assert replaced["style_sequence"] == [[0, 0.5]] and replaced["style_min"] == replaced["style_max"] == 0.5

@@ -199,7 +199,11 @@ def collect(config: CollectConfig, driver=None, stream=sys.stderr) -> CollectRes
         if existing is None:
             pending.append(job)
         else:
-            _check_same_job(existing, job)
+            try:
+                _check_same_job(existing, job)
+            except UserError:
+                store.close()
+                raise
     skipped = len(jobs) - len(pending)
     if skipped:
         print(f"stage-sumo collect: {skipped} of {len(jobs)} episodes already in {config.out}, skipping them",
@@ -234,6 +238,7 @@ def collect(config: CollectConfig, driver=None, stream=sys.stderr) -> CollectRes
                 collector.close()
     finally:
         progress.close()
+        store.close()
     return CollectResult(collected=collected, skipped=skipped, entries=list(store.manifest()["episodes"]),
                          stopped_by_user=stopped)
 
@@ -263,10 +268,6 @@ class _Progress:
             outcomes = " ".join(f"{k}={v}" for k, v in sorted(self.outcomes.items()))
             self.bar.set_postfix_str(f"{rate:.0f} steps/s {outcomes}", refresh=False)
             self.bar.update(1)
-
-    @property
-    def steps_per_s(self) -> float:
-        return self.steps / max(time.perf_counter() - self.t0, 1e-9)
 
     def close(self) -> None:
         if self.bar is not None:

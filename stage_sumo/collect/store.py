@@ -6,11 +6,15 @@ Invariants that make collection safe to interrupt:
   leaves a valid manifest of the episodes it finished;
 - every episode file also carries its manifest entry in its Parquet metadata, so
   a file that was renamed into place just before a kill is adopted on resume;
-- nothing is deleted or replaced unless the user asked for `--overwrite`.
+- every manifest entry records its file's size and SHA-256 (`bytes`, `sha256`); a resume verifies
+  them, so a file damaged after it was written is re-collected, not trusted;
+- nothing is deleted or replaced unless the user asked for `--overwrite` (a damaged file is
+  renamed aside to `<name>.damaged`, never deleted).
 """
 
 from __future__ import annotations
 
+import hashlib
 import json
 import math
 import os
@@ -25,11 +29,12 @@ import pyarrow.parquet as pq
 from stage_sumo import __version__
 from stage_sumo.collect.format import EPISODE_ID_RE, EPISODE_METADATA_KEY, FORMAT, FORMAT_VERSION, FUTURE_STEPS, target_spec
 from stage_sumo.errors import UserError
+from stage_sumo.files import TEMP_MARK, atomic_write
 
 MANIFEST = "manifest.json"
 EPISODES_DIR = "episodes"
-TEMP_MARK = ".tmp-"
 LOCK_FILE = ".collect.lock"
+DAMAGED_SUFFIX = ".damaged"
 
 
 def check_output_dir(out: Path) -> None:
@@ -85,17 +90,6 @@ def read_manifest(path: Path) -> dict:
     return manifest
 
 
-def atomic_write_bytes(path: Path, writer) -> None:
-    """Call `writer(temp_path)`, then move the temp file onto `path`; no partial file survives an error."""
-    tmp = path.with_name(f".{path.name}{TEMP_MARK}{os.getpid()}")
-    try:
-        writer(tmp)
-        os.replace(tmp, path)
-    finally:
-        if tmp.exists():
-            tmp.unlink()
-
-
 def episode_file_bytes(table) -> bytes:
     """The episode file's bytes: zstd; dictionary pages and statistics only for the scalar columns (for the
     observation lists they cost more time than they save: a 400-step episode writes in ~0.07 s instead of
@@ -109,7 +103,7 @@ def episode_file_bytes(table) -> bytes:
 
 def write_episode_bytes(out: Path, relative_file: str, data: bytes) -> None:
     """Put an encoded episode file in place atomically."""
-    atomic_write_bytes(out / relative_file, lambda tmp: tmp.write_bytes(data))
+    atomic_write(out / relative_file, lambda tmp: tmp.write_bytes(data))
 
 
 def episode_entry_from_file(path: Path) -> dict | None:
@@ -122,6 +116,24 @@ def episode_entry_from_file(path: Path) -> dict | None:
     return entry if isinstance(entry, dict) and entry.get("episode_id") == path.stem else None
 
 
+def file_stamp(path: Path) -> dict:
+    """What a manifest entry records of its file, to verify it on resume: size in bytes and SHA-256."""
+    digest = hashlib.sha256()
+    with open(path, "rb") as handle:
+        for block in iter(lambda: handle.read(1 << 20), b""):
+            digest.update(block)
+    return {"bytes": path.stat().st_size, "sha256": digest.hexdigest()}
+
+
+def _readable_episode(path: Path) -> bool:
+    """A file from before checksums were recorded: trusted only if all its data decodes."""
+    try:
+        pq.read_table(path)
+    except Exception:  # pyarrow raises OSError / ArrowException subclasses for damaged pages  # noqa: BLE001
+        return False
+    return True
+
+
 class DatasetStore:
     """An open dataset directory: its entries by episode id, and the manifest written after each change."""
 
@@ -132,16 +144,20 @@ class DatasetStore:
         self.notes: list[str] = []
         self.out.mkdir(parents=True, exist_ok=True)
         self._lock = _lock_directory(self.out)
-        if overwrite:
-            self._clear()
-        (self.out / EPISODES_DIR).mkdir(parents=True, exist_ok=True)
         self.entries: dict[str, dict] = {}
-        manifest = self.out / MANIFEST
-        if manifest.exists():
-            self._load(read_manifest(manifest))
-        self._remove_temp_files()
-        self._adopt_orphans()
-        self.write_manifest()
+        try:
+            if overwrite:
+                self._clear()
+            (self.out / EPISODES_DIR).mkdir(parents=True, exist_ok=True)
+            manifest = self.out / MANIFEST
+            if manifest.exists():
+                self._load(read_manifest(manifest))
+            self._remove_temp_files()
+            self._adopt_orphans()
+            self.write_manifest()
+        except BaseException:
+            self.close()
+            raise
 
     def _clear(self) -> None:
         """--overwrite: remove this dataset's manifest and episode files (and nothing else)."""
@@ -162,11 +178,30 @@ class DatasetStore:
         for entry in manifest["episodes"]:
             if not isinstance(entry, dict) or "episode_id" not in entry:
                 raise UserError(f"{where}: an episode entry has no episode_id; use another --out or --overwrite")
-            if (self.out / entry.get("file", "")).is_file():
-                self.entries[entry["episode_id"]] = entry
-            else:
+            path = self.out / entry.get("file", "")
+            if not path.is_file():
                 self.notes.append(f"{entry['episode_id']}: listed in the manifest but its file is missing; "
                                   "it will be collected again if this command asks for it")
+            elif self._verified(entry, path):
+                self.entries[entry["episode_id"]] = entry
+
+    def _verified(self, entry: dict, path: Path) -> bool:
+        """The file is the one the entry describes (size, then SHA-256); a damaged one is moved aside and noted.
+
+        Entries written before checksums existed are checked by decoding the file, then stamped.
+        """
+        if "sha256" in entry:
+            intact = path.stat().st_size == entry.get("bytes") and file_stamp(path)["sha256"] == entry["sha256"]
+        else:
+            intact = _readable_episode(path)
+            if intact:
+                entry.update(file_stamp(path))
+        if not intact:
+            aside = path.with_name(path.name + DAMAGED_SUFFIX)
+            os.replace(path, aside)
+            self.notes.append(f"{entry['episode_id']}: {path} is damaged (its size or checksum differs from the "
+                              f"manifest); moved to {aside.name}, it will be collected again if this command asks for it")
+        return intact
 
     def _remove_temp_files(self) -> None:
         """Temp files of an interrupted run are incomplete by construction."""
@@ -183,17 +218,21 @@ class DatasetStore:
             if p.stem in self.entries or not EPISODE_ID_RE.match(p.stem):
                 continue
             entry = episode_entry_from_file(p)
-            if entry is None:
+            if entry is None or not _readable_episode(p):
                 self.notes.append(f"{p}: not a complete stage-sumo episode file; left alone")
                 continue
-            self.entries[entry["episode_id"]] = entry
+            self.entries[entry["episode_id"]] = {**entry, **file_stamp(p)}
 
     def get(self, episode_id: str) -> dict | None:
         return self.entries.get(episode_id)
 
-    def add(self, entry: dict) -> None:
+    def add(self, entry: dict) -> dict:
+        """Record an episode whose file is in place (stamped with its size and checksum here, in the one process
+        that writes the manifest); returns the entry as the manifest holds it."""
+        entry = {**entry, **file_stamp(self.out / entry["file"])}
         self.entries[entry["episode_id"]] = entry
         self.write_manifest()
+        return entry
 
     def manifest(self) -> dict:
         episodes = sorted(self.entries.values(), key=lambda e: (e["scenario"], e["driver"], e.get("base_seed", 0),
@@ -219,7 +258,15 @@ class DatasetStore:
 
     def write_manifest(self) -> None:
         text = json.dumps(_json_safe(self.manifest()), indent=1, allow_nan=False) + "\n"
-        atomic_write_bytes(self.out / MANIFEST, lambda tmp: tmp.write_text(text, encoding="utf-8"))
+        atomic_write(self.out / MANIFEST, lambda tmp: tmp.write_text(text, encoding="utf-8"))
+
+    def close(self) -> None:
+        """Release the dataset: remove the lock file (while still holding the lock), then unlock."""
+        if self._lock is None:
+            return
+        (self.out / LOCK_FILE).unlink(missing_ok=True)
+        self._lock.close()
+        self._lock = None
 
     def warn(self, stream=sys.stderr) -> None:
         for note in self.notes:
@@ -229,21 +276,29 @@ class DatasetStore:
 def _lock_directory(out: Path):
     """Hold an exclusive lock on the dataset for as long as this process collects into it.
 
-    Two collections writing one manifest would lose each other's entries; the
-    second one is refused instead. The lock goes away with the process.
+    Two collections writing one manifest would lose each other's entries; the second one is
+    refused instead. `DatasetStore.close` removes the lock file (a kill leaves it, harmlessly:
+    the lock itself goes away with the process). Because the holder unlinks the file, a lock
+    taken on a file that is no longer the one at LOCK_FILE is stale and is taken again.
     """
-    handle = open(out / LOCK_FILE, "a")
     try:
         import fcntl
     except ImportError:  # pragma: no cover - not POSIX: no protection, as before
-        return handle
-    try:
-        fcntl.flock(handle, fcntl.LOCK_EX | fcntl.LOCK_NB)
-    except OSError:
-        handle.close()
-        raise UserError(f"--out {out}: another `stage-sumo collect` is writing to it; wait for it or use "
-                        "another --out") from None
-    return handle
+        return open(out / LOCK_FILE, "a")
+    while True:
+        handle = open(out / LOCK_FILE, "a")
+        try:
+            fcntl.flock(handle, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except OSError:
+            handle.close()
+            raise UserError(f"--out {out}: another `stage-sumo collect` is writing to it; wait for it or use "
+                            "another --out") from None
+        try:
+            if os.stat(out / LOCK_FILE).st_ino == os.fstat(handle.fileno()).st_ino:
+                return handle
+        except FileNotFoundError:
+            pass
+        handle.close()  # the previous holder removed the file between our open and our lock
 
 
 def _shapes(spec: dict) -> dict:

@@ -59,7 +59,7 @@ def thumbnail_grid(scenarios: list, out: Path) -> Path:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from stage_sumo.collect.store import atomic_write_bytes
+    from stage_sumo.files import atomic_write
     from stage_sumo.sim.netbuild import build_network
     from stage_sumo.sim.roadmap import RoadMap
 
@@ -73,6 +73,6 @@ def thumbnail_grid(scenarios: list, out: Path) -> Path:
     fig.tight_layout()
     out = Path(out)
     out.parent.mkdir(parents=True, exist_ok=True)
-    atomic_write_bytes(out, lambda tmp: fig.savefig(tmp, dpi=110, format="png"))
+    atomic_write(out, lambda tmp: fig.savefig(tmp, dpi=110, format="png"))
     plt.close(fig)
     return out

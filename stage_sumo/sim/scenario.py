@@ -144,10 +144,6 @@ class Scenario:
     """For a map written by a network-family generator: family, seed, generator version and the drawn
     parameters (the `generated` section of scenario.yaml, see `stage_sumo.scenarios`); None otherwise."""
 
-    @property
-    def max_steps(self) -> int:
-        return int(round(self.episode_length_s / 0.1))
-
 
 def list_scenarios(root: Path = NETWORKS_DIR) -> list[str]:
     """Names of the scenario folders (those with a scenario.yaml)."""
