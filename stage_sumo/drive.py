@@ -90,13 +90,17 @@ def load_policy_or_fail(checkpoint: str | None):
 
 def format_row(r: dict) -> str:
     """One table line; an episode whose style was moved shows its mean style, marked `~`, and a second line."""
+    def num(value, spec: str, width: int) -> str:
+        return f"{'-':>{width}}" if value is None else f"{value:{width}{spec}}"
+
     moved = r.get("style_min") is not None and r["style_min"] != r["style_max"]
     style = f"~{r['style_mean']:+.2f}" if moved else f"{r['style']:>+6.2f}"
-    gap = "   -" if r["min_gap"] is None else f"{r['min_gap']:5.1f}"
-    score = "   -" if r["aggressiveness_score"] is None else f"{r['aggressiveness_score']:5.2f}"
+    stopped = {True: "yes", False: "no", None: "-"}[r["stopped_before_junction"]]
     line = (f"{r['scenario']:<16} {r['seed']:>7} {style:>6} {r['outcome']:<10} {r['route_completion']:>6.0%} "
-            f"{r['mean_speed']:>6.2f} {r['mean_throttle']:>6.2f} {r['brake_fraction']:>6.0%} {gap} "
-            f"{r['lane_changes']:>3} {score} {r['steps']:>5}")
+            f"{r['mean_speed']:>6.2f} {r['mean_throttle']:>6.2f} {r['brake_fraction']:>6.0%} {num(r['min_gap'], '.1f', 5)} "
+            f"{r['lane_changes']:>3} {num(r['aggressiveness_score'], '.2f', 5)} {num(r['entry_speed'], '.1f', 5)} "
+            f"{stopped:>4} {num(r['accepted_gap_s'], '.1f', 5)} {num(r['min_ttc_s'], '.1f', 5)} "
+            f"{r['max_decel_caused']:>5.1f} {r['conflicts']:>4} {r['steps']:>5}")
     if moved:
         line += (f"\n{'':<16} style moved {len(r['style_sequence']) - 1} time(s): start {r['style']:+.2f}, "
                  f"mean {r['style_mean']:+.2f}, min {r['style_min']:+.2f}, max {r['style_max']:+.2f}")
@@ -104,7 +108,10 @@ def format_row(r: dict) -> str:
 
 
 HEADER = (f"{'scenario':<16} {'seed':>7} {'style':>6} {'outcome':<10} {'route':>6} {'v m/s':>6} {'thr':>6} "
-          f"{'brake':>6} {'gap':>5} {'lc':>3} {'aggr':>5} {'steps':>5}")
+          f"{'brake':>6} {'gap':>5} {'lc':>3} {'aggr':>5} {'v in':>5} {'stop':>4} {'acc s':>5} {'ttc s':>5} "
+          f"{'decel':>5} {'conf':>4} {'steps':>5}")
+"""Junction columns (docs/safety.md): entry speed into the first conflict area, stopped before it,
+accepted gap, min TTC, the hardest braking caused (m/s²), conflicts."""
 
 
 def window_hook(window, driver):
@@ -179,6 +186,7 @@ def run(args: argparse.Namespace) -> int:
         summary["policy_step_ms"] = 1000.0 * sum(driver.step_times_s) / len(driver.step_times_s)
     if episodes:
         print(f"route completion {summary['route_completion_mean']:.1%} ± {summary['route_completion_std']:.1%}, "
+              f"episodes with a conflict {summary['conflict_rate']:.0%}, "
               f"mean speed {summary['mean_speed']:.2f} m/s, policy step {summary.get('policy_step_ms', 0):.2f} ms")
     if args.report:
         write_json_atomic(Path(args.report), {"checkpoint": str(args.checkpoint or BUNDLED_MODEL),

@@ -101,11 +101,19 @@ class StageConfig:
     val_fraction: share of episodes held out for validation (episode-level split).
     min_std: lower bound of a normalisation standard deviation, so constant features
         (e.g. a speed limit that never changes) are not blown up.
+    normalize_controls: learn steer/throttle/brake standardised per channel (mean/std of the
+        training split, std floored at min_std = 1e-2, as the STAGE authors' code), so a
+        lane-keeping steer of ~0.01 is as visible to the loss as a throttle of ~0.3; the
+        decoder's control head is then linear and inference un-standardises and clips. False:
+        the decoder emits them in their ranges (tanh, sigmoid; checkpoints before this field).
 
     Bookkeeping
     -----------
     log_interval: steps between training lines in metrics.jsonl.
     eval_interval: steps between validation passes (and best/last checkpoints).
+    keep_snapshots: also keep every validation pass's weights as snapshots/step_NNNNNN.pt, the
+        candidates of closed-loop model selection (`stage-sumo select`); best.pt is by validation
+        loss until `select` replaces it.
     eval_max_samples / eval_max_pairs: cap on the validation samples / pairs evaluated.
     calibration_max_samples: training samples whose style values give the calibration.
     calibration_percentiles: the raw style values at these percentiles map to -1 and +1.
@@ -147,9 +155,11 @@ class StageConfig:
 
     val_fraction: float = 0.1
     min_std: float = 1e-2
+    normalize_controls: bool = True
 
     log_interval: int = 50
     eval_interval: int = 500
+    keep_snapshots: bool = True
     eval_max_samples: int = 2048
     eval_max_pairs: int = 4096
     calibration_max_samples: int = 20000

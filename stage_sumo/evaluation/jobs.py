@@ -19,6 +19,9 @@ import numpy as np
 
 ENCODE_BATCH = 256
 """Samples per style-encoder forward pass (bounds memory for long episodes)."""
+MEASURES_VERSION = "safety-1"
+"""Episodes are driven with conflicts and wrong-way driving recorded, not ended on, so that one run gives
+both the strict and the lenient completion (docs/safety.md)."""
 
 
 @dataclass(frozen=True)
@@ -65,6 +68,8 @@ class EpisodeJob:
     plan_every_steps: int = 20
     source: str | None = None
     scenario_sha256: str = ""
+    measures: str = MEASURES_VERSION
+    """What the summary measures (only for the key: results from before strict/lenient completion rerun)."""
 
     @property
     def key(self) -> str:
@@ -100,12 +105,17 @@ def close_worlds() -> None:
 
 
 def _world(scenario: str, seed: int):
-    """The job's World (a per-episode family: the map of this seed); one SUMO per process."""
+    """The job's World (a per-episode family: the map of this seed); one SUMO per process.
+
+    Conflicts and wrong way are recorded, not ended on: the strict completion is read up to the first
+    failure, the lenient one (as before they were measured) where the episode ends.
+    """
     global _WORLDS
     from stage_sumo.scenarios import EpisodeWorlds
+    from stage_sumo.sim.world import WorldConfig
 
     if _WORLDS is None:
-        _WORLDS = EpisodeWorlds()
+        _WORLDS = EpisodeWorlds(config=WorldConfig(conflict_ends_episode=False, wrong_way_ends_episode=False))
     return _WORLDS.get(scenario, seed)
 
 

@@ -28,8 +28,8 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
-from stage_sumo.files import write_json_atomic
 from stage_sumo.errors import UserError
+from stage_sumo.files import write_json_atomic
 from stage_sumo.gail.config import RESUMABLE_FIELDS, GailConfig
 
 LAST_CHECKPOINT = "last.pt"
@@ -80,18 +80,20 @@ def _resumed_config(saved: dict, config: GailConfig, path: Path) -> GailConfig:
 def _network(data_dir: Path, dataset, out_dir: Path, config: GailConfig, network_spec: str | None,
              warm_start: str | None, saved: dict | None, progress: bool):
     """(StageConfig, Normalizer, model weights or None, warm-start path or None)."""
-    from training.checkpoint import load_checkpoint
+    from training.checkpoint import checkpoint_config_values, load_checkpoint
     from training.configuration import StageConfig, load_config
     from training.processing import Normalizer
     from training.train import BEST_CHECKPOINT, LAST_CHECKPOINT as BC_LAST, train
 
     if saved is not None:
         state = saved["training_state"]
-        return (StageConfig.from_dict(saved["config"], source="checkpoint"),
+        return (StageConfig.from_dict(checkpoint_config_values(saved), source="checkpoint"),
                 Normalizer.from_state_dict(saved["normalization"]), None, state.get("warm_start"))
     if config.bc_warm_start and warm_start is None:
         bc_dir = out_dir / WARM_START_DIR
+        # GAIL's actor squashes the control head (training.modeling.squash_controls): its BC start must too
         bc_config = StageConfig.from_dict({**load_config(network_spec).to_dict(), "variant": "bc",
+                                           "normalize_controls": False,
                                            "max_steps": config.bc_steps, "seed": config.seed,
                                            "num_threads": max(torch.get_num_threads(), 1)}, source="warm start")
         done = (bc_dir / BC_LAST).is_file() and int(load_checkpoint(bc_dir / BC_LAST)["training_state"]["step"]) \
@@ -105,13 +107,17 @@ def _network(data_dir: Path, dataset, out_dir: Path, config: GailConfig, network
         if payload.get("variant") != "bc":
             raise UserError(f"--warm-start {warm_start} is a '{payload.get('variant')}' checkpoint; GAIL starts "
                             "from a 'bc' one (`stage-sumo train DATA --variant bc`)")
+        if "controls" in payload["normalization"]:
+            raise UserError(f"--warm-start {warm_start} learnt standardised controls; GAIL's actor needs bounded "
+                            "ones: train the bc checkpoint with `normalize_controls: false` in its --config")
         if payload["observation_spec"] != dataset.observation_spec:
             raise UserError(f"--warm-start {warm_start} was trained on other observations than {data_dir}")
-        network = StageConfig.from_dict({**payload["config"], "variant": "gail", "dropout": 0.0}, source=warm_start)
+        network = StageConfig.from_dict({**checkpoint_config_values(payload), "variant": "gail", "dropout": 0.0},
+                                        source=warm_start)
         return network, Normalizer.from_state_dict(payload["normalization"]), payload["model_state"], warm_start
     # dropout 0: PPO's probability ratios must compare the same function in rollouts and updates
     network = StageConfig.from_dict({**load_config(network_spec).to_dict(), "variant": "gail", "dropout": 0.0,
-                                     "seed": config.seed}, source="network config")
+                                     "normalize_controls": False, "seed": config.seed}, source="network config")
     arrays = dataset.gather(np.arange(dataset.num_samples))
     normalizer = Normalizer.fit(arrays["observation"], dataset.observation_spec, arrays["trajectory"],
                                 arrays["trajectory_valid"], network.min_std)
