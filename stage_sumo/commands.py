@@ -18,6 +18,7 @@ COMMAND_MODULES = (
     "stage_sumo.evaluation.cli",
     "stage_sumo.evaluation.select_cli",
     "stage_sumo.gail.cli",
+    "stage_sumo.scenarios.cli",
 )
 
 

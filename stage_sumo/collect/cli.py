@@ -17,6 +17,7 @@ from stage_sumo.drivers.recovery import ActionNoiseConfig, TakeoverConfig
 from stage_sumo.drivers.style import PRESET_AGGRESSIVENESS, SCRIPTED_DRIVERS
 from stage_sumo.errors import UserError
 from stage_sumo.parallel import connect_ray, require_ray
+from stage_sumo.scenarios.resolve import SCENARIO_HELP
 from stage_sumo.sim.world import WorldConfig
 
 DRIVERS = (*SCRIPTED_DRIVERS, *HUMAN_DRIVERS, POLICY_DRIVER)
@@ -31,6 +32,7 @@ examples:
   stage-sumo collect --driver aggressive --scenario left_turn --episodes 20 --out data/ --workers 2
   stage-sumo collect --driver mixed --scenario all --episodes 600 --out data/ --ray          # on a Ray cluster
   stage-sumo collect --driver normal --aggressiveness 0.3 --scenario straight --episodes 5 --out data_a03/
+  stage-sumo collect --driver mixed --scenario left_turn:random --episodes 100 --out data/   # a new map per episode
   stage-sumo collect --driver aggressive --scenario all --episodes 20 --out data/ --conflicts record
   stage-sumo collect --driver keyboard --scenario right_turn --episodes 3 --out human/    # a window opens
   stage-sumo collect --driver wheel --wheel-profile my_wheel.yaml --scenario all --episodes 2 --out human/
@@ -58,8 +60,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
                    help=f"one of {', '.join(DRIVERS)} (presets: " +
                         ", ".join(f"{k} {v}" for k, v in PRESET_AGGRESSIVENESS.items()) + "; mixed: uniform per episode)")
     p.add_argument("--aggressiveness", metavar="X", help="scripted presets only: use this aggressiveness in [0, 1]")
-    p.add_argument("--scenario", default="all", metavar="NAME",
-                   help="left_turn, right_turn, straight, all (default), or a scenario folder")
+    p.add_argument("--scenario", default="all", metavar="NAME", help=SCENARIO_HELP)
     p.add_argument("--episodes", default="10", metavar="N", help="episodes per scenario (default 10)")
     p.add_argument("--seed", default="0", metavar="S", help="base seed of the episode seeds (default 0)")
     p.add_argument("--out", metavar="DIR", help=f"dataset directory (created; resumed if it exists; default: "
@@ -123,7 +124,7 @@ def _float(value: str, name: str) -> float:
 
 def config_from_args(args) -> CollectConfig:
     """Validate every argument (no side effects) into a CollectConfig."""
-    from stage_sumo.sim.scenario import list_scenarios, load_scenario
+    from stage_sumo.scenarios import resolve_scenarios
 
     driver = args.driver
     if driver not in DRIVERS:
@@ -136,11 +137,11 @@ def config_from_args(args) -> CollectConfig:
         aggressiveness = _float(args.aggressiveness, "--aggressiveness")
         if not 0.0 <= aggressiveness <= 1.0:
             raise UserError(f"--aggressiveness must be in [0, 1], got {args.aggressiveness}")
-    if args.scenario == "all":
-        sources = tuple(list_scenarios())
-    else:
-        sources = (args.scenario,)
-    scenarios = tuple(load_scenario(s).name for s in sources)  # one-line UserError for unknown names
+    resolved = resolve_scenarios(args.scenario)  # one-line UserError for unknown names or bad family files
+    scenarios = tuple(s.label for s in resolved)
+    # Workers (Ray: on other machines, in other directories) resolve the specs again: folders are absolute
+    # paths, and a family's maps are generated wherever they are needed (the same bytes from the same seed).
+    sources = tuple(s.spec for s in resolved)
     episodes = _int(args.episodes, "--episodes", 1)
     seed = _int(args.seed, "--seed", 0)
     workers = _int(args.workers, "--workers", 1)
@@ -157,9 +158,6 @@ def config_from_args(args) -> CollectConfig:
         if workers > 1:
             raise UserError("--ray and --workers exclude each other: on Ray the cluster's CPUs set the parallelism")
         require_ray()  # one line on how to install it, before anything is written
-    # Workers (Ray: on other machines, in other directories) get folders as absolute paths, as eval's do.
-    known = set(list_scenarios())
-    sources = tuple(s if s in known else str(Path(s).resolve()) for s in sources)
     if args.wheel_profile and driver != "wheel":
         raise UserError("--wheel-profile applies to --driver wheel")
     noise = _noise_config(args)

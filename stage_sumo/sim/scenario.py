@@ -140,6 +140,9 @@ class Scenario:
     episode_length_s: float = 45.0
     netconvert_options: tuple[str, ...] = ()
     safety: SafetySpec = field(default_factory=SafetySpec)
+    generated: dict | None = None
+    """For a map written by a network-family generator: family, seed, generator version and the drawn
+    parameters (the `generated` section of scenario.yaml, see `stage_sumo.scenarios`); None otherwise."""
 
 
 def list_scenarios(root: Path = NETWORKS_DIR) -> list[str]:
@@ -294,10 +297,14 @@ def _parse(raw: dict, yaml_path: Path) -> Scenario:
     )
     t.finish()
     safety = _parse_safety(top.take("safety", dict, {}), f"{yaml_path}:safety")
+    generated = top.take("generated", dict, None)
+    if generated is not None and not all(k in generated for k in ("family", "seed", "parameters")):
+        raise UserError(f"{yaml_path}:generated: needs family, seed and parameters (written by "
+                        "`stage-sumo scenarios generate`)")
     top.finish()
     return Scenario(name=name, folder=folder, sources=tuple(sources), ego=ego, traffic=traffic,
                     description=description, episode_length_s=episode_length_s,
-                    netconvert_options=netconvert_options, safety=safety)
+                    netconvert_options=netconvert_options, safety=safety, generated=generated)
 
 
 def _parse_safety(raw: Any, where: str) -> SafetySpec:
