@@ -16,7 +16,9 @@ COMMAND_MODULES = (
     "stage_sumo.drive",
     "stage_sumo.collect.cli",
     "stage_sumo.evaluation.cli",
+    "stage_sumo.evaluation.select_cli",
     "stage_sumo.gail.cli",
+    "stage_sumo.scenarios.cli",
 )
 
 

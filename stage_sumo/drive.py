@@ -7,6 +7,7 @@ import math
 from pathlib import Path
 
 from stage_sumo.errors import UserError
+from stage_sumo.scenarios.resolve import SCENARIO_HELP
 
 EXAMPLE = """\
 examples:
@@ -36,7 +37,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--style", default="0.0", help="starting style value in [-1, 1]: -1 conservative, 0 regular, "
                    "+1 aggressive (default: 0)")
     p.add_argument("--checkpoint", help="a checkpoint from `stage-sumo train` (default: the bundled model)")
-    p.add_argument("--scenario", default="all", help="left_turn, right_turn, straight or all (default: all)")
+    p.add_argument("--scenario", default="all", help=SCENARIO_HELP)
     p.add_argument("--episodes", type=int, default=1, help="episodes per scenario (default: 1)")
     p.add_argument("--seed", type=int, default=FIRST_EVAL_SEED, help=f"first episode seed (default: {FIRST_EVAL_SEED})")
     p.add_argument("--headless", action="store_true", help="no window; run as fast as possible")
@@ -87,12 +88,6 @@ def load_policy_or_fail(checkpoint: str | None):
         raise UserError(str(err).strip().splitlines()[0]) from None
 
 
-def scenario_names(arg: str) -> list[str]:
-    from stage_sumo.sim.scenario import list_scenarios, load_scenario
-
-    return list_scenarios() if arg == "all" else [load_scenario(arg).name]
-
-
 def format_row(r: dict) -> str:
     """One table line; an episode whose style was moved shows its mean style, marked `~`, and a second line."""
     def num(value, spec: str, width: int) -> str:
@@ -101,18 +96,18 @@ def format_row(r: dict) -> str:
     moved = r.get("style_min") is not None and r["style_min"] != r["style_max"]
     style = f"~{r['style_mean']:+.2f}" if moved else f"{r['style']:>+6.2f}"
     stopped = {True: "yes", False: "no", None: "-"}[r["stopped_before_junction"]]
-    line = (f"{r['scenario']:<11} {r['seed']:>7} {style:>6} {r['outcome']:<10} {r['route_completion']:>6.0%} "
+    line = (f"{r['scenario']:<16} {r['seed']:>7} {style:>6} {r['outcome']:<10} {r['route_completion']:>6.0%} "
             f"{r['mean_speed']:>6.2f} {r['mean_throttle']:>6.2f} {r['brake_fraction']:>6.0%} {num(r['min_gap'], '.1f', 5)} "
             f"{r['lane_changes']:>3} {num(r['aggressiveness_score'], '.2f', 5)} {num(r['entry_speed'], '.1f', 5)} "
             f"{stopped:>4} {num(r['accepted_gap_s'], '.1f', 5)} {num(r['min_ttc_s'], '.1f', 5)} "
             f"{r['max_decel_caused']:>5.1f} {r['conflicts']:>4} {r['steps']:>5}")
     if moved:
-        line += (f"\n{'':<11} style moved {len(r['style_sequence']) - 1} time(s): start {r['style']:+.2f}, "
+        line += (f"\n{'':<16} style moved {len(r['style_sequence']) - 1} time(s): start {r['style']:+.2f}, "
                  f"mean {r['style_mean']:+.2f}, min {r['style_min']:+.2f}, max {r['style_max']:+.2f}")
     return line
 
 
-HEADER = (f"{'scenario':<11} {'seed':>7} {'style':>6} {'outcome':<10} {'route':>6} {'v m/s':>6} {'thr':>6} "
+HEADER = (f"{'scenario':<16} {'seed':>7} {'style':>6} {'outcome':<10} {'route':>6} {'v m/s':>6} {'thr':>6} "
           f"{'brake':>6} {'gap':>5} {'lc':>3} {'aggr':>5} {'v in':>5} {'stop':>4} {'acc s':>5} {'ttc s':>5} "
           f"{'decel':>5} {'conf':>4} {'steps':>5}")
 """Junction columns (docs/safety.md): entry speed into the first conflict area, stopped before it,
@@ -137,7 +132,7 @@ def run(args: argparse.Namespace) -> int:
     from stage_sumo.closed_loop import aggregate, run_episode, summarize
     from stage_sumo.files import write_json_atomic
     from stage_sumo.drivers.policy import PolicyDriver, check_style
-    from stage_sumo.sim.world import World
+    from stage_sumo.scenarios import EpisodeWorlds, resolve_scenarios
     from stage_sumo.ui.display import display_available
 
     style = check_style(args.style)
@@ -145,7 +140,7 @@ def run(args: argparse.Namespace) -> int:
         raise UserError(f"--episodes must be >= 1, got {args.episodes}")
     if not (math.isfinite(args.realtime_factor) and args.realtime_factor > 0):
         raise UserError(f"--realtime-factor must be > 0, got {args.realtime_factor}")
-    names = scenario_names(args.scenario)
+    sources = resolve_scenarios(args.scenario)
     if args.report and Path(args.report).is_dir():
         raise UserError(f"--report '{args.report}' is a directory; give a file name")
     if args.report and Path(args.report).exists() and not args.overwrite:
@@ -165,21 +160,25 @@ def run(args: argparse.Namespace) -> int:
 
         window = DriveWindow(style, realtime_factor=args.realtime_factor)
     episodes = []
+    worlds = EpisodeWorlds(gui=args.gui)
     print(HEADER)
     try:
-        for name in names:
-            with World(name, gui=args.gui) as world:
-                for k in range(args.episodes):
-                    seed = args.seed + k
-                    on_step = window_hook(window, driver) if window is not None else None
-                    trace = run_episode(world, driver, seed, on_step=on_step)
-                    row = summarize(trace, style=trace.style[0] if trace.style else style)
-                    episodes.append(row)
-                    print(format_row(row), flush=True)
+        for source in sources:
+            for k in range(args.episodes):
+                seed = args.seed + k
+                on_step = window_hook(window, driver) if window is not None else None
+                trace = run_episode(worlds.get(source, seed), driver, seed, on_step=on_step)
+                row = summarize(trace, style=trace.style[0] if trace.style else style)
+                row["scenario"] = source.label
+                if source.per_episode:
+                    row["map"] = trace.scenario
+                episodes.append(row)
+                print(format_row(row), flush=True)
     except KeyboardInterrupt:
         if window is None or not window.closed:
             raise
     finally:
+        worlds.close()
         if window is not None:
             window.close()
     summary = aggregate(episodes)

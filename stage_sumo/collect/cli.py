@@ -12,13 +12,16 @@ import math
 import sys
 from pathlib import Path
 
-from stage_sumo.collect.runner import HUMAN_DRIVERS, CollectConfig, collect
+from stage_sumo.collect.runner import HUMAN_DRIVERS, POLICY_DRIVER, CollectConfig, collect
+from stage_sumo.drivers.recovery import ActionNoiseConfig, TakeoverConfig
 from stage_sumo.drivers.style import PRESET_AGGRESSIVENESS, SCRIPTED_DRIVERS
 from stage_sumo.errors import UserError
 from stage_sumo.parallel import connect_ray, require_ray
+from stage_sumo.scenarios.resolve import SCENARIO_HELP
 from stage_sumo.sim.world import WorldConfig
 
-DRIVERS = (*SCRIPTED_DRIVERS, *HUMAN_DRIVERS)
+DRIVERS = (*SCRIPTED_DRIVERS, *HUMAN_DRIVERS, POLICY_DRIVER)
+EXPERTS = ("mixed", *PRESET_AGGRESSIVENESS)
 DEFAULT_OUT_ROOT = Path("data")
 """Without --out, a driver's episodes go to data/<driver> (relative to the current directory)."""
 
@@ -29,9 +32,18 @@ examples:
   stage-sumo collect --driver aggressive --scenario left_turn --episodes 20 --out data/ --workers 2
   stage-sumo collect --driver mixed --scenario all --episodes 600 --out data/ --ray          # on a Ray cluster
   stage-sumo collect --driver normal --aggressiveness 0.3 --scenario straight --episodes 5 --out data_a03/
+  stage-sumo collect --driver mixed --scenario left_turn:random --episodes 100 --out data/   # a new map per episode
   stage-sumo collect --driver aggressive --scenario all --episodes 20 --out data/ --conflicts record
   stage-sumo collect --driver keyboard --scenario right_turn --episodes 3 --out human/    # a window opens
   stage-sumo collect --driver wheel --wheel-profile my_wheel.yaml --scenario all --episodes 2 --out human/
+  stage-sumo collect --driver mixed --noise 0.1 --noise-steer 0.05 --noise-correlation-s 0.5 --seed 1 --out data/
+  stage-sumo collect --driver policy --checkpoint ckpt/best.pt --expert mixed --seed 2 --episodes 20 --out data/
+
+Recovery data (docs/collect.md): --noise perturbs the controls a scripted driver executes while each row
+keeps its clean action as the label (DART); --driver policy lets a trained policy drive at a style drawn
+per episode over [-1, 1] while a scripted expert in the shadow labels every state it reaches (DAgger) and
+takes over when the policy drifts (--takeover-offset-m, --takeover-heading-rad). Column executed_action
+says which action moved the car.
 
 Episode i of a scenario gets a seed derived from (--seed, scenario, i), the same for every driver, so
 drivers meet the same traffic. Re-running the same command resumes: finished episodes are skipped.
@@ -48,8 +60,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
                    help=f"one of {', '.join(DRIVERS)} (presets: " +
                         ", ".join(f"{k} {v}" for k, v in PRESET_AGGRESSIVENESS.items()) + "; mixed: uniform per episode)")
     p.add_argument("--aggressiveness", metavar="X", help="scripted presets only: use this aggressiveness in [0, 1]")
-    p.add_argument("--scenario", default="all", metavar="NAME",
-                   help="left_turn, right_turn, straight, all (default), or a scenario folder")
+    p.add_argument("--scenario", default="all", metavar="NAME", help=SCENARIO_HELP)
     p.add_argument("--episodes", default="10", metavar="N", help="episodes per scenario (default 10)")
     p.add_argument("--seed", default="0", metavar="S", help="base seed of the episode seeds (default 0)")
     p.add_argument("--out", metavar="DIR", help=f"dataset directory (created; resumed if it exists; default: "
@@ -64,6 +75,20 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
                    help="human drivers: 1 = real time at 10 Hz, 0.5 = half speed, 2 = double, 0 = no waiting (default 1)")
     p.add_argument("--wheel-profile", metavar="YAML", help="wheel driver: axis mapping (default: Logitech G923)")
     p.add_argument("--joystick", default="0", metavar="N", help="wheel driver: joystick index (default 0)")
+    p.add_argument("--noise", metavar="SIGMA",
+                   help="scripted drivers: add N(0, SIGMA) to the executed steer, throttle and brake; labels stay clean")
+    for channel in ("steer", "throttle", "brake"):
+        p.add_argument(f"--noise-{channel}", metavar="SIGMA", help=f"noise on the executed {channel} only (overrides --noise)")
+    p.add_argument("--noise-correlation-s", default="0", metavar="T",
+                   help="time constant of the noise (Ornstein-Uhlenbeck, stationary std SIGMA); 0 = white (default)")
+    p.add_argument("--checkpoint", metavar="CKPT", help="--driver policy: the policy that drives (default: the bundled model)")
+    p.add_argument("--expert", default="mixed", metavar="EXPERT",
+                   help="--driver policy: the shadow expert, mixed (aggressiveness from the episode's style, "
+                        "default) or a preset (" + ", ".join(PRESET_AGGRESSIVENESS) + ")")
+    p.add_argument("--takeover-offset-m", default=str(TakeoverConfig.max_lane_offset_m), metavar="M",
+                   help=f"--driver policy: the expert takes over beyond this lane offset (default {TakeoverConfig.max_lane_offset_m})")
+    p.add_argument("--takeover-heading-rad", default=str(TakeoverConfig.max_heading_error_rad), metavar="RAD",
+                   help=f"--driver policy: ...or this heading error (default {TakeoverConfig.max_heading_error_rad})")
     p.add_argument("--conflicts", choices=("end", "record"), default=None,
                    help="a conflict (docs/safety.md) ends the episode (end) or is only recorded in the data (record); "
                         "default: each scenario's safety.conflict_ends_episode (end unless it says otherwise)")
@@ -99,24 +124,24 @@ def _float(value: str, name: str) -> float:
 
 def config_from_args(args) -> CollectConfig:
     """Validate every argument (no side effects) into a CollectConfig."""
-    from stage_sumo.sim.scenario import list_scenarios, load_scenario
+    from stage_sumo.scenarios import resolve_scenarios
 
     driver = args.driver
     if driver not in DRIVERS:
         raise UserError(f"unknown driver '{driver}' (choose one of: {', '.join(DRIVERS)})")
     aggressiveness = None
     if args.aggressiveness is not None:
-        if driver not in PRESET_AGGRESSIVENESS:
+        if driver not in PRESET_AGGRESSIVENESS and not (driver == POLICY_DRIVER and args.expert != "mixed"):
             raise UserError(f"--aggressiveness applies to the scripted presets ({', '.join(PRESET_AGGRESSIVENESS)}), "
                             f"not to '{driver}'")
         aggressiveness = _float(args.aggressiveness, "--aggressiveness")
         if not 0.0 <= aggressiveness <= 1.0:
             raise UserError(f"--aggressiveness must be in [0, 1], got {args.aggressiveness}")
-    if args.scenario == "all":
-        sources = tuple(list_scenarios())
-    else:
-        sources = (args.scenario,)
-    scenarios = tuple(load_scenario(s).name for s in sources)  # one-line UserError for unknown names
+    resolved = resolve_scenarios(args.scenario)  # one-line UserError for unknown names or bad family files
+    scenarios = tuple(s.label for s in resolved)
+    # Workers (Ray: on other machines, in other directories) resolve the specs again: folders are absolute
+    # paths, and a family's maps are generated wherever they are needed (the same bytes from the same seed).
+    sources = tuple(s.spec for s in resolved)
     episodes = _int(args.episodes, "--episodes", 1)
     seed = _int(args.seed, "--seed", 0)
     workers = _int(args.workers, "--workers", 1)
@@ -133,11 +158,19 @@ def config_from_args(args) -> CollectConfig:
         if workers > 1:
             raise UserError("--ray and --workers exclude each other: on Ray the cluster's CPUs set the parallelism")
         require_ray()  # one line on how to install it, before anything is written
-    # Workers (Ray: on other machines, in other directories) get folders as absolute paths, as eval's do.
-    known = set(list_scenarios())
-    sources = tuple(s if s in known else str(Path(s).resolve()) for s in sources)
     if args.wheel_profile and driver != "wheel":
         raise UserError("--wheel-profile applies to --driver wheel")
+    noise = _noise_config(args)
+    if noise.active and driver not in SCRIPTED_DRIVERS:
+        raise UserError(f"--noise applies to the scripted drivers ({', '.join(SCRIPTED_DRIVERS)}), not to '{driver}'")
+    if driver != POLICY_DRIVER and (args.checkpoint or args.expert != "mixed"):
+        raise UserError("--checkpoint and --expert apply to --driver policy")
+    if args.expert not in EXPERTS:
+        raise UserError(f"unknown --expert '{args.expert}' (choose one of: {', '.join(EXPERTS)})")
+    if args.checkpoint and not Path(args.checkpoint).is_file():
+        raise UserError(f"--checkpoint '{args.checkpoint}' does not exist")
+    takeover = TakeoverConfig(max_lane_offset_m=_positive(args.takeover_offset_m, "--takeover-offset-m"),
+                              max_heading_error_rad=_positive(args.takeover_heading_rad, "--takeover-heading-rad"))
     out = Path(args.out) if args.out else DEFAULT_OUT_ROOT / driver
     return CollectConfig(driver=driver, scenarios=scenarios, scenario_sources=sources, episodes=episodes, seed=seed, out=out,
                          aggressiveness=aggressiveness, workers=workers, ray_address=args.ray, gui=args.gui, overwrite=args.overwrite,
@@ -145,7 +178,32 @@ def config_from_args(args) -> CollectConfig:
                          wheel_profile=Path(args.wheel_profile) if args.wheel_profile else None,
                          joystick_index=joystick,
                          world=WorldConfig(conflict_ends_episode=None if args.conflicts is None
-                                           else args.conflicts == "end"))
+                                           else args.conflicts == "end"),
+                         noise=noise, checkpoint=Path(args.checkpoint) if args.checkpoint else None, expert=args.expert,
+                         takeover=takeover)
+
+def _positive(value: str, name: str) -> float:
+    number = _float(value, name)
+    if number <= 0:
+        raise UserError(f"{name} must be > 0, got {value}")
+    return number
+
+
+def _noise_config(args) -> ActionNoiseConfig:
+    """--noise sets every channel, --noise-<channel> overrides one; all must be >= 0."""
+    base = 0.0 if args.noise is None else _float(args.noise, "--noise")
+    sigmas = {}
+    for channel in ("steer", "throttle", "brake"):
+        given = getattr(args, f"noise_{channel}")
+        name = f"--noise-{channel}" if given is not None else "--noise"
+        sigma = _float(given, name) if given is not None else base
+        if sigma < 0:
+            raise UserError(f"{name} must be >= 0, got {sigma}")
+        sigmas[f"{channel}_sigma"] = sigma
+    correlation = _float(args.noise_correlation_s, "--noise-correlation-s")
+    if correlation < 0:
+        raise UserError(f"--noise-correlation-s must be >= 0, got {args.noise_correlation_s}")
+    return ActionNoiseConfig(correlation_s=correlation, **sigmas)
 
 
 def run(args) -> int:

@@ -22,13 +22,16 @@ from stage_sumo.collect.format import episode_seed
 from stage_sumo.collect.metrics import format_summary, summary_rows
 from stage_sumo.collect.store import DatasetStore, episode_file_bytes, write_episode_bytes
 from stage_sumo.drivers.human import HumanStop
+from stage_sumo.drivers.recovery import ActionNoiseConfig, NoisyDriver, ShadowExpertDriver, TakeoverConfig
 from stage_sumo.drivers.style import PRESET_AGGRESSIVENESS
 from stage_sumo.errors import UserError
 from stage_sumo.observations import ObservationBuilder, ObservationConfig, observation_spec
 from stage_sumo.parallel import Backend, Work, run_episodes
+from stage_sumo.scenarios import EpisodeWorlds
 from stage_sumo.sim.world import World, WorldConfig
 
 HUMAN_DRIVERS = ("keyboard", "wheel")
+POLICY_DRIVER = "policy"
 
 
 @dataclass(frozen=True)
@@ -42,7 +45,8 @@ class CollectConfig:
     seed: int
     out: Path
     scenario_sources: tuple[str, ...] = ()
-    """What to load each scenario from (a name under networks/ or a folder); default: the names."""
+    """What to load each scenario from (a `ScenarioSource.spec`: a name under networks/, a folder, or
+    `<family>:random` for a map per episode); default: the names."""
     aggressiveness: float | None = None
     """Overrides the preset's aggressiveness (scripted presets only)."""
     workers: int = 1
@@ -57,6 +61,13 @@ class CollectConfig:
     joystick_index: int = 0
     observation: ObservationConfig = field(default_factory=ObservationConfig)
     world: WorldConfig = field(default_factory=WorldConfig)
+    noise: ActionNoiseConfig = field(default_factory=ActionNoiseConfig)
+    """DART: noise on the executed controls of a scripted driver (labels stay clean)."""
+    checkpoint: Path | None = None
+    """`--driver policy`: the policy that drives (None: the bundled model)."""
+    expert: str = "mixed"
+    """`--driver policy`: the shadow expert, `mixed` (aggressiveness from the episode's style) or a preset."""
+    takeover: TakeoverConfig = field(default_factory=TakeoverConfig)
 
     @property
     def human(self) -> bool:
@@ -67,10 +78,19 @@ class CollectConfig:
         return sources.get(name, name)
 
     @property
+    def relabels(self) -> bool:
+        """A policy drives and a scripted expert labels (DAgger)."""
+        return self.driver == POLICY_DRIVER
+
+    @property
     def backend(self) -> Backend:
         return Backend(workers=self.workers, ray_address=self.ray_address)
 
     def fixed_aggressiveness(self) -> float | None:
+        if self.relabels:
+            if self.expert == "mixed":
+                return None
+            return self.aggressiveness if self.aggressiveness is not None else PRESET_AGGRESSIVENESS[self.expert]
         if self.human or self.driver == "mixed":
             return None
         return self.aggressiveness if self.aggressiveness is not None else PRESET_AGGRESSIVENESS[self.driver]
@@ -120,32 +140,25 @@ def _check_same_job(existing: dict, job: EpisodeJob) -> None:
 
 
 class EpisodeCollector:
-    """Drives episodes in this process: one World at a time (libsumo), rebuilt when the scenario changes."""
+    """Drives episodes in this process: one World at a time (libsumo), changed when the scenario or map changes."""
 
     def __init__(self, config: CollectConfig, driver=None):
         self.config = config
         self.builder = ObservationBuilder(config.observation)
-        self._world: World | None = None
+        self._worlds = EpisodeWorlds(config=config.world, gui=config.gui)
         self._driver = driver
         self.steps = 0
 
-    def world_for(self, scenario: str) -> World:
-        if self._world is None or self._world.scenario.name != scenario:
-            if self._world is not None:
-                self._world.close()
-                self._world = None
-            self._world = World(self.config.scenario_source(scenario), config=self.config.world, gui=self.config.gui)
-        return self._world
+    def world_for(self, scenario: str, seed: int) -> World:
+        return self._worlds.get(self.config.scenario_source(scenario), seed)
 
     def driver(self):
         if self._driver is None:
-            from stage_sumo.drivers.scripted import ScriptedDriver
-
-            self._driver = ScriptedDriver(self.config.driver, aggressiveness=self.config.fixed_aggressiveness())
+            self._driver = make_collect_driver(self.config)
         return self._driver
 
     def run(self, job: EpisodeJob) -> EpisodeFile:
-        world = self.world_for(job.scenario)
+        world = self.world_for(job.scenario, job.seed)
         before = self.steps
 
         def count(_world):
@@ -165,9 +178,29 @@ class EpisodeCollector:
         return EpisodeFile(entry=recorded.entry, data=episode_file_bytes(recorded.table), steps=self.steps - before)
 
     def close(self) -> None:
-        if self._world is not None:
-            self._world.close()
-            self._world = None
+        self._worlds.close()
+
+
+def make_collect_driver(config: CollectConfig):
+    """The driver a non-human collection drives with: scripted (optionally with action noise) or DAgger."""
+    from stage_sumo.drivers.scripted import ScriptedDriver
+
+    if config.relabels:
+        from stage_sumo.drive import load_policy_or_fail
+        from stage_sumo.drivers.policy import PolicyDriver
+
+        import torch
+
+        torch.set_num_threads(1)  # one SUMO and one small network per process; workers add processes
+        policy = load_policy_or_fail(str(config.checkpoint) if config.checkpoint else None)
+        percentiles = tuple(policy.style_calibration.get("percentiles", (5.0, 95.0)))
+        return ShadowExpertDriver(PolicyDriver(policy), lambda a: ScriptedDriver("normal", aggressiveness=a),
+                                  takeover=config.takeover, calibration_percentiles=percentiles,
+                                  fixed_aggressiveness=config.fixed_aggressiveness())
+    driver = ScriptedDriver(config.driver, aggressiveness=config.fixed_aggressiveness())
+    if config.noise.active:
+        return NoisyDriver(driver, config.noise)
+    return driver
 
 
 # -- worker processes (local or Ray) ------------------------------------------------------
