@@ -54,12 +54,15 @@ class ScenarioCycleEnv(gym.Env):
     metadata = {"render_modes": []}
 
     def __init__(self, scenarios: list[str] | tuple[str, ...], seed: int = 0, rank: int = 0, num_workers: int = 1,
-                 first_episode: int = 0):
+                 first_episode: int = 0, observation_spec: dict | None = None):
+        """`observation_spec`: the demonstrations' (so the discriminator and the policy see what the data
+        holds, e.g. how many neighbours the history carries); None = today's default observations."""
         if not scenarios:
             raise ValueError("ScenarioCycleEnv needs at least one scenario")
         self.scenarios = tuple(scenarios)
         self.base_seed, self.rank, self.num_workers = int(seed), int(rank), int(num_workers)
         self.episode = int(first_episode)
+        self.observation_spec = observation_spec
         self._envs: dict[str, StageSumoEnv] = {}
         self._active: StageSumoEnv | None = None
         first = self._env(self.scenarios[0])
@@ -68,7 +71,12 @@ class ScenarioCycleEnv(gym.Env):
 
     def _env(self, scenario: str) -> StageSumoEnv:
         if scenario not in self._envs:
-            self._envs[scenario] = StageSumoEnv(scenario)
+            config = None
+            if self.observation_spec is not None:
+                from stage_sumo.drivers.policy import observation_config_for
+
+                config = observation_config_for(self.observation_spec)
+            self._envs[scenario] = StageSumoEnv(scenario, observation_config=config)
         return self._envs[scenario]
 
     def episode_plan(self, episode: int) -> tuple[str, int]:
@@ -104,22 +112,24 @@ class ScenarioCycleEnv(gym.Env):
 class _EnvFactory:
     """Picklable constructor of one worker's env (SubprocVecEnv starts each in its own process)."""
 
-    def __init__(self, scenarios, seed, rank, num_workers, first_episode):
-        self.args = (tuple(scenarios), seed, rank, num_workers, first_episode)
+    def __init__(self, scenarios, seed, rank, num_workers, first_episode, observation_spec=None):
+        self.args = (tuple(scenarios), seed, rank, num_workers, first_episode, observation_spec)
 
     def __call__(self) -> gym.Env:
         import torch as _torch
 
         _torch.set_num_threads(1)
-        scenarios, seed, rank, num_workers, first_episode = self.args
-        return ScenarioCycleEnv(scenarios, seed, rank, num_workers, first_episode)
+        scenarios, seed, rank, num_workers, first_episode, observation_spec = self.args
+        return ScenarioCycleEnv(scenarios, seed, rank, num_workers, first_episode, observation_spec)
 
 
-def make_vec_env(scenarios, num_envs: int, seed: int, first_episodes: list[int] | None = None) -> SubprocVecEnv:
+def make_vec_env(scenarios, num_envs: int, seed: int, first_episodes: list[int] | None = None,
+                 observation_spec: dict | None = None) -> SubprocVecEnv:
     """`num_envs` ScenarioCycleEnv processes; `first_episodes` resumes each worker's episode schedule."""
     first = list(first_episodes or [0] * num_envs)
     first += [0] * (num_envs - len(first))
-    return SubprocVecEnv([_EnvFactory(scenarios, seed, rank, num_envs, first[rank]) for rank in range(num_envs)],
+    return SubprocVecEnv([_EnvFactory(scenarios, seed, rank, num_envs, first[rank], observation_spec)
+                          for rank in range(num_envs)],
                          start_method="spawn")
 
 

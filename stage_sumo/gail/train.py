@@ -204,7 +204,8 @@ def train_gail(data_dir: str | Path, out_dir: str | Path, config: GailConfig, *,
 
     # --- generator: PPO over the simulators, acting in raw control space
     features = ActorCriticFeatures(model, normalizer, config.value_hidden_dim)
-    venv = GailRewardVecEnv(make_vec_env(scenarios, config.num_envs, config.seed, state.get("episodes_started")),
+    venv = GailRewardVecEnv(make_vec_env(scenarios, config.num_envs, config.seed, state.get("episodes_started"),
+                                         dataset.observation_spec),
                             discriminator, normalizer, config.gamma, config.raw_action_limit, config.reward_clip)
     try:
         ppo = PPO(StageActorCriticPolicy, venv, learning_rate=config.learning_rate, n_steps=config.rollout_steps,
