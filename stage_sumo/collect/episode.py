@@ -22,6 +22,7 @@ from stage_sumo.collect.format import EPISODE_METADATA_KEY, FUTURE_STEPS, SCALAR
 from stage_sumo.collect.metrics import EpisodeMetrics
 from stage_sumo.drivers.base import LabelledAction
 from stage_sumo.observations import ObservationBuilder
+from stage_sumo.scenarios.generate import map_record
 from stage_sumo.sim.ego import Action
 
 
@@ -117,6 +118,8 @@ def record_episode(world, driver, builder: ObservationBuilder, job: EpisodeJob, 
         "executed_actions": {name: int(executed[name]) for name in sorted(executed)},
     }
     entry.update(getattr(driver, "episode_info", lambda: {})())
+    if world.scenario.generated:  # a generated map: which one, so the dataset can rebuild it
+        entry["map"] = map_record(world.scenario)
     columns = {
         "episode_id": [job.episode_id] * k, "scenario": [job.scenario] * k, "driver": [job.driver] * k,
         "aggressiveness": np.full(k, aggressiveness), "seed": np.full(k, job.seed, dtype=np.int64),

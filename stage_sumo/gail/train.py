@@ -138,14 +138,14 @@ def _expert_absorbing_share(dataset) -> np.ndarray:
 
 
 def _scenarios(config: GailConfig, dataset) -> list[str]:
-    from stage_sumo.sim.scenario import load_scenario
+    from stage_sumo.scenarios import resolve_scenario
 
     names = list(config.scenarios) or sorted({str(e.get("scenario")) for e in dataset.manifest["episodes"]
                                               if e.get("scenario")})
     if not names:
         raise UserError("the demonstrations name no scenario; pass --scenario")
     for name in names:
-        load_scenario(name)  # a one-line UserError for an unknown one
+        resolve_scenario(name)  # a one-line UserError for an unknown one (labels of generated maps resolve)
     return names
 
 
@@ -204,7 +204,8 @@ def train_gail(data_dir: str | Path, out_dir: str | Path, config: GailConfig, *,
 
     # --- generator: PPO over the simulators, acting in raw control space
     features = ActorCriticFeatures(model, normalizer, config.value_hidden_dim)
-    venv = GailRewardVecEnv(make_vec_env(scenarios, config.num_envs, config.seed, state.get("episodes_started")),
+    venv = GailRewardVecEnv(make_vec_env(scenarios, config.num_envs, config.seed, state.get("episodes_started"),
+                                         dataset.observation_spec),
                             discriminator, normalizer, config.gamma, config.raw_action_limit, config.reward_clip)
     try:
         ppo = PPO(StageActorCriticPolicy, venv, learning_rate=config.learning_rate, n_steps=config.rollout_steps,
