@@ -43,13 +43,19 @@ def test_two_gloo_processes_agree_with_one_process(synthetic_data, tmp_path):
             # shared by all keys): only rounding noise, which Adam blows up. Compare query + value.
             third = weight.shape[0] // 3
             weight, other = torch.cat([weight[:third], weight[2 * third:]]), torch.cat([other[:third], other[2 * third:]])
-        torch.testing.assert_close(other, weight, rtol=1e-4, atol=1e-5, msg=name)
+        # The control-head bias's gradient is a sum of L1 signs over standardised (centred) control
+        # targets, which nearly cancels; Adam normalises it, so the rounding noise of that
+        # cancellation moves it by a few 1e-5 (measured 3.8e-5 on steer). Every other weight, and
+        # the controls the policy outputs (below), must agree at the tight tolerance.
+        atol = 1e-4 if name == "control_head.bias" else 1e-5
+        torch.testing.assert_close(other, weight, rtol=1e-4, atol=atol, msg=name)
     dataset = load_episode_dataset(synthetic_data.data_dir)
     observation = {name: values[:16] for name, values in dataset.observations.items()}
     single_out = load_policy(tmp_path / "single" / "last.pt").act_batch(observation, 0.5)
     ddp_out = load_policy(tmp_path / "ddp" / "last.pt").act_batch(observation, 0.5)
     np.testing.assert_allclose(ddp_out.trajectory, single_out.trajectory, atol=1e-4)
     np.testing.assert_allclose(ddp_out.throttle, single_out.throttle, atol=1e-5)
+    np.testing.assert_allclose(ddp_out.steer, single_out.steer, atol=1e-4)
     # ... and the runs did train: the weights moved away from the (seeded) initial ones.
     torch.manual_seed(0)
     from training.configuration import StageConfig
