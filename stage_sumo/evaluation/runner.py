@@ -10,13 +10,12 @@ Results are keyed, never positional, so the order in which workers finish does n
 from __future__ import annotations
 
 import json
-import os
-import tempfile
 from contextlib import closing
 from pathlib import Path
 
 from stage_sumo.errors import UserError
 from stage_sumo.evaluation.jobs import EpisodeJob, close_worlds, init_worker, run_job_safely
+from stage_sumo.files import atomic_write
 from stage_sumo.parallel import Backend, Work, run_episodes
 
 
@@ -40,14 +39,8 @@ class ResultCache:
             return None  # a damaged entry is simply run again
 
     def put(self, result: dict) -> None:
-        fd, tmp = tempfile.mkstemp(prefix=".", suffix=".tmp", dir=self.directory)
-        try:
-            with os.fdopen(fd, "w") as handle:
-                json.dump(result, handle, allow_nan=False, separators=(",", ":"))
-            os.replace(tmp, self.path(result["key"]))
-        finally:
-            if os.path.exists(tmp):
-                os.unlink(tmp)
+        text = json.dumps(result, allow_nan=False, separators=(",", ":"))
+        atomic_write(self.path(result["key"]), lambda tmp: tmp.write_text(text, encoding="utf-8"))
 
 
 def run_jobs(jobs: list[EpisodeJob], cache: ResultCache, backend: Backend = Backend(), desc: str = "episodes",

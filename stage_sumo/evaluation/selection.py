@@ -16,8 +16,8 @@ an evaluation of up to EVAL_SEED_RESERVE episodes would use, so the three sets a
 from __future__ import annotations
 
 import hashlib
-import json
 import shutil
+from collections import Counter
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Callable
@@ -124,7 +124,7 @@ def closed_loop_scores(candidates: list[Path], config: SelectionConfig, cache_di
             by_scenario[ref.name] = float(np.mean(mine) * 100)
         rows.append({"checkpoint": str(path), "step": _step_of(path), "acr_pct": float(values.mean() * 100),
                      "min_episode_pct": float(values.min() * 100), "by_scenario_pct": by_scenario,
-                     "outcomes": _count(s["outcome"] for s in summaries), "episodes": len(summaries)})
+                     "outcomes": dict(Counter(s["outcome"] for s in summaries)), "episodes": len(summaries)})
     return rows
 
 
@@ -155,16 +155,14 @@ def select_best(ckpt_dir: Path, config: SelectionConfig, completion: Callable[[d
 
 
 def training_seeds(ckpt_dir: Path) -> set[int]:
-    """Seeds of the dataset the run was trained on (read from its manifest, when it is still there)."""
-    from training.checkpoint import load_checkpoint
+    """Seeds of the episodes the run was trained and validated on, from its checkpoint's episode ids
+    (`methods.training_episodes`, the one record of them), so validation never drives a training seed."""
+    from stage_sumo.evaluation.methods import training_episodes
 
     for name in ("last.pt", "best.pt"):
         path = Path(ckpt_dir) / name
         if path.is_file():
-            data_dir = load_checkpoint(path)["training_state"].get("data_dir")
-            manifest = Path(data_dir or "") / "manifest.json"
-            if data_dir and manifest.is_file():
-                return {int(e["seed"]) for e in json.loads(manifest.read_text())["episodes"]}
+            return {seed for _, seed in training_episodes(path)}
     return set()
 
 
@@ -172,10 +170,3 @@ def _copy_atomic(source: Path, target: Path) -> None:
     from stage_sumo.files import atomic_write
 
     atomic_write(target, lambda tmp: shutil.copyfile(source, tmp))
-
-
-def _count(values) -> dict[str, int]:
-    out: dict[str, int] = {}
-    for v in values:
-        out[v] = out.get(v, 0) + 1
-    return out

@@ -13,6 +13,8 @@ Throttle/brake usage (the paper's Fig. 7): the fraction of steps in each bin of 
 
 from __future__ import annotations
 
+from collections import Counter
+
 import numpy as np
 
 from stage_sumo.drivers.style import PRESET_AGGRESSIVENESS
@@ -45,8 +47,8 @@ def _block(rows: list[dict]) -> dict:
     summaries = [r["summary"] for r in rows]
     strict = completion_rate([s["route_completion"] for s in summaries])
     lenient = completion_rate([s.get("route_completion_lenient", s["route_completion"]) for s in summaries])
-    outcomes = _count(s["outcome"] for s in summaries)
-    lenient_outcomes = _count(s.get("outcome_lenient", s["outcome"]) for s in summaries)
+    outcomes = dict(sorted(Counter(s["outcome"] for s in summaries).items()))
+    lenient_outcomes = dict(sorted(Counter(s.get("outcome_lenient", s["outcome"]) for s in summaries).items()))
     n = len(rows)
     return {"mean_pct": strict.mean_pct if rows else None, "std_pct": strict.std_pct if rows else None,
             "lenient_mean_pct": lenient.mean_pct if rows else None, "lenient_std_pct": lenient.std_pct if rows else None,
@@ -56,13 +58,6 @@ def _block(rows: list[dict]) -> dict:
             "wrong_way_pct": 100.0 * outcomes.get("wrong_way", 0) / n if rows else None,
             "max_decel_caused_mean": _mean([s.get("max_decel_caused") for s in summaries]),
             "min_ttc_s_median": _median([s.get("min_ttc_s") for s in summaries])}
-
-
-def _count(values) -> dict:
-    out: dict[str, int] = {}
-    for v in values:
-        out[v] = out.get(v, 0) + 1
-    return dict(sorted(out.items()))
 
 
 def _mean(values) -> float | None:
