@@ -97,12 +97,13 @@ def map_identity(label: str, seed: int) -> str:
 
 
 def scenario_digest(scenario: Scenario) -> str:
-    """Digest of a scenario's parameters and network sources."""
+    """Digest of a scenario's parameters and the content of its files (network, additional, routes)."""
     import json
 
-    fields = {k: v for k, v in dataclasses.asdict(scenario).items() if k not in ("folder", "sources")}
+    paths = ("folder", "yaml_path", "sources", "net_file", "additional_files", "route_files")  # where, not what: content below
+    fields = {k: v for k, v in dataclasses.asdict(scenario).items() if k not in paths}
     digest = hashlib.sha256(json.dumps(fields, sort_keys=True, default=str).encode())
-    for source in scenario.sources:
+    for source in scenario.input_files:
         digest.update(Path(source).read_bytes())
     return digest.hexdigest()[:16]
 

@@ -1,8 +1,9 @@
-"""Build a scenario's `.net.xml` from its plain-XML sources with netconvert, cached.
+"""A scenario's `.net.xml`: its own ready network as it is, or built from plain-XML sources with netconvert, cached.
 
-Generated networks are not committed: they are built on first use into a cache
-keyed by a hash of the sources, the options and the SUMO version, so editing a
-source rebuilds it and no test depends on a hand step.
+A `network.net_file` is handed to SUMO untouched (no plain round trip, which would lose
+signal programs, lane widths and road types). Plain sources are built on first use into a
+cache keyed by a hash of the sources, the options and the SUMO version, so editing a source
+rebuilds it and no test depends on a hand step; a failed build leaves nothing in the cache.
 """
 
 from __future__ import annotations
@@ -34,6 +35,7 @@ _FLAG_FOR_SUFFIX = {
     ".edg.xml": "--edge-files",
     ".con.xml": "--connection-files",
     ".typ.xml": "--type-files",
+    ".tll.xml": "--tllogic-files",
 }
 
 
@@ -71,7 +73,9 @@ def netconvert_command(scenario: Scenario, output: Path) -> list[str]:
 
 
 def build_network(scenario: Scenario) -> Path:
-    """Path of the scenario's `.net.xml`, building it if the cache has none for these sources."""
+    """Path of the scenario's `.net.xml`: its `net_file`, or the build of its sources (built if the cache has none)."""
+    if scenario.net_file is not None:
+        return scenario.net_file
     target = cache_dir() / f"{scenario.name}-{network_key(scenario)}.net.xml"
     if target.is_file():
         return target

@@ -13,16 +13,28 @@ from functools import cached_property
 from pathlib import Path
 
 import numpy as np
-import sumolib
 from PIL import Image, ImageDraw
+from scipy.spatial import cKDTree
 
 from stage_sumo.errors import UserError
 from stage_sumo.sim.geometry import Polyline, wrap_angle
+from stage_sumo.sim.netfiles import check_route_file, read_net
 from stage_sumo.sim.scenario import Scenario
 
+CAR_CLASS = "passenger"
+"""The SUMO vehicle class of the ego: only lanes that allow it are road (drivable, spawnable, drawn)."""
+CORRIDOR_MARGIN_M = 120.0
+"""Car lanes are kept if some point of them is within this distance of the ego's reference path:
+the traffic subscription's 100 m radius (`WorldConfig.context_range_m`) around an ego anywhere on
+its route, plus 20 m for an ego off its lane centre. Every vehicle the world sees is then on a
+kept lane, and the lanes of a city far from the route are never built."""
+CORRIDOR_SAMPLE_M = 5.0
+"""Spacing of the points along the route and along each lane used to measure the corridor distance."""
 RASTER_RESOLUTION_M = 0.25
 """Metres per pixel of the world rasters; the BEV samples them at 0.5 m/px."""
 RASTER_MARGIN_M = 60.0
+"""The raster covers the reference path's bounding box grown by this much (and no more than the
+kept lanes): the BEV (32 m ahead) and the lidar (50 m) of an ego near its route stay inside it."""
 MARKING_WIDTH_M = 0.5
 
 
@@ -65,13 +77,13 @@ class WorldRaster:
     def lookup(self, x: np.ndarray, y: np.ndarray) -> np.ndarray:
         """Packed layer bits at world points (nearest pixel).
 
-        Queries reach at most ~50 m from an ego that is on the road, well inside the
-        raster's margin, so a clipped flat index is exact where it matters.
+        A point outside the raster reads its nearest border pixel, which is always empty: the
+        raster covers the route's corridor, and a query beyond it is off the road.
         """
         h, w = self.layers.shape
-        col = ((x - self.x0) * (1.0 / self.resolution)).astype(np.int64)
-        row = ((self.y1 - y) * (1.0 / self.resolution)).astype(np.int64)
-        return np.take(self.layers.reshape(-1), row * w + col, mode="clip")
+        col = np.minimum(np.maximum(((x - self.x0) * (1.0 / self.resolution)).astype(np.int64), 0), w - 1)
+        row = np.minimum(np.maximum(((self.y1 - y) * (1.0 / self.resolution)).astype(np.int64), 0), h - 1)
+        return self.layers.reshape(-1)[row * w + col]
 
     def bits_at(self, x: float, y: float) -> int:
         """Scalar version of `lookup` (0 outside the raster)."""
@@ -82,37 +94,50 @@ class WorldRaster:
             return int(self.layers[row, col])
         return 0
 
+    def covers(self, x: np.ndarray, y: np.ndarray) -> np.ndarray:
+        """Where world points lie inside the raster (its empty border excluded): the route's corridor."""
+        h, w = self.layers.shape
+        col = (np.asarray(x) - self.x0) / self.resolution
+        row = (self.y1 - np.asarray(y)) / self.resolution
+        return (col >= 1) & (col < w - 1) & (row >= 1) & (row < h - 1)
+
     def layer(self, bit: int) -> np.ndarray:
         return (self.layers & bit) > 0
 
 
 class RoadMap:
-    """Lanes of one network plus the ego's route through it."""
+    """The car lanes of one network near the ego's route, plus the route through them.
 
-    def __init__(self, net_file: Path, scenario: Scenario):
+    Only lanes that allow passenger cars count (sidewalks, bike and tram lanes are not road), and
+    only those within `CORRIDOR_MARGIN_M` of the ego's route are kept: the map, its raster and
+    every per-step query scale with the route, not with the city (see `CORRIDOR_MARGIN_M`).
+    """
+
+    def __init__(self, net_file: Path, scenario: Scenario, net=None):
         self.net_file = Path(net_file)
         self.scenario = scenario
-        net = sumolib.net.readNet(str(net_file), withInternal=True)
-        self._net = net
-        self.lanes: dict[str, Lane] = {}
-        for edge in net.getEdges(withInternal=True):
-            internal = edge.getFunction() == "internal"
-            for lane in edge.getLanes():
-                shape = np.array(lane.getShape(), dtype=np.float64)
-                if len(shape) < 2 or np.linalg.norm(shape[-1] - shape[0]) < 1e-6 and len(shape) == 2:
-                    continue
-                self.lanes[lane.getID()] = Lane(
-                    id=lane.getID(), edge_id=edge.getID(), index=lane.getIndex(), width=lane.getWidth(),
-                    speed_limit=lane.getSpeed(), internal=internal, line=Polyline(shape))
-        self.junction_shapes = [np.array(n.getShape()) for n in net.getNodes() if len(n.getShape()) >= 3]
+        self._net = net = net if net is not None else read_net(self.net_file)
         self._check_route(scenario.ego.route, "ego.route")
-        for flow in scenario.traffic.flows:
-            self._check_route(flow.route, f"traffic.flows[{flow.id}].route")
+        self._check_depart()
+        for i, flow in enumerate(scenario.traffic.flows):
+            self._check_route(flow.route, f"traffic.flows[{i}].route")
+            if flow.lane is not None:
+                self._check_lane(flow.route[0], flow.lane, f"traffic.flows[{i}].lane")
+        for i, leader in enumerate(scenario.traffic.slow_leaders):
+            self._check_lane(scenario.ego.route[0], leader.lane, f"traffic.slow_leaders[{i}].lane")
+        for route_file in scenario.route_files:
+            check_route_file(route_file, net.hasEdge, self.net_file.name)
         self.route_edges = tuple(scenario.ego.route)
-        self.route_lane_ids = self._route_lanes()
+        self.lanes: dict[str, Lane] = {}
+        route_ids = self._route_lane_ids()
+        for lane in self._car_lanes(lambda edge: edge.getID() in self.route_edges or any(
+                l.getID() in route_ids for l in edge.getLanes())):
+            self._add_lane(lane)
+        self.route_lane_ids = frozenset(i for i in route_ids if i in self.lanes)
         self.reference = self._reference_path()
         self.start_s = self._start_s()
         self.goal_s = self._goal_s()
+        self._add_corridor()
         self._build_segment_index()
 
     @property
@@ -120,25 +145,94 @@ class RoadMap:
         """The sumolib network (connections, right of way) for the road's other queries (`sim.junction`)."""
         return self._net
 
+    # -- lanes ------------------------------------------------------------
+    def _car_lanes(self, keep_edge):
+        for edge in self._net.getEdges(withInternal=True):
+            if keep_edge(edge):
+                yield from (lane for lane in edge.getLanes() if lane.allows(CAR_CLASS))
+
+    def _add_lane(self, lane) -> None:
+        shape = np.array(lane.getShape(), dtype=np.float64)
+        if len(shape) < 2 or np.linalg.norm(shape[-1] - shape[0]) < 1e-6 and len(shape) == 2:
+            return  # zero-length internal lanes (straight-through nodes) have no geometry
+        edge = lane.getEdge()
+        self.lanes[lane.getID()] = Lane(
+            id=lane.getID(), edge_id=edge.getID(), index=lane.getIndex(), width=lane.getWidth(),
+            speed_limit=lane.getSpeed(), internal=edge.getFunction() == "internal", line=Polyline(shape))
+
+    def _add_corridor(self) -> None:
+        """Every other car lane within `CORRIDOR_MARGIN_M` of the route, and the junctions they meet at."""
+        ref = self.reference.sample(np.arange(0.0, self.reference.length + CORRIDOR_SAMPLE_M, CORRIDOR_SAMPLE_M))
+        lo, hi = ref.min(axis=0) - CORRIDOR_MARGIN_M, ref.max(axis=0) + CORRIDOR_MARGIN_M
+        tree = cKDTree(ref)
+        reach = CORRIDOR_MARGIN_M + CORRIDOR_SAMPLE_M  # sampling the route every 5 m misses at most half of that
+        for edge in self._net.getEdges(withInternal=True):
+            lanes = [lane for lane in edge.getLanes() if lane.allows(CAR_CLASS) and lane.getID() not in self.lanes]
+            for lane in lanes:  # all of an edge's car lanes or none: a road is never cut lengthwise
+                shape = np.array(lane.getShape(), dtype=np.float64).reshape(-1, 2)
+                if not len(shape) or (shape.min(axis=0) > hi).any() or (shape.max(axis=0) < lo).any():
+                    continue
+                if np.isfinite(tree.query(_densify(shape, CORRIDOR_SAMPLE_M), distance_upper_bound=reach)[0]).any():
+                    for kept in lanes:
+                        self._add_lane(kept)
+                    break
+        edges = {lane.edge_id for lane in self.lanes.values() if not lane.internal}
+        nodes = {n for e in edges for n in (self._net.getEdge(e).getFromNode(), self._net.getEdge(e).getToNode())}
+        self.junction_shapes = [np.array(n.getShape()) for n in sorted(nodes, key=lambda n: n.getID())
+                                if len(n.getShape()) >= 3]
+        self.walking_areas = [np.array(lane.getShape()) for edge in self._net.getEdges(withInternal=True)
+                              if edge.getFunction() == "walkingarea" and edge.getToNode() in nodes
+                              for lane in edge.getLanes() if len(lane.getShape()) >= 3]
+        """Sidewalk corners inside the junctions: erased from the drivable raster after the junction shapes."""
+
     # -- validation -------------------------------------------------------
     def _check_route(self, route: tuple[str, ...], where: str) -> None:
+        net = self._net
         for e in route:
-            if not self._net.hasEdge(e):
-                raise UserError(f"scenario '{self.scenario.name}' {where}: edge '{e}' is not in the network")
+            if not net.hasEdge(e):
+                raise UserError(f"{self.scenario.where(where)}: edge '{e}' is not in the network {self.net_file.name}")
+            if not any(lane.allows(CAR_CLASS) for lane in net.getEdge(e).getLanes()):
+                raise UserError(f"{self.scenario.where(where)}: edge '{e}' has no lane that allows passenger cars")
         for a, b in zip(route, route[1:]):
-            if not self._net.getEdge(a).getConnections(self._net.getEdge(b)):
-                raise UserError(f"scenario '{self.scenario.name}' {where}: no connection from '{a}' to '{b}'")
+            conns = net.getEdge(a).getConnections(net.getEdge(b))
+            if not any(c.getFromLane().allows(CAR_CLASS) and c.getToLane().allows(CAR_CLASS) for c in conns):
+                raise UserError(f"{self.scenario.where(where)}: no connection for cars from '{a}' to '{b}'")
+
+    def _check_lane(self, edge_id: str, index: int, where: str) -> None:
+        lanes = self._net.getEdge(edge_id).getLanes()
+        cars = [lane.getIndex() for lane in lanes if lane.allows(CAR_CLASS)]
+        if not 0 <= index < len(lanes):
+            raise UserError(f"{self.scenario.where(where)}: edge '{edge_id}' has lanes 0..{len(lanes) - 1}, got {index} "
+                            f"(car lanes: {', '.join(map(str, cars))})")
+        if index not in cars:
+            allowed = " ".join(sorted(lanes[index].getPermissions())) or "nothing"
+            raise UserError(f"{self.scenario.where(where)}: lane {index} of edge '{edge_id}' does not allow passenger cars "
+                            f"(it allows: {allowed}); car lanes: {', '.join(map(str, cars))}")
+
+    def _check_depart(self) -> None:
+        ego = self.scenario.ego
+        first = ego.route[0]
+        self._check_lane(first, ego.depart_lane, "ego.depart_lane")
+        length = self._net.getEdge(first).getLane(ego.depart_lane).getLength()
+        if not 0.0 <= ego.depart_pos_m <= length - ego.length_m:
+            raise UserError(f"{self.scenario.where('ego.depart_pos_m')}: {ego.depart_pos_m:g} m is not on edge '{first}' "
+                            f"(lane {ego.depart_lane} is {length:.1f} m long; the ego needs {ego.length_m:g} m)")
+        last_len = max(l.getLength() for l in self._net.getEdge(ego.route[-1]).getLanes())
+        if not 0.0 <= ego.goal_pos_m <= last_len:
+            raise UserError(f"{self.scenario.where('ego.goal_pos_m')}: {ego.goal_pos_m:g} m is not on edge "
+                            f"'{ego.route[-1]}' ({last_len:.1f} m long)")
 
     # -- route --------------------------------------------------------------
-    def _route_lanes(self) -> frozenset[str]:
-        """Every lane of the route's edges and every internal lane joining consecutive route edges."""
+    def _route_lane_ids(self) -> set[str]:
+        """Every car lane of the route's edges and every internal lane joining consecutive route edges."""
         ids = set()
         for e in self.route_edges:
-            ids.update(l.getID() for l in self._net.getEdge(e).getLanes())
+            ids.update(l.getID() for l in self._net.getEdge(e).getLanes() if l.allows(CAR_CLASS))
         for a, b in zip(self.route_edges, self.route_edges[1:]):
             for conn in self._net.getEdge(a).getConnections(self._net.getEdge(b)):
-                ids.update(self._via_chain(conn))
-        return frozenset(i for i in ids if i in self.lanes)
+                if conn.getFromLane().allows(CAR_CLASS):
+                    ids.update(self._via_chain(conn))
+        return ids
 
     def _via_chain(self, conn) -> list[str]:
         chain = []
@@ -157,8 +251,8 @@ class RoadMap:
             conns = [c for c in lane.getOutgoing() if c.getTo().getID() == nxt_edge]
             if not conns:  # change lane on this edge to one that connects
                 edge = lane.getEdge()
-                candidates = [c for l in edge.getLanes() for c in l.getOutgoing() if c.getTo().getID() == nxt_edge]
-                conns = candidates
+                conns = [c for l in edge.getLanes() if l.allows(CAR_CLASS)
+                         for c in l.getOutgoing() if c.getTo().getID() == nxt_edge]
             conn = min(conns, key=lambda c: c.getToLane().getIndex())
             path.extend(self._via_chain(conn))
             lane = conn.getToLane()
@@ -258,8 +352,17 @@ class RoadMap:
         return self._lane_list[self._seg_owner[under[k]]], float(angle[k])
 
     def lanes_of_edge(self, edge_id: str) -> list[Lane]:
-        """Lanes of an edge, rightmost first."""
+        """Car lanes of an edge, rightmost first (a sidewalk is not one of them)."""
         return self._edge_lanes.get(edge_id, [])
+
+    def road_borders(self, lane: Lane) -> tuple[float, float]:
+        """Distances (m) from a normal lane's centre line to its road's left and right borders: the outer
+        sides of the edge's leftmost and rightmost car lanes (a sidewalk beyond them is not road)."""
+        lanes = self.lanes_of_edge(lane.edge_id)
+        k = next(i for i, other in enumerate(lanes) if other is lane)
+        right = sum(other.width for other in lanes[:k]) + lane.width / 2
+        left = sum(other.width for other in lanes[k + 1:]) + lane.width / 2
+        return left, right
 
     @cached_property
     def _edge_lanes(self) -> dict[str, list[Lane]]:
@@ -290,9 +393,13 @@ class RoadMap:
     @cached_property
     def raster(self) -> WorldRaster:
         pts = np.concatenate([l.line.points for l in self.lanes.values()])
-        x0, y0 = pts.min(axis=0) - RASTER_MARGIN_M
-        x1, y1 = pts.max(axis=0) + RASTER_MARGIN_M
+        route = self.reference.points
+        # The route's box grown by the margin, but no wider than the road (lanes and junctions) plus 10 m.
+        x0, y0 = np.maximum(pts.min(axis=0) - 10.0, route.min(axis=0) - RASTER_MARGIN_M)
+        x1, y1 = np.minimum(pts.max(axis=0) + 10.0, route.max(axis=0) + RASTER_MARGIN_M)
         res = RASTER_RESOLUTION_M
+        # On the global pixel grid: a road rasterises the same whatever the corridor around it.
+        x0, y1 = math.floor(x0 / res) * res, math.ceil(y1 / res) * res
         w, h = int(math.ceil((x1 - x0) / res)), int(math.ceil((y1 - y0) / res))
 
         def px(points: np.ndarray) -> list[tuple[float, float]]:
@@ -304,10 +411,12 @@ class RoadMap:
 
         drivable = Image.new("L", (w, h), 0)
         draw = ImageDraw.Draw(drivable)
-        for lane in self.lanes.values():
-            draw.polygon(lane_polygon(lane), fill=1)
         for shape in self.junction_shapes:
             draw.polygon(px(shape), fill=1)
+        for shape in self.walking_areas:  # a junction's shape takes in the sidewalk corners: not road
+            draw.polygon(px(shape), fill=0)
+        for lane in self.lanes.values():
+            draw.polygon(lane_polygon(lane), fill=1)
 
         markings = Image.new("L", (w, h), 0)
         mdraw = ImageDraw.Draw(markings)
@@ -316,22 +425,35 @@ class RoadMap:
             if lane.internal:
                 continue
             mdraw.line(px(lane.line.offset(lane.width / 2)), fill=1, width=line_px)
-            if lane.index == 0:
+            if lane is self.lanes_of_edge(lane.edge_id)[0]:  # the road's right border: its rightmost car lane
                 mdraw.line(px(lane.line.offset(-lane.width / 2)), fill=1, width=line_px)
 
-        route = Image.new("L", (w, h), 0)
-        rdraw = ImageDraw.Draw(route)
+        route_img = Image.new("L", (w, h), 0)
+        rdraw = ImageDraw.Draw(route_img)
         for lane_id in self.route_lane_ids:
             rdraw.polygon(lane_polygon(self.lanes[lane_id]), fill=1)
 
-        layers = (_close_seams(np.asarray(drivable, dtype=np.uint8)) * DRIVABLE_BIT
-                  | np.asarray(markings, dtype=np.uint8) * MARKING_BIT
-                  | _close_seams(np.asarray(route, dtype=np.uint8)) * ROUTE_BIT)
+        layers = _close_seams(np.asarray(drivable, dtype=np.uint8)) * np.uint8(DRIVABLE_BIT)
+        del drivable, draw
+        layers |= np.asarray(markings, dtype=np.uint8) * np.uint8(MARKING_BIT)
+        del markings, mdraw
+        layers |= _close_seams(np.asarray(route_img, dtype=np.uint8)) * np.uint8(ROUTE_BIT)
         layers[0, :] = layers[-1, :] = layers[:, 0] = layers[:, -1] = 0
         return WorldRaster(x0=float(x0), y1=float(y1), resolution=res, layers=layers)
 
     def on_drivable(self, x: float, y: float) -> bool:
         return bool(self.raster.bits_at(x, y) & DRIVABLE_BIT)
+
+
+def _densify(points: np.ndarray, spacing_m: float) -> np.ndarray:
+    """A polyline's vertices plus points between them, no two consecutive ones farther apart than `spacing_m`."""
+    if len(points) < 2:
+        return points
+    out = [points[:1]]
+    for a, b in zip(points[:-1], points[1:]):
+        n = max(1, int(math.ceil(np.linalg.norm(b - a) / spacing_m)))
+        out.append(a + (b - a) * (np.arange(1, n + 1)[:, None] / n))
+    return np.concatenate(out)
 
 
 def _close_seams(layer: np.ndarray) -> np.ndarray:

@@ -1,8 +1,11 @@
 """Scenario definitions: `networks/<name>/scenario.yaml` parsed into validated dataclasses.
 
-A scenario folder holds SUMO plain-XML sources (`*.nod.xml`, `*.edg.xml`,
-optionally `*.con.xml`) and a `scenario.yaml` (format documented in README,
-"Adding a scenario"). Validation happens here so a typo fails with one line
+A scenario folder holds a `scenario.yaml` (format documented in README, "Adding a
+scenario") and its network: SUMO plain-XML sources (`*.nod.xml`, `*.edg.xml`, optionally
+`*.con.xml`, `*.typ.xml`, `*.tll.xml`) built with netconvert, or a ready `.net.xml` used as it
+comes (its signal programs, lane widths and road types untouched). Either may bring SUMO
+additional files (signal programs, detectors, vehicle types) and route files (background
+traffic), all relative to the folder. Validation happens here so a typo fails with one line
 naming the file and key, not deep inside SUMO.
 """
 
@@ -19,7 +22,10 @@ import yaml
 from networks import NETWORKS_DIR
 from stage_sumo.errors import UserError
 
-SOURCE_SUFFIXES = (".nod.xml", ".edg.xml", ".con.xml", ".typ.xml")
+SOURCE_SUFFIXES = (".nod.xml", ".edg.xml", ".con.xml", ".typ.xml", ".tll.xml")
+"""Plain-XML sources netconvert builds a network from (`network.sources`)."""
+NET_SUFFIX = ".net.xml"
+"""A ready network (`network.net_file`), loaded by SUMO as it is."""
 
 
 @dataclass(frozen=True)
@@ -88,6 +94,9 @@ class IdmSpec:
 
 @dataclass(frozen=True)
 class TrafficSpec:
+    begin_s: float = 0.0
+    """Simulation time (s) at which every episode begins: route files give absolute departure times
+    (a city's morning peak starts at 25200 s); flows depart relative to it."""
     warmup_s: float = 20.0
     """Traffic runs this long before the ego appears, so the roads are populated."""
     density_range: tuple[float, float] = (1.0, 1.0)
@@ -137,12 +146,32 @@ class Scenario:
     ego: EgoSpec
     traffic: TrafficSpec
     description: str = ""
+    net_file: Path | None = None
+    """A ready `.net.xml` used directly (`network.net_file`); None: built from `sources` with netconvert."""
+    additional_files: tuple[Path, ...] = ()
+    """SUMO additional files loaded with the network (`network.additional_files`): signal programs
+    (`.tll.xml`/`.add.xml`), detectors, vehicle types."""
+    route_files: tuple[Path, ...] = ()
+    """SUMO route files of background traffic (`traffic.route_files`), beside or instead of `flows`."""
     episode_length_s: float = 45.0
     netconvert_options: tuple[str, ...] = ()
     safety: SafetySpec = field(default_factory=SafetySpec)
     generated: dict | None = None
     """For a map written by a network-family generator: family, seed, generator version and the drawn
     parameters (the `generated` section of scenario.yaml, see `stage_sumo.scenarios`); None otherwise."""
+
+    yaml_path: Path | None = None
+    """The scenario.yaml it was read from (None for one built in code)."""
+
+    def where(self, key: str) -> str:
+        """How an error names a key of this scenario: `<scenario.yaml>:<key>`."""
+        return f"{self.yaml_path}:{key}" if self.yaml_path is not None else f"scenario '{self.name}' {key}"
+
+    @property
+    def input_files(self) -> tuple[Path, ...]:
+        """Every file the scenario reads besides its YAML: what its digest covers."""
+        net = (self.net_file,) if self.net_file is not None else ()
+        return (*self.sources, *net, *self.additional_files, *self.route_files)
 
 
 def list_scenarios(root: Path = NETWORKS_DIR) -> list[str]:
@@ -216,6 +245,21 @@ class _Reader:
             raise UserError(f"{self.where}: unknown key '{sorted(self.data)[0]}'")
 
 
+def _files(folder: Path, names: Any, where: str, suffix: str) -> tuple[Path, ...]:
+    """Files named relative to the scenario folder: each must exist and end with `suffix`."""
+    if not isinstance(names, list) or not all(isinstance(n, str) and n for n in names):
+        raise UserError(f"{where}: expected a list of file names (relative to {folder})")
+    out = []
+    for name in names:
+        path = folder / name
+        if not name.endswith(suffix):
+            raise UserError(f"{where}: '{name}' is not a {suffix} file")
+        if not path.is_file():
+            raise UserError(f"{where}: file '{path}' does not exist")
+        out.append(path)
+    return tuple(out)
+
+
 def _edges(value: Any, where: str) -> tuple[str, ...]:
     if not isinstance(value, list) or not value or not all(isinstance(e, str) and e for e in value):
         raise UserError(f"{where}: expected a non-empty list of edge ids")
@@ -232,19 +276,32 @@ def _parse(raw: dict, yaml_path: Path) -> Scenario:
         raise UserError(f"{yaml_path}.episode_length_s: must be > 0")
 
     net = _Reader(top.take("network", dict), f"{yaml_path}:network")
-    source_names = net.take("sources", list)
+    where = f"{yaml_path}:network"
+    source_names = net.take("sources", list, None)
+    net_name = net.take("net_file", str, None)
     netconvert_options = tuple(str(o) for o in net.take("netconvert_options", list, []))
+    additional_files = _files(folder, net.take("additional_files", list, []), f"{where}.additional_files", ".xml")
     net.finish()
-    sources = []
-    for src in source_names:
-        p = folder / str(src)
-        if not str(src).endswith(SOURCE_SUFFIXES):
-            raise UserError(f"{yaml_path}:network.sources: '{src}' is not a SUMO plain-XML source ({', '.join(SOURCE_SUFFIXES)})")
-        if not p.is_file():
-            raise UserError(f"{yaml_path}:network.sources: file '{p}' does not exist")
-        sources.append(p)
-    if not any(str(p).endswith(".nod.xml") for p in sources) or not any(str(p).endswith(".edg.xml") for p in sources):
-        raise UserError(f"{yaml_path}:network.sources: needs at least one .nod.xml and one .edg.xml")
+    sources: list[Path] = []
+    net_file = None
+    if (source_names is None) == (net_name is None):
+        raise UserError(f"{where}: give either 'sources' (plain XML, built with netconvert) or 'net_file' (a ready "
+                        f"{NET_SUFFIX}), not {'both' if net_name else 'neither'}")
+    if net_name is not None:
+        net_file = _files(folder, [net_name], f"{where}.net_file", NET_SUFFIX)[0]
+        if netconvert_options:
+            raise UserError(f"{where}.netconvert_options: only for 'sources'; a net_file is used as it is")
+    else:
+        for src in source_names:
+            p = folder / str(src)
+            if not str(src).endswith(SOURCE_SUFFIXES):
+                raise UserError(f"{where}.sources: '{src}' is not a SUMO plain-XML source ({', '.join(SOURCE_SUFFIXES)}); "
+                                f"a ready network goes in 'net_file'")
+            if not p.is_file():
+                raise UserError(f"{where}.sources: file '{p}' does not exist")
+            sources.append(p)
+        if not any(str(p).endswith(".nod.xml") for p in sources) or not any(str(p).endswith(".edg.xml") for p in sources):
+            raise UserError(f"{where}.sources: needs at least one .nod.xml and one .edg.xml")
 
     e = _Reader(top.take("ego", dict), f"{yaml_path}:ego")
     ego = EgoSpec(
@@ -290,7 +347,12 @@ def _parse(raw: dict, yaml_path: Path) -> Scenario:
         leaders.append(SlowLeaderSpec(lane=lr.take("lane", int), ahead_m=lr.take_range("ahead_m"),
                                       speed_factor=lr.take_range("speed_factor")))
         lr.finish()
+    route_files = _files(folder, t.take("route_files", list, []), f"{yaml_path}:traffic.route_files", ".xml")
+    begin_s = t.take("begin_s", float, 0.0)
+    if begin_s < 0:
+        raise UserError(f"{yaml_path}:traffic.begin_s: must be >= 0")
     traffic = TrafficSpec(
+        begin_s=begin_s,
         warmup_s=t.take("warmup_s", float, 20.0),
         density_range=t.take_range("density_range", [1.0, 1.0]),
         speed_factor=speed_factor, idm=idm, flows=tuple(flows), slow_leaders=tuple(leaders),
@@ -303,7 +365,8 @@ def _parse(raw: dict, yaml_path: Path) -> Scenario:
                         "`stage-sumo scenarios generate`)")
     top.finish()
     return Scenario(name=name, folder=folder, sources=tuple(sources), ego=ego, traffic=traffic,
-                    description=description, episode_length_s=episode_length_s,
+                    description=description, episode_length_s=episode_length_s, net_file=net_file,
+                    additional_files=additional_files, route_files=route_files, yaml_path=yaml_path,
                     netconvert_options=netconvert_options, safety=safety, generated=generated)
 
 

@@ -155,6 +155,11 @@ class WorldState:
         return None
 
 
+def _first_line(err: Exception) -> str:
+    text = str(err).strip()
+    return text.splitlines()[0] if text else type(err).__name__
+
+
 def _sumo_module(gui: bool):
     if gui:
         import traci
@@ -189,9 +194,15 @@ class World:
         self.conflict_ends_episode = self.scenario.safety.conflict_ends_episode if ends is None else ends
 
     # -- life cycle -----------------------------------------------------------
-    def _sumo_args(self, seed: int) -> list[str]:
+    def _sumo_args(self, seed: int, density: float = 1.0) -> list[str]:
+        # The scenario's own additional files first: vehicle types they define are then known to ours and to
+        # the route files. Route-file traffic is scaled by the episode's density draw, as the flows are.
+        additional = [*self.scenario.additional_files, additional_file(self.scenario)]
+        routes = ["-r", ",".join(str(f) for f in self.scenario.route_files),
+                  "--scale", f"{density:.6f}"] if self.scenario.route_files else []
         return [
-            "-n", str(self.net_file), "-a", str(additional_file(self.scenario)),
+            "-n", str(self.net_file), "-a", ",".join(str(f) for f in additional), *routes,
+            "--begin", str(self.scenario.traffic.begin_s),
             "--step-length", str(self.config.step_length_s),
             "--seed", str(int(seed) % (2**31)),
             "--no-step-log", "true", "--no-warnings", "true",
@@ -201,8 +212,8 @@ class World:
             *self.config.sumo_extra_args,
         ]
 
-    def _start(self, seed: int) -> None:
-        args = self._sumo_args(seed)
+    def _start(self, seed: int, density: float = 1.0) -> None:
+        args = self._sumo_args(seed, density)
         if self.gui:
             args += ["--start", "true", "--quit-on-end", "true", "--delay", "100"]
         if not self._started:
@@ -210,10 +221,19 @@ class World:
             try:
                 self.sumo.start([binary] + args)
             except Exception as err:  # SUMO reports bad networks / options here
-                raise UserError(f"SUMO could not start scenario '{self.scenario.name}': {err}") from None
+                raise UserError(f"SUMO could not load scenario '{self.scenario.name}' ({self._files_named()}): "
+                                f"{_first_line(err)}") from None
             self._started = True
         else:
-            self.sumo.load(args)
+            try:
+                self.sumo.load(args)
+            except self.sumo.TraCIException as err:
+                raise UserError(f"SUMO could not load scenario '{self.scenario.name}' ({self._files_named()}): "
+                                f"{_first_line(err)}") from None
+
+    def _files_named(self) -> str:
+        s = self.scenario
+        return ", ".join(str(f) for f in (self.net_file, *s.additional_files, *s.route_files))
 
     def close(self) -> None:
         if self._started:
@@ -237,20 +257,21 @@ class World:
     # -- episode ------------------------------------------------------------------
     def reset(self, seed: int) -> WorldState:
         """Start a new episode: traffic warms up, then the ego appears at its spawn point."""
-        self._start(seed)
-        rng = np.random.default_rng([int(seed), 0xE90])
         plan = plan_traffic(self.scenario, seed)
+        self._start(seed, plan.density)
+        rng = np.random.default_rng([int(seed), 0xE90])
+        begin_s = self.scenario.traffic.begin_s
         veh = self.sumo.vehicle
         for pv in plan.vehicles:
             # A fixed departure speed above the vehicle's desired speed is a fatal SUMO error.
             depart_speed = "max" if pv.depart_speed_mps is None else f"{pv.depart_speed_mps * min(pv.speed_factor, 1.0):.2f}"
-            veh.add(pv.id, pv.route_id, typeID=IDM_TYPE, depart=f"{pv.depart_s:.1f}",
+            veh.add(pv.id, pv.route_id, typeID=IDM_TYPE, depart=f"{begin_s + pv.depart_s:.1f}",
                     departLane=str(pv.lane) if pv.lane is not None else "best",
                     departSpeed=depart_speed, departPos="base")
             veh.setSpeedFactor(pv.id, pv.speed_factor)
         warmup_s = self.scenario.traffic.warmup_s
         if warmup_s > 0:
-            self.sumo.simulationStep(warmup_s)
+            self.sumo.simulationStep(begin_s + warmup_s)  # runs up to this simulation time
 
         x, y, heading = self.roadmap.spawn_pose()
         speed = float(rng.uniform(*self.scenario.ego.depart_speed_mps))
@@ -368,9 +389,8 @@ class World:
         match = rm.match_lane(ego.x, ego.y, ego.heading)
         lane = match.lane
         if lane is not None and not lane.internal:
-            n_lanes = len(rm.lanes_of_edge(lane.edge_id))
-            left = (n_lanes - 1 - lane.index) * lane.width + lane.width / 2 - match.lateral
-            right = lane.index * lane.width + lane.width / 2 + match.lateral
+            to_left, to_right = rm.road_borders(lane)
+            left, right = to_left - match.lateral, to_right + match.lateral
         elif lane is not None:
             left, right = lane.width / 2 - match.lateral, lane.width / 2 + match.lateral
         else:

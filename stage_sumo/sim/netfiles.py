@@ -1,0 +1,77 @@
+"""A scenario's SUMO files as they come: reading the network and checking route files against it.
+
+Each failure is one line naming the file and the element (or key) at fault, raised before SUMO
+starts: SUMO itself would report a missing edge only when the vehicle departs, minutes into a
+run, or not at all (a route file's vehicle is silently dropped with a warning).
+"""
+
+from __future__ import annotations
+
+import xml.etree.ElementTree as ET
+from pathlib import Path
+from typing import Callable
+
+import sumolib
+
+from stage_sumo.errors import UserError
+
+ROUTE_EDGE_ATTRIBUTES = ("edges", "from", "to", "via")
+"""Attributes of route-file elements that name edges (`via` and `edges` are space-separated lists)."""
+ROUTE_ELEMENTS = ("route", "vehicle", "trip", "flow")
+"""The elements of a route file that can name edges (persons and containers walk or ride: not checked)."""
+
+
+def read_net(net_file: Path, **options):
+    """The sumolib network of a `.net.xml` (internal lanes included), or a one-line error naming the file.
+
+    `options` go to `sumolib.net.readNet` (`withPrograms=True` for the signal programs)."""
+    net_file = Path(net_file)
+    try:
+        net = sumolib.net.readNet(str(net_file), withInternal=True, **options)
+    except Exception as err:  # sumolib raises SAX parse errors, KeyErrors on broken references, ...
+        raise UserError(f"{net_file}: not a network SUMO can load ({_first_line(err)})") from None
+    if not net.getEdges():
+        raise UserError(f"{net_file}: holds no edges (is it a SUMO .net.xml?)")
+    return net
+
+
+def check_route_file(route_file: Path, has_edge: Callable[[str], bool], net_name: str) -> int:
+    """Check that every edge a route file names is in the network; returns how many elements were checked."""
+    route_file = Path(route_file)
+    checked = 0
+    owners: list[str] = []  # the id of each enclosing element, for a nested <route> without one
+    try:
+        for event, elem in ET.iterparse(route_file, events=("start", "end")):
+            if event == "start":
+                owners.append(elem.get("id") or (owners[-1] if owners else ""))
+                continue
+            owner = owners.pop()
+            if elem.tag in ROUTE_ELEMENTS:
+                checked += 1
+                for attr in ROUTE_EDGE_ATTRIBUTES:
+                    for edge in (elem.get(attr) or "").split():
+                        if not has_edge(edge):
+                            raise UserError(f"{route_file}: {elem.tag} '{owner}' ({attr}) uses edge '{edge}', "
+                                            f"which is not in the network {net_name}")
+            if not owners:
+                continue
+            if elem.tag in ROUTE_ELEMENTS or elem.tag == "vType":
+                elem.clear()
+    except ET.ParseError as err:
+        raise UserError(f"{route_file}: not valid XML ({err})") from None
+    return checked
+
+
+def signal_programs(path: Path) -> dict[tuple[str, str], list[str]]:
+    """(traffic light id, program id) -> the phase states in order, of every `<tlLogic>` in a network or additional file."""
+    out: dict[tuple[str, str], list[str]] = {}
+    for _, elem in ET.iterparse(path, events=("end",)):
+        if elem.tag == "tlLogic":
+            out[(elem.get("id"), elem.get("programID"))] = [ph.get("state") for ph in elem.iter("phase")]
+            elem.clear()
+    return out
+
+
+def _first_line(err: Exception) -> str:
+    text = str(err).strip()
+    return text.splitlines()[0] if text else type(err).__name__
