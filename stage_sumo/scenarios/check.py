@@ -1,11 +1,14 @@
-"""The geometry check of a generated map: what was drawn is what netconvert built, and the ego can drive it.
+"""The geometry check of a map: what was drawn is what netconvert built, and the ego can drive it.
+
+Any scenario gets the route, spawn and raster checks; a generated map also the family's:
 
 - the ego route exists and joins up (RoadMap checks edges and connections, spawn and goal);
 - every edge the generator lays out has the drawn lane count and lane width;
 - on junction maps the conflict with the priority stream is found on the ego's lane path
   (the scripted drivers' gap acceptance and the safety measures rely on it), on the
   straight family there is none and each section turns as its drawn curvature says;
-- the world's drivable raster holds every lane's centre line and its border with the next lane.
+- the world's drivable raster holds every lane's centre line and its border with the next lane (within the
+  raster, the corridor around the route).
 """
 
 from __future__ import annotations
@@ -30,21 +33,21 @@ centre line has a slightly different radius, and netconvert trims the ends at th
 
 
 def check_map(scenario: Scenario) -> list[str]:
-    """Problems with a generated map's built network (empty: it passes). Builds the network if needed."""
+    """Problems with a map's network (empty: it passes); the family checks for a generated one. Builds it if needed."""
     from stage_sumo.sim.junction import JunctionModel
     from stage_sumo.sim.lanes import LanePath
     from stage_sumo.sim.netbuild import build_network
     from stage_sumo.sim.roadmap import RoadMap
     from stage_sumo.errors import UserError
 
-    if not scenario.generated:
-        return ["not a generated map (scenario.yaml has no 'generated' section)"]
-    gen = generator(scenario.generated["family"])
-    params = scenario.generated["parameters"]
     try:
         roadmap = RoadMap(build_network(scenario), scenario)
     except UserError as err:
         return [f"ego route: {err}"]
+    if not scenario.generated:  # a scenario of the user's own network: what holds for every map
+        return _spawn_and_raster(roadmap)
+    gen = generator(scenario.generated["family"])
+    params = scenario.generated["parameters"]
     problems = []
     for edge, (lanes, width) in gen.lane_layout(params).items():
         got = roadmap.lanes_of_edge(edge)
@@ -53,10 +56,7 @@ def check_map(scenario: Scenario) -> list[str]:
         for lane in got:
             if abs(lane.width - width) > WIDTH_TOLERANCE_M:
                 problems.append(f"lane {lane.id}: width {lane.width:.2f} m built, {width:.2f} m drawn")
-    x, y, _ = roadmap.spawn_pose()
-    if not roadmap.on_drivable(x, y):
-        problems.append("the ego's spawn point is off the road")
-    problems += _off_road_spots(roadmap)
+    problems += _spawn_and_raster(roadmap)
     path = LanePath.build(roadmap, roadmap.default_lane_path())
     models = [JunctionModel(roadmap, path, a, b, scenario.ego.width_m) for a, b in path.junctions]
     conflicts = [(m, c) for m in models for c in m.conflicts]
@@ -78,6 +78,12 @@ def check_map(scenario: Scenario) -> list[str]:
     return problems
 
 
+def _spawn_and_raster(roadmap) -> list[str]:
+    x, y, _ = roadmap.spawn_pose()
+    problems = [] if roadmap.on_drivable(x, y) else ["the ego's spawn point is off the road"]
+    return problems + _off_road_spots(roadmap)
+
+
 def _off_road_spots(roadmap) -> list[str]:
     """Lanes whose centre line, or whose border with the next lane of the same road, the world's drivable
     raster misses (a car driving there, or changing lanes there, would be `off_road`)."""
@@ -88,10 +94,11 @@ def _off_road_spots(roadmap) -> list[str]:
     for lane in roadmap.lanes.values():
         if lane.internal:
             continue
-        inner_border = lane.index + 1 < len(roadmap.lanes_of_edge(lane.edge_id))
+        inner_border = lane is not roadmap.lanes_of_edge(lane.edge_id)[-1]
         for offset in (0.0, lane.width / 2) if inner_border else (0.0,):
             line = Polyline(lane.line.offset(offset))
             points = line.sample(np.arange(END_MARGIN_M, line.length - END_MARGIN_M, LANE_SAMPLE_M))
+            points = points[roadmap.raster.covers(points[:, 0], points[:, 1])]  # the raster is the route's corridor
             holes = (roadmap.raster.lookup(points[:, 0], points[:, 1]) & DRIVABLE_BIT) == 0
             if holes.any():
                 where = "centre line" if offset == 0.0 else "border with the next lane"
