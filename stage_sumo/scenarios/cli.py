@@ -22,6 +22,18 @@ collect, drive, eval, bench or demo. `--scenario left_turn:random` draws a new m
 """
 
 
+DISCOVER_EXAMPLE = """\
+examples:
+  stage-sumo scenarios discover city.net.xml --out maps/city/
+  stage-sumo scenarios discover ingolstadt21.sumocfg --out maps/ingolstadt/ --count 20
+  stage-sumo collect --driver normal --scenario maps/city/ --episodes 10 --out data/city/
+
+Movements: unprotected left turns (no priority, or a permissive green 'g'), protected left turns, right
+turns and straights from multi-lane roads, at signals and at priority junctions; ranked, the kinds in
+turn. Each folder drives one movement; DIR holds a copy of the network and its route files.
+"""
+
+
 def add_parser(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("scenarios", help="generate maps of a network family, draw them, check them",
                        description=__doc__, epilog=EXAMPLE, formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -41,11 +53,21 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     s.add_argument("--seed", type=int, default=0, help="first map seed when a family is given (default 0)")
     s.add_argument("--out", required=True, help="the PNG file to write")
     s.set_defaults(func=run_show)
-    c = actions.add_parser("check", help="geometry check of generated maps (route, lanes, widths, conflicts)")
+    c = actions.add_parser("check", help="geometry check of maps (route, spawn, raster; for generated maps also lanes, widths, conflicts)")
     c.add_argument("maps", metavar="DIR|FAMILY", help="as for `show`")
     c.add_argument("--count", type=int, default=50, help="at most this many maps (default 50)")
     c.add_argument("--seed", type=int, default=0, help="first map seed when a family is given (default 0)")
     c.set_defaults(func=run_check)
+    d = actions.add_parser("discover", help="find the turns of a network (.net.xml or .sumocfg) and write them as "
+                           "ready scenario folders", epilog=DISCOVER_EXAMPLE,
+                           formatter_class=argparse.RawDescriptionHelpFormatter)
+    d.add_argument("net", metavar="NET", help="a SUMO .net.xml, or a .sumocfg (its network, route files, additional "
+                   "files and begin time are used)")
+    d.add_argument("--out", required=True, help="a new (or empty) directory for the scenario folders")
+    d.add_argument("--count", type=int, default=12, help="at most this many scenarios, best first (default 12)")
+    d.add_argument("--routes", nargs="+", metavar="FILE", help="route file(s) of background traffic (default: the "
+                   ".sumocfg's; without any: a flow per conflicting stream)")
+    d.set_defaults(func=run_discover)
     ls = actions.add_parser("list", help="the fixed scenarios and the network families")
     ls.set_defaults(func=run_list)
     p.set_defaults(func=lambda args: (p.print_help(), 2)[1])
@@ -115,6 +137,27 @@ def run_check(args: argparse.Namespace) -> int:
         print(f"{scenario.name:<22} {'ok' if not problems else 'FAILED: ' + '; '.join(problems)}")
     print(f"{len(scenarios) - failed} of {len(scenarios)} map(s) pass the geometry check")
     return 1 if failed else 0
+
+
+def run_discover(args: argparse.Namespace) -> int:
+    from stage_sumo.scenarios.discover import discover, network_files, write_discovered
+
+    files = network_files(Path(args.net), [Path(r) for r in args.routes] if args.routes else None)
+    for f in files.route_files:
+        if not f.is_file():
+            raise UserError(f"--routes: file '{f}' does not exist")
+    movements = discover(files)
+    kinds = {}
+    for m in movements:
+        kinds[m.label] = kinds.get(m.label, 0) + 1
+    print(f"{files.net_file}: {len(movements)} candidate movement(s): "
+          + ", ".join(f"{k} {v}" for k, v in sorted(kinds.items())))
+    written = write_discovered(files, movements, _count(args.count), Path(args.out))
+    print(f"{'scenario':<44} {'junction':<14} {'streams':>7} {'approach m':>10}  route")
+    for name, m in written:
+        print(f"{name:<44} {m.junction:<14} {len(m.streams):>7} {m.approach_m:>10.0f}  {' '.join(m.route)}")
+    print(f"wrote {len(written)} scenario(s) to {args.out}; use them with --scenario {args.out}")
+    return 0
 
 
 def run_list(args: argparse.Namespace) -> int:

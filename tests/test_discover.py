@@ -1,0 +1,84 @@
+"""`stage-sumo scenarios discover` on small networks built here with netconvert: it finds the left turn, the right
+turn and the straight, and the scenarios it writes run as they are with `collect` and `drive` (few steps)."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+import yaml
+
+from network_fixtures import build_city_net, write_routes
+from stage_sumo.cli import main
+from stage_sumo.scenarios.discover import discover, network_files
+
+
+@pytest.fixture(scope="module")
+def nets(tmp_path_factory) -> dict[str, Path]:
+    root = tmp_path_factory.mktemp("discover")
+    return {"signal": build_city_net(root / "signal", tls=True), "priority": build_city_net(root / "priority", tls=False)}
+
+
+def test_finds_left_right_and_straight_at_signals_and_priority_junctions(nets):
+    signal = {(m.kind, m.from_edge, m.to_edge) for m in discover(network_files(nets["signal"]))}
+    # netconvert's default program lets the left turns go on a permissive green 'g': unprotected.
+    assert ("left_permissive", "W2C", "C2N") in signal
+    assert ("right", "W2C", "C2S") in signal and ("straight", "W2C", "C2E") in signal
+    movements = discover(network_files(nets["priority"]))
+    kinds = {(m.kind, m.from_edge, m.to_edge) for m in movements}
+    # A 4-way priority junction of equal roads: lefts yield to oncoming traffic.
+    assert ("left_unprotected", "W2C", "C2N") in kinds and ("right", "W2C", "C2S") in kinds
+    assert ("straight", "W2C", "C2E") in kinds
+    assert all(not m.signalised for m in movements)
+    # Ranked, with the kinds taken in turn: an unprotected left turn first, every kind among the first three.
+    assert movements[0].kind == "left_unprotected"
+    assert {m.kind for m in movements[:3]} == {"left_unprotected", "right", "straight"}
+    left = next(m for m in movements if m.kind == "left_unprotected" and m.from_edge == "W2C")
+    assert ["E2C", "C2W"] in left.streams  # oncoming traffic crosses it
+    assert left.depart_lane == 2  # the left turn leaves from the leftmost car lane (lane 0 is the sidewalk)
+
+
+def test_written_scenarios_run_with_collect_and_drive(nets, tmp_path, tiny_checkpoint_path, capsys):
+    out = tmp_path / "maps"
+    assert main(["scenarios", "discover", str(nets["signal"]), "--out", str(out), "--count", "3"]) == 0
+    index = json.loads((out / "discovered.json").read_text())["scenarios"]
+    assert [s["kind"] for s in index] == ["left_permissive", "right", "straight"]
+    assert (out / "city.net.xml").is_file() and len([p for p in out.iterdir() if p.is_dir()]) == 3
+    first = yaml.safe_load((out / index[0]["name"] / "scenario.yaml").read_text())
+    assert first["network"] == {"net_file": "../city.net.xml"} and first["traffic"]["flows"]
+    data = tmp_path / "data"
+    assert main(["collect", "--driver", "normal", "--scenario", str(out / index[2]["name"]), "--episodes", "1",
+                 "--out", str(data), "--no-progress"]) == 0
+    manifest = json.loads((data / "manifest.json").read_text())
+    assert manifest["episodes"] and all(e["steps"] > 0 for e in manifest["episodes"])
+    report = tmp_path / "drive.json"
+    assert main(["drive", "--scenario", str(out / index[1]["name"]), "--checkpoint", str(tiny_checkpoint_path),
+                 "--headless", "--episodes", "1", "--report", str(report)]) == 0
+    assert json.loads(report.read_text())["episodes"][0]["scenario"] == index[1]["name"]
+
+
+def test_a_sumocfg_brings_its_route_files_and_begin_time(nets, tmp_path):
+    folder = nets["priority"].parent
+    write_routes(folder / "city.rou.xml", [["N2C", "C2S"]])
+    cfg = folder / "city.sumocfg"
+    cfg.write_text('<configuration><input><net-file value="city.net.xml"/><route-files value="city.rou.xml"/>'
+                   '</input><time><begin value="3600"/></time></configuration>\n')
+    out = tmp_path / "maps"
+    assert main(["scenarios", "discover", str(cfg), "--out", str(out), "--count", "1"]) == 0
+    (folder_out,) = [p for p in out.iterdir() if p.is_dir()]
+    traffic = yaml.safe_load((folder_out / "scenario.yaml").read_text())["traffic"]
+    assert traffic["route_files"] == ["../city.rou.xml"] and traffic["begin_s"] == 3600.0 and "flows" not in traffic
+
+
+def test_bad_net_is_one_line_and_writes_nothing(tmp_path):
+    bad = tmp_path / "broken.net.xml"
+    bad.write_text("<net><edge")
+    out = tmp_path / "maps"
+    proc = subprocess.run([sys.executable, "-m", "stage_sumo.cli", "scenarios", "discover", str(bad), "--out", str(out)],
+                          capture_output=True, text=True)
+    lines = proc.stderr.strip().splitlines()
+    assert proc.returncode == 2 and len(lines) == 1 and "broken.net.xml: not a network SUMO can load" in lines[0]
+    assert not out.exists() and not [p for p in tmp_path.iterdir() if ".partial-" in p.name]
