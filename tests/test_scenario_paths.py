@@ -53,7 +53,7 @@ def test_drive(city_yaml, tiny_checkpoint_path, tmp_path):
 def test_eval(city_yaml, tiny_checkpoint_path, tmp_path):
     out = tmp_path / "report"
     assert main(["eval", "--no-progress", "--checkpoint", str(tiny_checkpoint_path), "--scenario", str(city_yaml),
-                 "--seeds", "1", "--styles", "0", "--aggressiveness", "0.5", "--imitation-episodes", "0",
+                 "--seeds", "1", "--styles", "-1", "1", "--aggressiveness", "0.5", "--imitation-episodes", "0",
                  "--max-steps", "10", "--out", str(out)]) == 0
     assert json.loads((out / "results.json").read_text())["scenarios"] == ["city_evening"]
 

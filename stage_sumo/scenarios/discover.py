@@ -193,19 +193,13 @@ def _movement(net, node, conn, permissive: dict[str, set[int]]) -> Movement | No
         kind = "straight"
     else:
         return None
-    before, approach = _extend(net, from_edge, backwards=True)
+    before, approach, start_lane = _extend(conn.getFromLane(), backwards=True)
     if approach < MIN_APPROACH_M:
         return None
-    after, exit_m = _extend(net, to_edge, backwards=False)
+    after, exit_m, _ = _extend(conn.getToLane(), backwards=False)
     route = [e.getID() for e in before] + [e.getID() for e in after]
     first = before[0]
-    # The ego starts on the lane the movement leaves from when it starts on that edge; else on the
-    # edge's rightmost car lane (left turns: leftmost), from where the driver changes lanes.
-    car_lanes = [l.getIndex() for l in first.getLanes() if _car(l)]
-    if first is from_edge:
-        depart_lane = conn.getFromLane().getIndex()
-    else:
-        depart_lane = car_lanes[-1] if kind.startswith("left") else car_lanes[0]
+    depart_lane = start_lane.getIndex()  # on the lane chain that leads into the movement's lane
     first_len = first.getLane(depart_lane).getLength()
     rest = approach - first_len
     depart_pos = max(0.0, first_len - max(APPROACH_M - rest, 0.0))
@@ -218,35 +212,37 @@ def _movement(net, node, conn, permissive: dict[str, set[int]]) -> Movement | No
                     streams=_conflicting_streams(node, conn))
 
 
-def _extend(net, edge, backwards: bool) -> tuple[list, float]:
-    """The edge plus straight-on neighbours (before or after it) until APPROACH_M / EXIT_M are covered."""
+def _extend(lane, backwards: bool) -> tuple[list, float, object]:
+    """The lane's edge plus the edges before (or after) it, following straight-on lane connections, until
+    APPROACH_M / EXIT_M are covered; returns the edges, their length and the first (last) lane.
+
+    Following lanes, not edges, keeps the ego on one lane chain into the movement: no lane change is
+    needed on the way (a lane that does not lead into the movement's lane ends the approach there)."""
     need = APPROACH_M if backwards else EXIT_M
-    edges, total = [edge], _car_length(edge)
+    edges, total = [lane.getEdge()], _car_length(lane.getEdge())
     while total < need and len(edges) <= MAX_EXTRA_EDGES:
-        nxt = _straight_neighbour(edges[0] if backwards else edges[-1], backwards)
-        if nxt is None or nxt in edges:
+        nxt = _straight_lane(lane, backwards)
+        if nxt is None or nxt.getEdge() in edges:
             break
-        edges.insert(0, nxt) if backwards else edges.append(nxt)
-        total += _car_length(nxt)
-    return edges, total
+        lane = nxt
+        edges.insert(0, lane.getEdge()) if backwards else edges.append(lane.getEdge())
+        total += _car_length(lane.getEdge())
+    return edges, total, lane
 
 
 def _car_length(edge) -> float:
     return max((l.getLength() for l in edge.getLanes() if _car(l)), default=0.0)
 
 
-def _straight_neighbour(edge, backwards: bool):
-    """The edge that leads straight into `edge` (backwards) or that `edge` leads straight into, if any."""
-    options = []
-    pairs = edge.getIncoming().items() if backwards else edge.getOutgoing().items()
-    for other, conns in pairs:
-        if other.getFunction():
-            continue
-        for c in conns:
-            if c.getDirection().lower() == "s" and _car(c.getFromLane()) and _car(c.getToLane()):
-                options.append(other)
-                break
-    return min(options, key=lambda e: (-e.getPriority(), e.getID())) if options else None
+def _straight_lane(lane, backwards: bool):
+    """The car lane leading straight into `lane` (backwards) or that `lane` leads straight into, if any."""
+    if backwards:
+        options = [c.getFromLane() for c in lane.getIncomingConnections() if c.getDirection().lower() == "s"
+                   and not c.getFrom().getFunction() and _car(c.getFromLane())]
+    else:
+        options = [c.getToLane() for c in lane.getOutgoing() if c.getDirection().lower() == "s"
+                   and not c.getTo().getFunction() and _car(c.getToLane())]
+    return min(options, key=lambda l: (-l.getEdge().getPriority(), l.getID())) if options else None
 
 
 def _conflicting_streams(node, conn) -> list[list[str]]:
