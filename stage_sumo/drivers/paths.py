@@ -35,11 +35,21 @@ def route_lane_path(roadmap: RoadMap, start_lane: str, preferred_index: dict[str
         chains = [c for c in roadmap.lane_successors(current, next_edge) if c]
         if not chains:
             raise ValueError(f"lane {current} does not connect to {next_edge}")
+        rest = tuple(route[route.index(next_edge) + 1:])
+        # Where a road widens, keep to lanes from which the rest of the route can be driven without a lane change.
+        chains = [c for c in chains if _reaches(roadmap, c[-1], rest)] or chains
         want = preferred_index.get(next_edge, roadmap.lanes[current].index)
         chain = min(chains, key=lambda c: (abs(_index_of(c[-1]) - want), _index_of(c[-1])))
         ids.extend(chain)
         current = chain[-1]
     return LanePath.build(roadmap, ids)
+
+
+def _reaches(roadmap: RoadMap, lane_id: str, rest: tuple[str, ...]) -> bool:
+    """Whether lane connections lead from `lane_id` through every edge of `rest` in turn."""
+    if not rest:
+        return True
+    return any(_reaches(roadmap, chain[-1], rest[1:]) for chain in roadmap.lane_successors(lane_id, rest[0]) if chain)
 
 
 def _index_of(lane_id: str) -> int:
