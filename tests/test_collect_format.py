@@ -106,7 +106,7 @@ def test_rows_are_consistent_steps_of_one_episode(dataset):
         assert df["lane_id"].str.len().gt(0).all()
         ego = np.stack(df["obs_ego"].to_numpy())
         assert np.allclose(ego[:, 0], df["speed"], atol=1e-4) and np.allclose(ego[:, 3], df["lane_offset"], atol=1e-4)
-        bev = np.stack(df["obs_bev"].to_numpy()).reshape(n, 4, 64, 64)
+        bev = np.stack(df["obs_bev"].to_numpy()).reshape(n, 5, 64, 64)
         assert set(np.unique(bev)) <= {0, 255} and bev[:, 0].any()
 
 

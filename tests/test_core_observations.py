@@ -38,10 +38,30 @@ def test_bev_sizes_follow_the_config():
     with World("straight") as world:
         world.reset(seed=1)
         obs = ObservationBuilder(config).build(world)
-    assert obs["bev"].shape == (4, 32, 32)
+    assert obs["bev"].shape == (5, 32, 32)
+    assert obs["ego"].shape == (14,)
     assert obs["lidar"].shape == (36,)
     assert obs["route"].shape == (5, 2)
     assert obs["history"].shape == (3, 10, 4)
+
+
+def test_without_traffic_signals_the_observations_are_those_of_spec_version_2():
+    """Checkpoints trained before signals were observed get the 9-value ego vector and the 4-channel BEV,
+    value for value the first entries of the current observations."""
+    old, new = ObservationConfig(traffic_signals=False), ObservationConfig()
+    assert observation_spec(old)["ego"]["shape"] == [9] and observation_spec(old)["bev"]["shape"] == [4, 64, 64]
+    with World("left_turn") as world:
+        world.reset(seed=3)
+        follower = RouteFollower(world, target_speed=8.0)
+        for _ in range(20):
+            world.step(follower.action())
+        obs_old, obs_new = ObservationBuilder(old).build(world), ObservationBuilder(new).build(world)
+    assert obs_old["ego"].shape == (9,) and obs_old["bev"].shape == (4, 64, 64)
+    np.testing.assert_array_equal(obs_old["ego"], obs_new["ego"][:9])
+    np.testing.assert_array_equal(obs_old["bev"], obs_new["bev"][:4])
+    # No signal on left_turn: flags 0, the stop line at the range, nothing drawn.
+    np.testing.assert_array_equal(obs_new["ego"][9:], [0, 0, 0, 0, new.signal_range_m])
+    assert obs_new["bev"][4].max() == 0
 
 
 def test_bev_shows_road_ahead_and_route_but_not_the_ego():

@@ -13,6 +13,7 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 
+from signal_fixtures import NS_GREEN, hold_phase, signal_scenario
 from stage_sumo.drivers.scripted import ScriptedDriver
 from stage_sumo.observations import ObservationBuilder, ObservationConfig
 from stage_sumo.observations.reference import ReferenceObservationBuilder
@@ -27,13 +28,15 @@ CONFIGS = {
 }
 
 
-def record(name: str, steps: int, seed: int) -> list[SimpleNamespace]:
+def record(name: str, steps: int, seed: int, on_reset=None) -> list[SimpleNamespace]:
     """What a builder reads (state, history, road map) after each step of a scripted episode run."""
     frames = []
     with World(name) as world:
         driver = ScriptedDriver("aggressive")
         episode_seed = seed
         world.reset(episode_seed)
+        if on_reset is not None:
+            on_reset(world)
         driver.reset(world, episode_seed)
         for _ in range(steps):
             state = world.step(driver.act(world))
@@ -46,8 +49,12 @@ def record(name: str, steps: int, seed: int) -> list[SimpleNamespace]:
     return frames
 
 
-@pytest.fixture(scope="module", params=["left_turn", "right_turn", "straight"])
-def frames(request):
+@pytest.fixture(scope="module", params=["left_turn", "right_turn", "straight", "signal_cross"])
+def frames(request, tmp_path_factory):
+    if request.param == "signal_cross":  # red for the ego's first 12 s: the stop line is drawn on the way in
+        folder = signal_scenario(tmp_path_factory.mktemp("signal_cross"),
+                                 flows="[{id: oncoming, route: [E2C, C2W], vehicles_per_hour: 900}]")
+        return record(str(folder), steps=220, seed=3, on_reset=lambda world: hold_phase(world, NS_GREEN, 12.0))
     return record(request.param, steps=220, seed=3)
 
 
@@ -76,11 +83,12 @@ def assert_same(fast: dict, ref: dict, where: str) -> None:
 def test_fast_observations_equal_the_reference_on_recorded_states(frames, config_name):
     config = CONFIGS[config_name]
     fast, ref = ObservationBuilder(config), ReferenceObservationBuilder(config)
-    vehicle_px = lidar_on_vehicles = 0
+    vehicle_px = lidar_on_vehicles = stop_line_px = 0
     for i, frame in enumerate(frames):
         f, r = fast.build(frame), ref.build(frame)
         assert_same(f, r, f"step {i}")
         vehicle_px += int((r["bev"][3] > 0).sum())
+        stop_line_px += int((r["bev"][4] > 0).sum())
     rng = np.random.default_rng(0)
     for i, frame in enumerate(frames[::10]):
         busy = crowded(frame, rng)
@@ -90,3 +98,5 @@ def test_fast_observations_equal_the_reference_on_recorded_states(frames, config
             busy.state, traffic=TrafficSnapshot.empty()))).sum())
     # The comparison covered what matters: vehicles in the raster and beams stopped by vehicles.
     assert vehicle_px > 0 and lidar_on_vehicles > 0
+    if frames[0].roadmap.scenario.name == "signal_cross":
+        assert stop_line_px > 0

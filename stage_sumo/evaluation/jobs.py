@@ -107,7 +107,7 @@ def close_worlds() -> None:
 def _world(scenario: str, seed: int):
     """The job's World (a per-episode family: the map of this seed); one SUMO per process.
 
-    Conflicts and wrong way are recorded, not ended on: the strict completion is read up to the first
+    Conflicts, wrong way and red lights are recorded, not ended on: the strict completion is read up to the first
     failure, the lenient one (as before they were measured) where the episode ends.
     """
     global _WORLDS
@@ -115,7 +115,8 @@ def _world(scenario: str, seed: int):
     from stage_sumo.sim.world import WorldConfig
 
     if _WORLDS is None:
-        _WORLDS = EpisodeWorlds(config=WorldConfig(conflict_ends_episode=False, wrong_way_ends_episode=False))
+        _WORLDS = EpisodeWorlds(config=WorldConfig(conflict_ends_episode=False, wrong_way_ends_episode=False,
+                                                     red_light_ends_episode=False))
     return _WORLDS.get(scenario, seed)
 
 

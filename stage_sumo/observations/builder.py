@@ -18,12 +18,13 @@ import math
 
 import numpy as np
 
-from stage_sumo.observations.reference import ReferenceObservationBuilder
+from stage_sumo.observations.reference import ReferenceObservationBuilder, stop_line_boxes
 from stage_sumo.observations.spec import BEV_CHANNELS, ObservationConfig
 from stage_sumo.sim.roadmap import DRIVABLE_BIT, MARKING_BIT, ROUTE_BIT, WorldRaster
 from stage_sumo.sim.world import TrafficSnapshot, World, WorldState
 
 _VEHICLES = BEV_CHANNELS.index("vehicles")
+_STOP_LINE = BEV_CHANNELS.index("stop_line")
 _TWO_PI = 2 * math.pi
 
 
@@ -71,15 +72,18 @@ class ObservationBuilder(ReferenceObservationBuilder):
         fwd, left = self._fwd_rows, self._left_cols
         index = self._raster_index(raster, ego.x, ego.y, fwd * cos_h, left * -sin_h, fwd * -sin_h, left * -cos_h)
         bits = np.take(raster.layers.reshape(-1), index.reshape(-1), mode="clip")
-        out = np.empty((len(BEV_CHANNELS), n * n), dtype=np.uint8)
+        channels = len(c.bev_channels)
+        out = np.empty((channels, n * n), dtype=np.uint8)
         # Channels as 0/1 first (the raster's bits, then the vehicles), then 0/255 in one pass: -1 wraps to 255.
         np.bitwise_and(bits, DRIVABLE_BIT, out=out[0])
         for channel, bit in ((1, MARKING_BIT), (2, ROUTE_BIT)):
             np.right_shift(bits, bit.bit_length() - 1, out=out[channel])
             out[channel] &= 1
         out[_VEHICLES] = self._vehicle_layer(s.traffic, ego)
+        if c.traffic_signals:  # stop lines are boxes too
+            out[_STOP_LINE] = self._vehicle_layer(stop_line_boxes(s.signal, c.signal_range_m), ego)
         np.negative(out, out=out)
-        return out.reshape(len(BEV_CHANNELS), n, n)
+        return out.reshape(channels, n, n)
 
     def _pixel_window(self, size: int) -> tuple[np.ndarray, np.ndarray]:
         """Row and column offsets [size * size] of a square pixel window (cached per size)."""

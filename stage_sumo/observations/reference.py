@@ -14,9 +14,34 @@ import numpy as np
 from stage_sumo.observations.spec import BEV_CHANNELS, ObservationConfig, observation_spec
 from stage_sumo.sim.geometry import to_ego_frame, wrap_angle
 from stage_sumo.sim.roadmap import DRIVABLE_BIT, MARKING_BIT, ROUTE_BIT
+from stage_sumo.sim.signals import STOP_LINE_DEPTH_M, SignalStep
 from stage_sumo.sim.world import TrafficSnapshot, World, WorldState
 
 _VEHICLES = BEV_CHANNELS.index("vehicles")
+_STOP_LINE = BEV_CHANNELS.index("stop_line")
+
+
+def signal_features(signal: SignalStep, range_m: float) -> list[float]:
+    """`SIGNAL_FEATURES` of a signal step: red, amber, green, must_yield flags and the capped stop-line distance."""
+    if signal.tls_id is None or not signal.distance_m <= range_m:
+        return [0.0, 0.0, 0.0, 0.0, float(range_m)]
+    return [float(signal.red), float(signal.amber), float(signal.green), float(signal.must_yield),
+            float(signal.distance_m)]
+
+
+def stop_line_boxes(signal: SignalStep, range_m: float) -> TrafficSnapshot:
+    """The stop lines to draw as oriented boxes (centre, lane direction, depth, lane width); empty if none in range."""
+    lines = signal.stop_lines if signal.tls_id is not None and signal.distance_m <= range_m else ()
+    if not lines:
+        return TrafficSnapshot.empty()
+    heading = np.array([ln.stop_heading for ln in lines])
+    back = STOP_LINE_DEPTH_M / 2  # the line lies just before the lane's end
+    return TrafficSnapshot(
+        ids=[ln.from_lane for ln in lines],
+        x=np.array([ln.stop_x for ln in lines]) - back * np.cos(heading),
+        y=np.array([ln.stop_y for ln in lines]) - back * np.sin(heading),
+        heading=heading, speed=np.zeros(len(lines)), length=np.full(len(lines), STOP_LINE_DEPTH_M),
+        width=np.array([ln.lane_width for ln in lines]))
 
 
 class ReferenceObservationBuilder:
@@ -50,8 +75,11 @@ class ReferenceObservationBuilder:
 
     # -- pieces -------------------------------------------------------------
     def ego_vector(self, s: WorldState) -> np.ndarray:
-        return np.array([s.ego.speed, s.ego.accel, s.ego.yaw_rate, s.lane_offset, s.heading_error,
-                         s.dist_left_edge, s.dist_right_edge, s.speed_limit, s.progress_fraction], dtype=np.float32)
+        values = [s.ego.speed, s.ego.accel, s.ego.yaw_rate, s.lane_offset, s.heading_error,
+                  s.dist_left_edge, s.dist_right_edge, s.speed_limit, s.progress_fraction]
+        if self.config.traffic_signals:
+            values += signal_features(s.signal, self.config.signal_range_m)
+        return np.array(values, dtype=np.float32)
 
     def bev(self, world: World, s: WorldState) -> np.ndarray:
         c = self.config
@@ -60,11 +88,13 @@ class ReferenceObservationBuilder:
         wx = ego.x + self._bev_fwd * cos_h - self._bev_left * sin_h
         wy = ego.y + self._bev_fwd * sin_h + self._bev_left * cos_h
         bits = world.roadmap.raster.lookup(wx, wy)
-        out = np.empty((len(BEV_CHANNELS), c.bev_size_px, c.bev_size_px), dtype=np.uint8)
+        out = np.empty((len(c.bev_channels), c.bev_size_px, c.bev_size_px), dtype=np.uint8)
         out[0] = bits & DRIVABLE_BIT
         out[1] = (bits & MARKING_BIT) >> 1
         out[2] = (bits & ROUTE_BIT) >> 2
         out[_VEHICLES] = self._vehicle_layer(s.traffic, ego)
+        if c.traffic_signals:  # the same box rasteriser as the vehicles
+            out[_STOP_LINE] = self._vehicle_layer(stop_line_boxes(s.signal, c.signal_range_m), ego)
         out *= 255
         return out
 

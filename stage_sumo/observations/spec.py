@@ -4,15 +4,28 @@ from __future__ import annotations
 
 from dataclasses import asdict, dataclass
 
-EGO_FEATURES = (
+BASE_EGO_FEATURES = (
     "speed_mps", "accel_mps2", "yaw_rate_radps", "lane_offset_m", "heading_error_rad",
     "dist_left_edge_m", "dist_right_edge_m", "speed_limit_mps", "progress_fraction",
 )
-BEV_CHANNELS = ("drivable", "lane_markings", "route", "vehicles")
+SIGNAL_FEATURES = ("signal_red", "signal_amber", "signal_green", "signal_must_yield", "stop_line_m")
+"""The signal governing the ego's next link (`WorldState.signal`), appended to the ego vector with
+`traffic_signals`: one-hot-ish flags (red = red or red+amber; green = any green; must_yield = a permissive
+green `g`/`s`, set with green), all 0 without a signal within `signal_range_m`; and the metres from the
+ego's front to its stop line, `signal_range_m` when there is none that near."""
+EGO_FEATURES = BASE_EGO_FEATURES + SIGNAL_FEATURES
+"""The ego vector of the default (current) spec."""
+BASE_BEV_CHANNELS = ("drivable", "lane_markings", "route", "vehicles")
+BEV_CHANNELS = BASE_BEV_CHANNELS + ("stop_line",)
+"""BEV channels of the default spec: `stop_line` draws the stop lines of the next signal's approach whose
+links say stop (red or amber), `sim.signals.STOP_LINE_DEPTH_M` deep across each lane."""
 HISTORY_FEATURES = ("x_m", "y_m", "heading_rad", "speed_mps")
-OBSERVATION_SPEC_VERSION = 2
+OBSERVATION_SPEC_VERSION = 3
 """Bumped when a default shape changes (written to every manifest as `observation_spec_version`).
-2: `history_vehicles` 4 -> 8 (the [9, 10, 4] history; see ObservationConfig.history_vehicles)."""
+2: `history_vehicles` 4 -> 8 (the [9, 10, 4] history; see ObservationConfig.history_vehicles).
+3: traffic signals: the ego vector gains `SIGNAL_FEATURES` ([14]) and the BEV the `stop_line` channel
+([5, 64, 64]); see ObservationConfig.traffic_signals. Checkpoints and datasets of earlier versions keep
+their shapes: `drivers.policy.observation_config_for` rebuilds the config their spec describes."""
 
 
 @dataclass(frozen=True)
@@ -36,12 +49,27 @@ class ObservationConfig:
     the conflict zone within 4 s) events before the ego enters, the 4 nearest include it in 89.9 %,
     the 24 m BEV in 25.4 %, the 50 m lidar in 57.2 % (missed ones: median 72 m away); the 8 nearest
     include it in 100 % (scripts/measure_yield_visibility.py, 8 episodes, docs/results/perception)."""
+    traffic_signals: bool = True
+    """Observe the signal of the ego's next link: `SIGNAL_FEATURES` in the ego vector and the `stop_line`
+    BEV channel (spec version 3). False: the version-2 ego vector and BEV, for checkpoints trained on them."""
+    signal_range_m: float = 100.0
+    """A signal whose stop line is farther than this is not observed (the traffic's context range)."""
 
     def __post_init__(self):
         if self.bev_size_px < 8 or self.bev_resolution_m <= 0 or not 0 < self.bev_ego_row_fraction < 1:
             raise ValueError("bev_size_px >= 8, bev_resolution_m > 0 and 0 < bev_ego_row_fraction < 1 are required")
         if min(self.lidar_beams, self.route_points, self.history_steps) < 1 or self.history_vehicles < 0:
             raise ValueError("lidar_beams, route_points and history_steps must be >= 1")
+        if not self.signal_range_m > 0:
+            raise ValueError("signal_range_m must be > 0")
+
+    @property
+    def ego_features(self) -> tuple[str, ...]:
+        return EGO_FEATURES if self.traffic_signals else BASE_EGO_FEATURES
+
+    @property
+    def bev_channels(self) -> tuple[str, ...]:
+        return BEV_CHANNELS if self.traffic_signals else BASE_BEV_CHANNELS
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -53,9 +81,11 @@ def observation_spec(config: ObservationConfig | None = None) -> dict[str, dict]
     n = c.bev_size_px
     return {
         "bev": {
-            "column": "obs_bev", "shape": [len(BEV_CHANNELS), n, n], "dtype": "uint8",
+            "column": "obs_bev", "shape": [len(c.bev_channels), n, n], "dtype": "uint8",
             "description": (f"bird's-eye raster, heading up (row 0 farthest ahead), {c.bev_resolution_m} m/px, ego at row "
-                            f"{int(n * c.bev_ego_row_fraction)} column {n // 2}; channels {list(BEV_CHANNELS)}; values 0/255"),
+                            f"{int(n * c.bev_ego_row_fraction)} column {n // 2}; channels {list(c.bev_channels)}; values 0/255"
+                            + ("; stop_line: the next signal's stop lines while they say stop (red or amber)"
+                               if c.traffic_signals else "")),
         },
         "lidar": {
             "column": "obs_lidar", "shape": [c.lidar_beams], "dtype": "float32",
@@ -63,8 +93,10 @@ def observation_spec(config: ObservationConfig | None = None) -> dict[str, dict]
                             f"counter-clockwise from the heading, capped at {c.lidar_range_m} m"),
         },
         "ego": {
-            "column": "obs_ego", "shape": [len(EGO_FEATURES)], "dtype": "float32",
-            "description": "ego state: " + ", ".join(EGO_FEATURES),
+            "column": "obs_ego", "shape": [len(c.ego_features)], "dtype": "float32",
+            "description": "ego state: " + ", ".join(c.ego_features)
+                           + (f" (signal of the next link within {c.signal_range_m:g} m; stop_line_m capped there)"
+                              if c.traffic_signals else ""),
         },
         "route": {
             "column": "obs_route", "shape": [c.route_points, 2], "dtype": "float32",

@@ -7,11 +7,11 @@ metrics all read them from here.
 The conflicts are found geometrically from the SUMO network (every movement
 through the same junction whose centre line comes within a car's width of the
 ego's), so the same code serves the unprotected left turn, the right turn onto
-a two-lane road and any other scenario. Every foe counts, priority or not:
-SUMO's IDM vehicles do not yield to an ego that has not entered the junction.
-Edge priorities (read from the built network) only decide whose braking may be
+a two-lane road and any other scenario. Edge priorities (read from the built network) only decide whose braking may be
 read as giving way; the right of way proper (`foe_has_priority`) is SUMO's own
-junction logic (the `<request>` response matrix of the built network).
+junction logic (the `<request>` response matrix of the built network), and at a
+traffic signal the links' states decide it (`yields_to`): a foe on red does not
+come, a green with priority (`G`) goes before a permissive one (`g`).
 """
 
 from __future__ import annotations
@@ -82,6 +82,9 @@ class JunctionModel:
         priorities = edge_priorities(str(roadmap.net_file))
         ego_priority = priorities.get(incoming_edge, 0)
         ego_link = _link(roadmap, path.lane_ids[max(k - 1, 0)], path.lane_ids[k], outgoing_lane)
+        self.signal = _signal(ego_link)
+        """(signal id, link index) of the ego's movement, None if it is unsignalised."""
+        self.foe_signals: list[tuple[str, int] | None] = []
         for chain in _movements(roadmap, self.junction):
             foe_edge = roadmap.lanes[chain[0]].edge_id
             if foe_edge == incoming_edge:
@@ -91,6 +94,7 @@ class JunctionModel:
             foe_link = _link(roadmap, chain[0], chain[1], chain[-1])
             self.foe_has_priority.append(_forbids(roadmap, foe_link, ego_link))
             self.foe_must_yield.append(_forbids(roadmap, ego_link, foe_link))
+            self.foe_signals.append(_signal(foe_link))
         threshold = ego_width_m / 2 + foe_width_m / 2 + clearance_m
         ego_s = np.arange(entry_s - APPROACH_M, exit_s + DEPARTURE_M, SAMPLE_STEP_M)
         ego_s = ego_s[(ego_s >= 0) & (ego_s <= path.length)]
@@ -153,6 +157,33 @@ class JunctionModel:
             best[closer], where[closer] = d_min[closer], area_s[i[closer]]
         return on_foe & (best <= self.area_reach_m), where
 
+    def signal_state(self, state_of) -> str:
+        """The ego movement's signal state now ('' unsignalised); `state_of(tls_id, link_index) -> str`."""
+        return state_of(*self.signal) if self.signal is not None else ""
+
+    def yields_to(self, state_of=None) -> list[bool]:
+        """Per foe path: must the ego's movement give way to it now?
+
+        Unsignalised (or a signal that is off): SUMO's junction logic (`foe_has_priority`).
+        Signalised: a foe on red does not come; a higher green goes first (`G` and amber,
+        which a foe is clearing on, before a permissive `g`/`s`); between equals SUMO's
+        logic decides. `state_of(tls_id, link_index) -> str` reads the signals (None: no signals).
+        """
+        if state_of is None or (self.signal is None and not any(self.foe_signals)):
+            return list(self.foe_has_priority)
+        ego_rank = _rank(self.signal_state(state_of))
+        out = []
+        for i, sig in enumerate(self.foe_signals):
+            foe_state = state_of(*sig) if sig is not None else ""
+            foe_rank = _rank(foe_state)
+            if foe_state in _RED:
+                out.append(False)
+            elif ego_rank is None or foe_rank is None or ego_rank == foe_rank:
+                out.append(self.foe_has_priority[i])
+            else:
+                out.append(foe_rank > ego_rank)
+        return out
+
     @property
     def entry_area_s(self) -> float:
         """Arc length (on the ego's path) where the first conflict area begins."""
@@ -186,7 +217,7 @@ class JunctionModel:
 
     def arrivals(self, traffic, accel: np.ndarray | None = None, stopped_speed_mps: float = 1.0,
                  match_lateral_m: float = 1.6, match_heading_rad: float = math.radians(40.0),
-                 priority_only: bool = False) -> list[FoeArrival]:
+                 priority_only: bool = False, yield_to: list[bool] | None = None) -> list[FoeArrival]:
         """For each conflict (same order as `conflicts`), the foe that reaches it first.
 
         A vehicle on a lane that several movements start from (straight on, or
@@ -197,7 +228,10 @@ class JunctionModel:
         if it brakes (`accel`, m/s², per vehicle), so that one slowing down to
         stop at its line reads as yielding. A foe with priority that brakes is
         more likely slowing for its own turn, so its braking is not trusted.
-        `priority_only` leaves out the foes the ego does not have to yield to.
+        `priority_only` leaves out the foes the ego does not have to yield to (`foe_has_priority`);
+        `yield_to` (per foe path, e.g. `yields_to()`) does so with the signals' say, except for vehicles
+        already past their own stop line (inside the junction), which still count: having the right of
+        way is no reason to drive into someone clearing the junction.
         """
         out = [FoeArrival(math.inf, None) for _ in self.conflicts]
         if len(traffic) == 0 or not self.conflicts:
@@ -209,6 +243,8 @@ class JunctionModel:
         for foe_index, conflict_ids in by_foe.items():
             if priority_only and not self.foe_has_priority[foe_index]:
                 continue
+            clearing_only = yield_to is not None and not yield_to[foe_index]
+            foe_entry = self.foe_paths[foe_index].junctions[0][0] if self.foe_paths[foe_index].junctions else 0.0
             trust_braking = self.foe_yields[foe_index] and accel is not None
             for j, s_j in zip(*located[foe_index]):
                 front = s_j + traffic.length[j] / 2
@@ -221,7 +257,7 @@ class JunctionModel:
                         continue  # already through
                     if front >= c.foe_in_s:
                         t = 0.0
-                    elif v < stopped_speed_mps:
+                    elif v < stopped_speed_mps or (clearing_only and front < foe_entry):
                         continue
                     else:
                         t = arrival_time(c.foe_in_s - front, v, a)
@@ -260,6 +296,25 @@ def _link(roadmap: RoadMap, from_lane: str, via_or_to: str, to_lane: str | None)
                                                and not conn.getViaLaneID()):
             return conn
     return next((c for c in lane.getOutgoing() if to_lane is not None and c.getToLane().getID() == to_lane), None)
+
+
+_RED = frozenset("ru")
+
+
+def _rank(state: str) -> int | None:
+    """Signal precedence of a link state: green with priority or amber 2, permissive green 1, none/off None."""
+    if state in ("G", "y"):
+        return 2
+    if state in ("g", "s"):
+        return 1
+    return None
+
+
+def _signal(conn) -> tuple[str, int] | None:
+    """(signal id, link index) of a sumolib connection, None if unsignalised."""
+    if conn is None or not conn.getTLSID():
+        return None
+    return conn.getTLSID(), int(conn.getTLLinkIndex())
 
 
 def _forbids(roadmap: RoadMap, prohibitor, prohibited) -> bool:

@@ -24,6 +24,8 @@ through an output file at the end of each encounter, not per step.
 
 A `conflict` is braking harder than the scenario's limit by a vehicle that has the
 right of way over the ego (or follows it), or a TTC below the threshold while both move.
+A `red_light` is the ego's front crossing a stop line whose signal has shown red for
+longer than the scenario's grace time (the crossing itself is `sim.signals`' fact).
 """
 
 from __future__ import annotations
@@ -39,6 +41,7 @@ from stage_sumo.sim.junction import JunctionModel
 from stage_sumo.sim.lanes import LanePath, project_points
 from stage_sumo.sim.roadmap import Lane, RoadMap
 from stage_sumo.sim.scenario import SafetySpec
+from stage_sumo.sim.signals import RED_STATES, SignalStep
 
 TTC_STEP_S = 0.1
 """Resolution of the TTC search (one simulation step)."""
@@ -57,22 +60,29 @@ JUNCTION_WATCH_BEFORE_M = 50.0
 
 @dataclass(frozen=True)
 class SafetyEvent:
-    """A conflict or a wrong-way drive: who, when, and the measured value."""
+    """A conflict, a wrong-way drive or a red light run: who or what, when, and the measured value."""
 
     kind: str
-    """"conflict" or "wrong_way"."""
+    """"conflict", "wrong_way" or "red_light"."""
     t: float
     measure: str
-    """"decel_mps2" (the other vehicle's braking), "ttc_s", or "heading_diff_deg" (wrong way)."""
+    """"decel_mps2" (the other vehicle's braking), "ttc_s", "heading_diff_deg" (wrong way), or "red_for_s"
+    (how long the signal had shown red when the ego's front crossed its stop line; null: since before the ego
+    appeared)."""
     value: float
     vehicle_id: str | None = None
     """The other vehicle (conflicts)."""
     lane_id: str | None = None
-    """The lane driven against (wrong way)."""
+    """The lane driven against (wrong way), or the lane whose stop line was crossed (red light)."""
+    signal_id: str | None = None
+    """The traffic signal run (red light)."""
 
     def as_dict(self) -> dict:
-        return {"kind": self.kind, "t": round(self.t, 3), "measure": self.measure, "value": _finite(self.value, 3),
-                "vehicle_id": self.vehicle_id, "lane_id": self.lane_id}
+        out = {"kind": self.kind, "t": round(self.t, 3), "measure": self.measure, "value": _finite(self.value, 3),
+               "vehicle_id": self.vehicle_id, "lane_id": self.lane_id}
+        if self.signal_id is not None:
+            out["signal_id"] = self.signal_id
+        return out
 
 
 @dataclass(frozen=True)
@@ -90,6 +100,8 @@ class SafetyStep:
     conflict: SafetyEvent | None = None
     """This step is in conflict (whether or not the episode ends on it)."""
     wrong_way: SafetyEvent | None = None
+    red_light: SafetyEvent | None = None
+    """The ego's front crossed a stop line on red at this step (whether or not the episode ends on it)."""
 
 
 @dataclass
@@ -124,6 +136,7 @@ class _Tally:
     max_decel_caused: float = 0.0
     min_pet_s: float = math.inf
     conflicts: int = 0
+    red_lights: int = 0
     events: list = field(default_factory=list)
     in_conflict_with: set = field(default_factory=set)
 
@@ -136,6 +149,9 @@ class SafetyMonitor:
         self.roadmap, self.spec, self.params = roadmap, spec, params
         self.step_length_s = step_length_s
         self.decel_limit_mps2 = spec.conflict_decel_limit(idm_decel_mps2)
+        self.signal_state_of = None
+        """`sim.signals.RouteSignals.state_of` where the route has signals (the world sets it): who has the
+        right of way at a signalised junction depends on the signals' states (`JunctionModel.yields_to`)."""
         self._movements = self._route_movements()
         self._lane_lines: dict = {}
         self.reset()
@@ -175,10 +191,13 @@ class SafetyMonitor:
         self._rear_passes: dict[str, tuple[list, list]] = {}
 
     # -- per step -----------------------------------------------------------------------------
-    def measure(self, t: float, ego: EgoState, lane: Lane | None, traffic) -> SafetyStep:
-        """The measures at time t (s) for the ego on `lane` (None: on no lane) among `traffic`."""
+    def measure(self, t: float, ego: EgoState, lane: Lane | None, traffic,
+                signal: SignalStep | None = None) -> SafetyStep:
+        """The measures at time t (s) for the ego on `lane` (None: on no lane) among `traffic`;
+        `signal`: the world's signal step (its stop-line crossing is judged here)."""
         spec = self.spec
         wrong = self._wrong_way(t, ego)
+        red = self._red_light(t, signal)
         movement = self._active_movement(ego, lane)
         ego_path = None
         if movement is not None and lane is not None and lane.internal:
@@ -205,7 +224,7 @@ class SafetyMonitor:
                 j = int(close[np.argmin(ttc[close])])
                 conflict = SafetyEvent("conflict", t, "ttc_s", float(ttc[j]), vehicle_id=traffic.ids[j])
 
-        step = SafetyStep(pet_s=pet, conflict=conflict, wrong_way=wrong)
+        step = SafetyStep(pet_s=pet, conflict=conflict, wrong_way=wrong, red_light=red)
         if len(traffic):
             k = int(np.argmin(ttc))
             in_path = np.flatnonzero(vehicle_in_path)
@@ -214,7 +233,7 @@ class SafetyMonitor:
                 min_ttc_s=float(ttc[k]), ttc_vehicle=traffic.ids[k] if math.isfinite(ttc[k]) else None,
                 max_drac_mps2=float(drac.max()), max_decel_caused=float(decel[d]) if d >= 0 else 0.0,
                 decel_vehicle=traffic.ids[d] if d >= 0 and decel[d] > 0 else None,
-                pet_s=pet, conflict=conflict, wrong_way=wrong)
+                pet_s=pet, conflict=conflict, wrong_way=wrong, red_light=red)
         self._tally_step(step, in_conflict)
         return step
 
@@ -232,6 +251,18 @@ class SafetyMonitor:
         tl.in_conflict_with |= in_conflict
         if step.wrong_way is not None and not any(e.kind == "wrong_way" for e in tl.events):
             tl.events.append(step.wrong_way)
+        if step.red_light is not None:  # one per stop line crossed
+            tl.red_lights += 1
+            tl.events.append(step.red_light)
+
+    def _red_light(self, t: float, signal: SignalStep | None) -> SafetyEvent | None:
+        crossed = signal.crossed if signal is not None else None
+        if crossed is None or crossed.state not in RED_STATES or not crossed.state:
+            return None
+        if crossed.state_for_s <= self.spec.red_light_grace_s:
+            return None
+        return SafetyEvent("red_light", t, "red_for_s", crossed.state_for_s, lane_id=crossed.from_lane,
+                           signal_id=crossed.tls_id)
 
     def _wrong_way(self, t: float, ego: EgoState) -> SafetyEvent | None:
         hit = self.roadmap.opposing_lane(ego.x, ego.y, ego.heading, math.radians(self.spec.wrong_way_angle_deg))
@@ -307,11 +338,12 @@ class SafetyMonitor:
             half = self.params.length_m / 2
             front, rear = self._s + half, self._s - half
             jm = movement.model
+            yields = jm.yields_to(self.signal_state_of)
             for c in jm.conflicts:
                 idx, s = located.get(c.foe, (np.zeros(0, dtype=int), np.zeros(0)))
                 if not len(idx):
                     continue
-                if jm.foe_has_priority[c.foe]:
+                if yields[c.foe]:
                     priority[idx] = True
                 if jm.foe_must_yield[c.foe]:
                     must_yield[idx] = True
@@ -373,7 +405,10 @@ class SafetyMonitor:
             return
         self._entered.add(movement.model.junction)
         rec.entry_speed = float(ego.speed)
-        arrivals = movement.model.arrivals(traffic, accel=None, priority_only=True)
+        if self.signal_state_of is None:
+            arrivals = movement.model.arrivals(traffic, accel=None, priority_only=True)
+        else:
+            arrivals = movement.model.arrivals(traffic, accel=None, yield_to=movement.model.yields_to(self.signal_state_of))
         rec.accepted_gap_s = float(min([a.time_s for a in arrivals] + [math.inf]))
 
     # -- episode ------------------------------------------------------------------------------
@@ -389,6 +424,7 @@ class SafetyMonitor:
             "max_drac_mps2": round(tl.max_drac_mps2, 3),
             "min_pet_s": _finite(tl.min_pet_s, 3),
             "conflicts": int(tl.conflicts),
+            "red_lights": int(tl.red_lights),
             "safety_events": [e.as_dict() for e in tl.events],
         }
 
@@ -396,7 +432,7 @@ class SafetyMonitor:
 GAP_CAP_S = 30.0
 """`accepted_gap_s` in reports when no priority vehicle was coming (+inf; JSON has no infinity)."""
 REPORT_KEYS = ("entry_speed", "stopped_before_junction", "accepted_gap_s", "max_decel_caused", "min_ttc_s",
-               "max_drac_mps2", "min_pet_s", "conflicts")
+               "max_drac_mps2", "min_pet_s", "conflicts", "red_lights")
 """The per-episode safety numbers every report carries (plus the list `safety_events`)."""
 
 

@@ -122,11 +122,25 @@ class SafetySpec:
     """Slower than this before the first conflict area counts as `stopped_before_junction`."""
     ttc_horizon_s: float = 5.0
     """Time-to-collision is searched this far ahead; beyond it TTC is +inf."""
+    red_light_grace_s: float = 0.0
+    """The ego's front crossing a stop line whose signal has shown red (or red+amber) for longer than this is
+    `red_light`; within it the crossing is tolerated (as enforcement cameras' grace time). 0: none."""
+    red_light_ends_episode: bool = True
+    """False: running a red light is only recorded (counted, flagged per step) and the episode goes on."""
 
     def conflict_decel_limit(self, idm_decel_mps2: float) -> float:
         if self.conflict_decel_mps2 is not None:
             return self.conflict_decel_mps2
         return idm_decel_mps2 + self.conflict_decel_margin_mps2
+
+
+@dataclass(frozen=True)
+class SignalSpec:
+    """Traffic signals of the network (`signals:` in scenario.yaml; every key optional)."""
+
+    random_offset: bool = True
+    """Start each signal at a point of its cycle drawn from the episode seed (the same seed, the same point);
+    False: the programs run as the network defines them (their own offsets), every episode alike."""
 
 
 @dataclass(frozen=True)
@@ -140,6 +154,7 @@ class Scenario:
     episode_length_s: float = 45.0
     netconvert_options: tuple[str, ...] = ()
     safety: SafetySpec = field(default_factory=SafetySpec)
+    signals: SignalSpec = field(default_factory=SignalSpec)
     generated: dict | None = None
     """For a map written by a network-family generator: family, seed, generator version and the drawn
     parameters (the `generated` section of scenario.yaml, see `stage_sumo.scenarios`); None otherwise."""
@@ -297,6 +312,9 @@ def _parse(raw: dict, yaml_path: Path) -> Scenario:
     )
     t.finish()
     safety = _parse_safety(top.take("safety", dict, {}), f"{yaml_path}:safety")
+    sig = _Reader(top.take("signals", dict, {}), f"{yaml_path}:signals")
+    signals = SignalSpec(random_offset=sig.take("random_offset", bool, True))
+    sig.finish()
     generated = top.take("generated", dict, None)
     if generated is not None and not all(k in generated for k in ("family", "seed", "parameters")):
         raise UserError(f"{yaml_path}:generated: needs family, seed and parameters (written by "
@@ -304,15 +322,16 @@ def _parse(raw: dict, yaml_path: Path) -> Scenario:
     top.finish()
     return Scenario(name=name, folder=folder, sources=tuple(sources), ego=ego, traffic=traffic,
                     description=description, episode_length_s=episode_length_s,
-                    netconvert_options=netconvert_options, safety=safety, generated=generated)
+                    netconvert_options=netconvert_options, safety=safety, signals=signals,
+                    generated=generated)
 
 
 def _parse_safety(raw: Any, where: str) -> SafetySpec:
-    """The `safety:` section: non-negative numbers (a positive angle and horizon), one boolean."""
+    """The `safety:` section: non-negative numbers (a positive angle and horizon), and the `*_ends_episode` booleans."""
     r = _Reader(raw, where)
     values: dict[str, Any] = {}
     for f in dataclasses.fields(SafetySpec):
-        if f.name == "conflict_ends_episode":
+        if f.type in (bool, "bool"):
             values[f.name] = r.take(f.name, bool, f.default)
             continue
         value = r.take(f.name, float, f.default)

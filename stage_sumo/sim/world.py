@@ -6,8 +6,9 @@ SUMO advances the traffic, and the world reads the traffic back through one
 context subscription around the ego (per-vehicle queries are slow over TraCI).
 Collisions are detected here with oriented boxes, because SUMO does not reliably
 report junction collisions of remote-controlled vehicles; beside them the
-surrogate safety measures (TTC, DRAC, PET, forced braking) and the `conflict`
-and `wrong_way` events come from `sim.safety`, every step.
+surrogate safety measures (TTC, DRAC, PET, forced braking) and the `conflict`,
+`wrong_way` and `red_light` events come from `sim.safety`, every step; the signal
+governing the ego's next link is read by `sim.signals`.
 
 One process holds one SUMO: libsumo is a process-wide singleton.
 """
@@ -29,14 +30,17 @@ from stage_sumo.sim.netbuild import build_network
 from stage_sumo.sim.roadmap import RoadMap
 from stage_sumo.sim.safety import SafetyEvent, SafetyMonitor, SafetyStep
 from stage_sumo.sim.scenario import Scenario, load_scenario
+from stage_sumo.sim.signals import RouteSignals, SignalStep
 from stage_sumo.sim.sumo_home import sumo_binary
 from stage_sumo.sim.traffic import EGO_ID, EGO_TYPE, IDM_TYPE, additional_file, plan_traffic, route_id
 
-OUTCOMES = ("completed", "collision", "off_road", "wrong_way", "off_route", "conflict", "timeout", "sumo_error")
+OUTCOMES = ("completed", "collision", "off_road", "wrong_way", "off_route", "red_light", "conflict", "timeout",
+            "sumo_error")
 """Episode outcomes. `off_route`: the ego entered an edge that is not on its route; `wrong_way`: its centre
-is on a lane running against its heading; `conflict`: it made a vehicle with the right of way (or a follower)
-brake harder than the scenario's limit, or its TTC fell below the threshold (docs/safety.md)."""
-FAILURE_OUTCOMES = ("collision", "off_road", "wrong_way", "off_route", "conflict", "sumo_error")
+is on a lane running against its heading; `red_light`: its front crossed a stop line on red; `conflict`: it
+made a vehicle with the right of way (or a follower) brake harder than the scenario's limit, or its TTC fell
+below the threshold (docs/safety.md)."""
+FAILURE_OUTCOMES = ("collision", "off_road", "wrong_way", "off_route", "red_light", "conflict", "sumo_error")
 """Outcomes that end the safely driven mileage (the strict Average Completion Rate)."""
 LENIENT_FAILURE_OUTCOMES = ("collision", "off_road", "off_route", "sumo_error")
 """The failures counted before safety was measured (the lenient Average Completion Rate)."""
@@ -68,6 +72,8 @@ class WorldConfig:
     wrong_way_ends_episode: bool = True
     """False: wrong-way driving is only recorded (`WorldState.safety.wrong_way`), as before it was measured;
     the evaluation uses it for the lenient completion rate."""
+    red_light_ends_episode: bool | None = None
+    """Override of the scenario's `safety.red_light_ends_episode` (None: the scenario's; False: record only)."""
 
 
 @dataclass
@@ -137,7 +143,9 @@ class WorldState:
     safety: SafetyStep = field(default_factory=SafetyStep)
     """This step's surrogate safety measures (TTC, DRAC, PET, forced braking, conflict, wrong way)."""
     event: SafetyEvent | None = None
-    """The conflict or wrong-way event that ended the episode (who, when, the measured value)."""
+    """The conflict, wrong-way or red-light event that ended the episode (who, when, the measured value)."""
+    signal: SignalStep = field(default_factory=SignalStep)
+    """The signal governing the ego's next link: its state and the distance to its stop line."""
 
     @property
     def done(self) -> bool:
@@ -145,11 +153,14 @@ class WorldState:
 
     @property
     def failure(self) -> str | None:
-        """The failure at this step, recorded or ending: a failing outcome, else `wrong_way` or `conflict`."""
+        """The failure at this step, recorded or ending: a failing outcome, else `wrong_way`, `red_light` or
+        `conflict`."""
         if self.outcome in FAILURE_OUTCOMES:
             return self.outcome
         if self.safety.wrong_way is not None:
             return "wrong_way"
+        if self.safety.red_light is not None:
+            return "red_light"
         if self.safety.conflict is not None:
             return "conflict"
         return None
@@ -187,6 +198,13 @@ class World:
                                     self.scenario.traffic.idm.decel, self.config.step_length_s)
         ends = self.config.conflict_ends_episode
         self.conflict_ends_episode = self.scenario.safety.conflict_ends_episode if ends is None else ends
+        ends = self.config.red_light_ends_episode
+        self.red_light_ends_episode = self.scenario.safety.red_light_ends_episode if ends is None else ends
+        self.signals = RouteSignals(self.roadmap)
+        if self.signals.any:
+            self.safety.signal_state_of = self.signals.state_of
+        self.signal_offsets: dict[str, float] = {}
+        """Each signal's phase offset (s) drawn for this episode (empty: none, or `signals.random_offset` off)."""
 
     # -- life cycle -----------------------------------------------------------
     def _sumo_args(self, seed: int) -> list[str]:
@@ -238,6 +256,9 @@ class World:
     def reset(self, seed: int) -> WorldState:
         """Start a new episode: traffic warms up, then the ego appears at its spawn point."""
         self._start(seed)
+        self.signal_offsets = {}
+        if self.scenario.signals.random_offset:
+            self.signal_offsets = self.signals.randomize_offsets(self.sumo.trafficlight, seed)
         rng = np.random.default_rng([int(seed), 0xE90])
         plan = plan_traffic(self.scenario, seed)
         veh = self.sumo.vehicle
@@ -268,6 +289,7 @@ class World:
         self._s_last = self.roadmap.start_s
         self._step = 0
         self.safety.reset()
+        self.signals.reset()
         self._place_ego_and_step(first=True)
         for leader in plan.leaders:  # slow leaders keep their lane: they are the reason to overtake
             if leader.id in self.sumo.vehicle.getIDList():
@@ -383,7 +405,11 @@ class World:
 
         gap, collided = self._gap_and_collision(traffic)
         t = round(self._step * self.config.step_length_s, 6)
-        safety = SafetyStep() if outcome is not None else self.safety.measure(t, ego, lane, traffic)
+        signal = SignalStep()
+        if outcome is None:
+            front_s = self._s_last + self.params.length_m / 2
+            signal = self.signals.observe(t, ego, front_s, lane, self.sumo.trafficlight)
+        safety = SafetyStep() if outcome is not None else self.safety.measure(t, ego, lane, traffic, signal)
         event = None
         if outcome is None:
             if collided is not None:
@@ -394,6 +420,8 @@ class World:
                 outcome, event = "wrong_way", safety.wrong_way
             elif lane is not None and not lane.internal and lane.edge_id not in rm.route_edges:
                 outcome = "off_route"
+            elif safety.red_light is not None and self.red_light_ends_episode:
+                outcome, event = "red_light", safety.red_light
             elif safety.conflict is not None and self.conflict_ends_episode:
                 outcome, event = "conflict", safety.conflict
             elif self._s_last >= rm.goal_s:
@@ -406,7 +434,7 @@ class World:
             lane_offset=match.lateral, heading_error=match.heading_error,
             dist_left_edge=max(left, 0.0), dist_right_edge=max(right, 0.0), speed_limit=speed_limit,
             gap=gap, progress_m=progress, progress_fraction=progress / rm.route_length,
-            traffic=traffic, outcome=outcome, collided_with=collided, safety=safety, event=event)
+            traffic=traffic, outcome=outcome, collided_with=collided, safety=safety, event=event, signal=signal)
 
     def _gap_and_collision(self, traffic: TrafficSnapshot) -> tuple[float, str | None]:
         if len(traffic) == 0:
