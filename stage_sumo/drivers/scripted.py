@@ -4,10 +4,16 @@ It drives like a simple human model, only through steer/throttle/brake:
 - lateral: pure pursuit on the centre line of a chosen lane chain (`paths`);
 - longitudinal: IDM+ towards a desired speed limited by the curvature ahead,
   following whatever is in its corridor (`idm`);
-- junctions: gap acceptance against every foe movement (`junction`): it stops
-  at the junction entry and waits until each foe's time-to-arrival at its
-  conflict zone exceeds both a critical gap and the ego's own time to clear the
-  zone plus a post-encroachment margin; waiting long makes it less picky;
+- junctions: gap acceptance against the foe movements that have the right of
+  way over its own (`sim.junction`'s `yields_to`: SUMO's junction logic and, at
+  a traffic signal, the links' states): it stops at the junction entry and waits
+  until each such foe's time-to-arrival at its conflict zone exceeds both a
+  critical gap and the ego's own time to clear the zone plus a post-encroachment
+  margin; waiting long makes it less picky. Where it has the right of way it
+  drives through (only a vehicle already inside the junction stops it);
+- traffic signals: it stops for red, and for amber when it can stop with no
+  harder braking than `amber_stop_decel_mps2` (else it goes on, and keeps going);
+  a permissive green (`g`) is a give-way like any other;
 - multi-lane roads: overtakes a slow leader when the target lane's front and
   rear gaps allow it, and moves back once it is far enough past.
 Aggressiveness moves all of these (`style`); the episode seed jitters them and
@@ -30,6 +36,7 @@ from stage_sumo.sim.ego import Action
 from stage_sumo.sim.junction import JunctionModel, traffic_accel
 from stage_sumo.sim.lanes import LanePath
 from stage_sumo.sim.roadmap import RoadMap
+from stage_sumo.sim.signals import AMBER_STATES, GREEN_STATES, RED_STATES
 
 _STYLE_STREAM = 0x57A1E
 _NOISE_STREAM = 0x0015E
@@ -45,6 +52,17 @@ class ScriptedDriverConfig:
     """Gap acceptance starts when the ego's front is this close to a junction entry."""
     stop_line_margin_m: float = 0.5
     """The ego's front stops this far before the junction entry."""
+    commit_distance_m: float = 1.0
+    """With the gap accepted, the driver commits to the junction (no more checks) this close to its stop point."""
+    stop_tolerance_m: float = 0.3
+    """A stop point counts as reachable with braking that overshoots it by at most this."""
+    waiting_speed_mps: float = 0.5
+    """Slower than this before a junction is waiting (the impatience clock runs)."""
+    amber_stop_decel_mps2: float = 3.0
+    """Stop for amber when that takes no harder braking than this (the 3.0 m/s², 10 ft/s², that ITE's amber
+    interval is designed for); else go on through, and keep going if it turns red before the line."""
+    signal_decision_margin_m: float = 10.0
+    """A signal is heeded from the amber stopping distance plus this (or `decision_distance_m`, if farther)."""
     hard_brake_fraction: float = 0.75
     """Share of the car's maximum braking a driver is willing to use to stop for a refused gap."""
     stopped_foe_speed_mps: float = 1.0
@@ -74,8 +92,22 @@ class ScriptedDriverConfig:
     harder than its first reaction while the gap is still short..."""
     lane_change_cross_s: float = 1.0
     """...and it is checked on the gap left when the ego is over the line, this long after starting."""
+    lane_change_done_lateral_m: float = 0.4
+    lane_change_done_heading_rad: float = 0.05
+    """A lane change is finished within this offset from, and this angle to, the target lane's centre line..."""
+    lane_change_abort_lateral_m: float = 1.75
+    """...and, while still this far from it, aborted if the target lane stops being safe by the strict measure:"""
+    lane_change_abort_ttc_s: float = 1.5
+    lane_change_abort_headway_fraction: float = 0.3
+    """time-to-collision at least this, and this fraction of the style's headways."""
     speed_preview_m: float = 30.0
     """Extra distance beyond the braking distance in which curves and stops are anticipated."""
+    projection_window_m: float = 10.0
+    """The ego is re-located on its path within this distance of where it was (no jumps to a crossing lane)."""
+    noise_min_speed_mps: float = 1.0
+    """Acceleration noise is off below this speed (a stopped car does not creep)..."""
+    follow_noise_fraction: float = 0.5
+    """...and scaled by this while following a leader."""
     noise_correlation_s: float = 1.0
     tracking: TrackingConfig = field(default_factory=TrackingConfig)
 
@@ -139,6 +171,9 @@ class ScriptedDriver:
         self._set_path(rm, route_lane_path(rm, lane, self._turn_prefs), world)
         self._source: _PathData | None = None
         self._committed: set[str] = set()
+        self._amber_stop: dict[str, bool] = {}
+        """Junction -> what it decided when it first saw amber there (stop, or go on: too close to stop
+        comfortably); no second thoughts while the amber lasts, and a decision to go holds into the red."""
         self._wait_s = 0.0
         self._going = False
         self._slow_follow_s = 0.0
@@ -169,7 +204,7 @@ class ScriptedDriver:
         data = self._path_cache.get(key)
         if data is None:
             junctions = [JunctionModel(rm, path, a, b, ego_width) for a, b in path.junctions]
-            junctions = [j for j in junctions if j.conflicts]
+            junctions = [j for j in junctions if j.conflicts or j.signal is not None]
             s, kappa = path.curvature_profile
             limit = np.array([path.speed_limit_at(v) for v in s])
             data = _PathData(path, junctions, s, kappa, limit)
@@ -187,7 +222,8 @@ class ScriptedDriver:
         cfg, sty = self.config, self.style
         traffic = st.traffic
         near = (np.hypot(traffic.x - ego.x, traffic.y - ego.y) < cfg.perception_range_m) if len(traffic) else None
-        self.s = self._current.path.line.project(ego.x, ego.y, self.s - 10.0, self.s + 10.0).s
+        window = cfg.projection_window_m
+        self.s = self._current.path.line.project(ego.x, ego.y, self.s - window, self.s + window).s
         self._cooldown_s = max(0.0, self._cooldown_s - dt)
         self._plan_lane(world, near)
         accel, binding = self._longitudinal(world, near)
@@ -196,10 +232,10 @@ class ScriptedDriver:
         theta = dt / cfg.noise_correlation_s
         self._accel_noise += -theta * self._accel_noise + sty.accel_noise_mps2 * math.sqrt(2 * theta) * self._noise_rng.normal()
         self._steer_noise += -theta * self._steer_noise + sty.steer_noise * math.sqrt(2 * theta) * self._noise_rng.normal()
-        if binding == "free" and ego.speed > 1.0:
+        if binding == "free" and ego.speed > cfg.noise_min_speed_mps:
             accel += self._accel_noise
-        elif binding == "follow" and ego.speed > 1.0:
-            accel += 0.5 * self._accel_noise
+        elif binding == "follow" and ego.speed > cfg.noise_min_speed_mps:
+            accel += cfg.follow_noise_fraction * self._accel_noise
         accel = float(np.clip(accel, -p.max_brake_mps2, sty.max_accel_mps2))
 
         tracking = cfg.tracking
@@ -280,31 +316,56 @@ class ScriptedDriver:
             return None
         stop_front = jm.entry_s - cfg.stop_line_margin_m
         dist = stop_front - front
-        if dist > cfg.decision_distance_m:
+        look = cfg.decision_distance_m
+        if jm.signal is not None:
+            look = max(look, v * v / (2 * cfg.amber_stop_decel_mps2) + cfg.signal_decision_margin_m)
+        if dist > look:
             self._wait_s = 0.0
             self._going = False
             return None
-        go, min_tta = self._gap_ok(world, jm, near)
-        self._approach = (stop_front, self.style.approach_speed_mps)
+        signals = getattr(world, "signals", None)
+        state_of = signals.state_of if signals is not None and signals.any else None
+        signal = jm.signal_state(state_of) if state_of is not None else ""
+        running_amber = self._amber_stop.get(jm.junction) is False
+        if signal and signal in AMBER_STATES and jm.junction not in self._amber_stop:
+            self._amber_stop[jm.junction] = self._stops_for_signal(signal, dist, v, p)
+        if signal and not running_amber and (signal in RED_STATES or self._amber_stop.get(jm.junction)):
+            if signal in AMBER_STATES or self._stops_for_signal(signal, dist, v, p):
+                self._going = False
+                return stop_front
+        if signal in GREEN_STATES:
+            self._amber_stop.pop(jm.junction, None)  # the next amber is a new decision
+        yields = jm.yields_to(state_of)
+        go, min_tta = self._gap_ok(world, jm, near, yields)
+        if not running_amber and any(yields[c.foe] for c in jm.conflicts):
+            self._approach = (stop_front, self.style.approach_speed_mps)  # a give-way: arrive ready to stop
         braking = v * v / (2 * cfg.hard_brake_fraction * p.max_brake_mps2)
         if not go and self._going and dist < v * v / (2 * self.style.comfortable_decel_mps2):
             # Already rolling in on an accepted gap: a new foe only stops it if even the bare
             # safety floor is violated, instead of a late stop on the line.
-            go = self._gap_ok(world, jm, near, floor_only=True)[0]
+            go = self._gap_ok(world, jm, near, yields, floor_only=True)[0]
         self._going = go
         if go:
-            if dist <= 1.0:
+            if dist <= cfg.commit_distance_m:
                 self._commit(world, jm, min_tta, forced=False)
             return None
-        if v < 0.5:
+        if v < cfg.waiting_speed_mps:
             self._wait_s += world.config.step_length_s
-        if dist >= braking - 0.3:
+        tol = cfg.stop_tolerance_m
+        if dist >= braking - tol:
             return stop_front
-        first_zone = jm.conflicts[0].ego_in_s - 0.3
-        if front <= first_zone + 0.3:
+        first_zone = (jm.conflicts[0].ego_in_s if jm.conflicts else jm.entry_s) - tol
+        if front <= first_zone + tol:
             return first_zone  # too late for the line, still short of the first conflict zone
         self._commit(world, jm, min_tta, forced=True)  # already in a zone: clearing it is the safe move
         return None
+
+    def _stops_for_signal(self, signal: str, dist: float, v: float, p) -> bool:
+        """Red: stop wherever the car still can; amber: only where a comfortable stop is possible."""
+        tol = self.config.stop_tolerance_m
+        if signal in RED_STATES:
+            return dist >= v * v / (2 * p.max_brake_mps2) - tol
+        return v * v / (2 * max(dist + tol, 0.01)) <= self.config.amber_stop_decel_mps2
 
     def _commit(self, world, jm: JunctionModel, min_tta: float, forced: bool) -> None:
         self._committed.add(jm.junction)
@@ -312,17 +373,19 @@ class ScriptedDriver:
         self._wait_s = 0.0
         self._going = False
 
-    def _gap_ok(self, world, jm: JunctionModel, near, floor_only: bool = False) -> tuple[bool, float]:
+    def _gap_ok(self, world, jm: JunctionModel, near, yields: list[bool],
+                floor_only: bool = False) -> tuple[bool, float]:
         """Is every conflict zone free long enough for the ego to clear it? Also the smallest foe arrival.
 
-        `floor_only` checks only the competence floor (minimum critical gap and margin).
+        Only foes the ego must give way to (`yields`, per foe path) count, and vehicles already
+        inside the junction. `floor_only` checks only the competence floor (minimum critical gap and margin).
         """
         cfg, sty, p = self.config, self.style, world.params
         traffic = world.state.traffic
         if near is not None and len(traffic):
             traffic = traffic.subset(near)
         accel = traffic_accel(world.history, traffic, world.config.step_length_s, cfg.accel_window_steps)
-        arrivals = jm.arrivals(traffic, accel=accel, stopped_speed_mps=cfg.stopped_foe_speed_mps)
+        arrivals = jm.arrivals(traffic, accel=accel, stopped_speed_mps=cfg.stopped_foe_speed_mps, yield_to=yields)
         impatience = min(1.0 - cfg.impatience_floor, max(0.0, self._wait_s - sty.patience_s) * cfg.impatience_per_s)
         critical = max(cfg.min_critical_gap_s, sty.critical_gap_s * (1.0 - impatience))
         margin = max(cfg.min_post_encroachment_s, sty.post_encroachment_s * (1.0 - impatience))
@@ -363,11 +426,12 @@ class ScriptedDriver:
         k = path.lane_index_at(self.s)
         lane = rm.lanes[path.lane_ids[k]]
         if self._source is not None:  # changing lanes: finished?
-            lateral = path.line.project(ego.x, ego.y, self.s - 10, self.s + 10).lateral
-            if abs(lateral) < 0.4 and abs(world.state.heading_error) < 0.05:
+            window = cfg.projection_window_m
+            lateral = path.line.project(ego.x, ego.y, self.s - window, self.s + window).lateral
+            if abs(lateral) < cfg.lane_change_done_lateral_m and abs(world.state.heading_error) < cfg.lane_change_done_heading_rad:
                 self._source = None
                 self._cooldown_s = cfg.lane_change_cooldown_s
-            elif abs(lateral) > 1.75 and not self._lane_safe(world, self._current, near, strict=True):
+            elif abs(lateral) > cfg.lane_change_abort_lateral_m and not self._lane_safe(world, self._current, near, strict=True):
                 self._set_path(rm, self._source.path, world)  # abort: back to where we came from
                 self._source = None
                 self._overtaking = False
@@ -420,8 +484,8 @@ class ScriptedDriver:
         s_t = target.path.line.project(ego.x, ego.y).s
         front, rear = lane_neighbours(pv, s_t)
         v = ego.speed
-        ttc_min = 1.5 if strict else cfg.lane_change_ttc_s
-        headway_scale = 0.3 if strict else 1.0
+        ttc_min = cfg.lane_change_abort_ttc_s if strict else cfg.lane_change_ttc_s
+        headway_scale = cfg.lane_change_abort_headway_fraction if strict else 1.0
         if front is not None:
             gap = pv.s[front] - s_t - p.length_m / 2 - pv.half_extent_along[front]
             vf = float(pv.along_speed[front])
