@@ -53,7 +53,9 @@ def test_net_file_runs_as_it_is_with_its_signal_programs_lane_widths_and_types(c
         assert loaded["0"] == [state for _, state in net_phases]   # the network's own program, unchanged
         assert loaded["own"] == own                                   # and the one of the additional file ...
         assert libsumo.trafficlight.getProgram(tl_id) == "own"        # ... which runs
-        assert [libsumo.trafficlight.getRedYellowGreenState(tl_id)] == own[:1]
+        # the reset drew a phase offset (signals.random_offset): the running state is the file's current phase
+        phase = libsumo.trafficlight.getPhase(tl_id)
+        assert libsumo.trafficlight.getRedYellowGreenState(tl_id) == own[phase]
         widths = {round(lane.width, 3) for lane in world.roadmap.lanes.values() if not lane.internal}
         assert widths == {LANE_WIDTH_M}
         assert {world.roadmap.net.getEdge(e).getType() for e in scenario.ego.route} == {"city_street"}
