@@ -122,3 +122,26 @@ def test_driver_validates_its_name_and_aggressiveness():
         ScriptedDriver("normal", aggressiveness=1.5)
     assert ScriptedDriver("aggressive").aggressiveness == PRESET_AGGRESSIVENESS["aggressive"]
     assert math.isnan(ScriptedDriver("mixed").aggressiveness)
+
+
+def test_an_overtake_waits_for_the_follower_still_on_the_lane_before():
+    """Issue 12, a generated `straight` map (seed 28484): the aggressive driver started an overtake just past
+    the joint of the two road sections, while a faster car came up in the target lane still on the first
+    section. Its rear-gap check saw only the target lane's own edge (no follower at all) and read SUMO's IDM
+    as IDM+ (without the free-road term a car at its desired speed brakes by), and the car had to brake at
+    6.6 m/s², a conflict. The check now sees the feeding lane and brakes as the traffic does."""
+    from stage_sumo.scenarios.resolve import resolve_scenario
+    from stage_sumo.sim.world import WorldConfig
+
+    seed = 28484
+    scenario = resolve_scenario("straight:random").scenario(seed)
+    driver = ScriptedDriver("aggressive")
+    with World(scenario, config=WorldConfig(conflict_ends_episode=False)) as world:
+        state = world.reset(seed)
+        driver.reset(world, seed)
+        while not state.done:
+            state = world.step(driver.act(world))
+        report = world.safety.report()
+    assert state.outcome == "completed", state.outcome
+    assert driver.lane_changes >= 2  # it still overtakes...
+    assert report["conflicts"] == 0 and report["max_decel_caused"] < 4.5, report  # ...without forcing anyone to brake

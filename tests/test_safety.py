@@ -9,7 +9,7 @@ import pytest
 
 from collect_fixtures import ladder_scenario
 from stage_sumo.closed_loop import aggregate, run_episode, summarize
-from stage_sumo.drivers.control import speed_control, track_path
+from stage_sumo.drivers.control import TrackingConfig, speed_control, track_path
 from stage_sumo.sim.ego import Action
 from stage_sumo.sim.geometry import Polyline
 from stage_sumo.sim.lanes import LanePath
@@ -186,3 +186,85 @@ def test_steering_into_the_opposite_carriageway_is_wrong_way(tmp_path):
     assert state.event.value > 90.0
     on_opposite = rm.opposing_lane(state.ego.x, state.ego.y, state.ego.heading, math.radians(90.0))
     assert on_opposite is not None and on_opposite[0].id.startswith("B2A_")
+
+
+THREE_LANE_NODES = """<nodes>
+    <node id="A" x="0.0" y="0.0" type="dead_end"/>
+    <node id="B" x="500.0" y="0.0" type="dead_end"/>
+</nodes>
+"""
+THREE_LANE_EDGES = """<edges>
+    <edge id="A2B" from="A" to="B" priority="2" numLanes="3" speed="16.67" width="3.5"/>
+</edges>
+"""
+THREE_LANE_SCENARIO = """name: three_lane_test
+network: {sources: [three_lane.nod.xml, three_lane.edg.xml]}
+episode_length_s: 12.0
+ego: {route: [A2B], depart_pos_m: 40.0, depart_lane: 0, depart_speed_mps: [15.0, 15.0], goal_pos_m: 480.0}
+traffic: {warmup_s: 0.0}
+"""
+LANE_CHANGE_SPEED_MPS = 15.0
+
+
+def _three_lane_world(tmp_path, **config) -> World:
+    folder = tmp_path / "three_lane_test"
+    folder.mkdir(exist_ok=True)
+    (folder / "three_lane.nod.xml").write_text(THREE_LANE_NODES)
+    (folder / "three_lane.edg.xml").write_text(THREE_LANE_EDGES)
+    (folder / "scenario.yaml").write_text(THREE_LANE_SCENARIO)
+    return World(str(folder), config=WorldConfig(**config))
+
+
+def _change_lanes_beside(world, seed: int, lane: int, ahead_m: float, speed_mps: float) -> list:
+    """The ego keeps lane 0 at 15 m/s, then moves briskly into lane 1 at t = 2 s (a steering spike, as the
+    scripted aggressive driver's); a car held at `speed_mps` in `lane` starts `ahead_m` ahead of the ego."""
+    states = [world.reset(seed)]
+    veh = world.sumo.vehicle
+    ego_front = 40.0 + world.params.length_m / 2
+    veh.add("other_car", "route_ego", typeID="idm", depart="now", departLane=str(lane),
+            departPos=f"{ego_front + ahead_m:.1f}", departSpeed=f"{speed_mps:.2f}")
+    rm = world.roadmap
+    keep, change = rm.lanes["A2B_0"].line, rm.lanes["A2B_1"].line
+    brisk = TrackingConfig(cross_track_gain=0.9)
+    s = None
+    while not states[-1].done:
+        if len(states) == 2:
+            veh.setSpeed("other_car", speed_mps)
+            veh.setLaneChangeMode("other_car", 0)
+        changing = states[-1].t >= 2.0
+        steer, s = track_path(world.ego, change if changing else keep, world.params,
+                              brisk if changing else TrackingConfig(), s_hint=s)
+        throttle, brake = speed_control(world.ego.speed, LANE_CHANGE_SPEED_MPS, world.params)
+        states.append(world.step(Action(steer, throttle, brake)))
+    return states
+
+
+def test_a_lane_change_is_no_conflict_with_a_car_two_lanes_over(tmp_path):
+    """Issue 12: the ego's TTC path is its lane (a lane change ends in the target lane), not its yaw rate.
+
+    Extrapolating the steering spike at the start of a lane change as a constant turn swept the ego
+    over the target lane into the next one, and flagged a TTC under 1 s against a car driving
+    alongside there, on no collision course at all.
+    """
+    with _three_lane_world(tmp_path, conflict_ends_episode=False) as world:
+        states = _change_lanes_beside(world, seed=1, lane=2, ahead_m=0.0, speed_mps=LANE_CHANGE_SPEED_MPS)
+        report = world.safety.report()
+    lanes = [st.lane_id for st in states]
+    assert "A2B_1" in lanes and "A2B_2" not in lanes  # the lane change happened, into lane 1 only
+    assert max(st.ego.yaw_rate for st in states) > 0.5  # with the steering spike that fooled the old TTC
+    assert any(st.traffic.ids == ["other_car"] for st in states)  # the car two lanes over was seen
+    assert all(st.collided_with is None for st in states)
+    assert report["conflicts"] == 0 and report["safety_events"] == [], report
+    assert all(st.safety.ttc_vehicle is None for st in states)  # on no collision course at any step
+
+
+def test_a_lane_change_closing_in_on_a_slower_car_in_the_target_lane_is_a_conflict(tmp_path):
+    """...while a lane change whose gap really closes on the target lane still is one (TTC, before any braking)."""
+    with _three_lane_world(tmp_path) as world:
+        states = _change_lanes_beside(world, seed=1, lane=1, ahead_m=36.0, speed_mps=5.0)
+    last = states[-1]
+    assert last.outcome == "conflict" and last.collided_with is None
+    assert last.event.vehicle_id == "other_car" and last.event.measure == "ttc_s" and last.event.value < 1.0
+    assert last.lane_id in ("A2B_0", "A2B_1") and last.t > 2.0
+    # Flagged while the ego was still crossing over: its path already ended in the slower car's lane.
+    assert abs(last.lane_offset) > 0.3

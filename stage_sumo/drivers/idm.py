@@ -27,6 +27,21 @@ def interaction_accel(speed: float, gap_m: float, leader_speed: float, max_accel
     return max_accel * (1.0 - (desired_gap / max(gap_m, 0.1)) ** 2)
 
 
+def traffic_follower_accel(speed: float, desired_speed: float, gap_m: float, leader_speed: float, max_accel: float,
+                           comfortable_decel: float, time_headway_s: float, min_gap_m: float,
+                           delta: float = IDM_DELTA) -> float:
+    """What SUMO's IDM car-following model (the background traffic) does behind a leader `gap_m` ahead.
+
+    Plain IDM, not IDM+: the free-road and interaction terms are summed, so a vehicle
+    cruising at its desired speed brakes a full `max_accel` harder than the interaction
+    term alone says.
+    """
+    v0 = max(desired_speed, 0.1)
+    free = 1.0 - (max(speed, 0.0) / v0) ** delta
+    return free * max_accel + interaction_accel(speed, gap_m, leader_speed, max_accel, comfortable_decel,
+                                                time_headway_s, min_gap_m) - max_accel
+
+
 def stop_accel(speed: float, distance_m: float, comfortable_decel: float, max_brake: float) -> float:
     """Backstop for a stop line `distance_m` ahead: inf while a comfortable stop is still possible.
 

@@ -42,6 +42,24 @@ def route_lane_path(roadmap: RoadMap, start_lane: str, preferred_index: dict[str
     return LanePath.build(roadmap, ids)
 
 
+def feeding_lanes(roadmap: RoadMap, lane_id: str) -> list[str]:
+    """The lane of the previous route edge, and the internal lanes after it, that lead into `lane_id`.
+
+    [] on the route's first edge. A vehicle there is already behind whoever moves into
+    `lane_id` near its start, so the rear gap of a lane change must see it.
+    """
+    route = list(roadmap.route_edges)
+    edge = roadmap.lanes[lane_id].edge_id
+    if edge not in route or route.index(edge) == 0:
+        return []
+    index = roadmap.lanes[lane_id].index
+    options = [[lane.id, *chain[:-1]] for lane in roadmap.lanes_of_edge(route[route.index(edge) - 1])
+               for chain in roadmap.lane_successors(lane.id, edge) if chain and chain[-1] == lane_id]
+    if not options:
+        return []
+    return min(options, key=lambda c: abs(roadmap.lanes[c[0]].index - index))
+
+
 def _index_of(lane_id: str) -> int:
     return int(lane_id.rsplit("_", 1)[1])
 

@@ -23,8 +23,8 @@ import numpy as np
 
 from stage_sumo.drivers.control import TrackingConfig, combine, speed_control, track_path
 from stage_sumo.drivers.crossing import time_to_clear
-from stage_sumo.drivers.idm import free_road_accel, interaction_accel, stop_accel
-from stage_sumo.drivers.paths import lane_neighbours, route_lane_path, vehicles_on_path
+from stage_sumo.drivers.idm import free_road_accel, interaction_accel, stop_accel, traffic_follower_accel
+from stage_sumo.drivers.paths import feeding_lanes, lane_neighbours, route_lane_path, vehicles_on_path
 from stage_sumo.drivers.style import PRESET_AGGRESSIVENESS, DriverStyle, style_for
 from stage_sumo.sim.ego import Action
 from stage_sumo.sim.junction import JunctionModel, traffic_accel
@@ -70,10 +70,11 @@ class ScriptedDriverConfig:
     lane_change_cooldown_s: float = 3.0
     lane_change_max_rear_decel_mps2: float = 3.0
     """A lane change must not make the new follower brake harder than this (MOBIL's safety criterion, with the
-    traffic's own IDM parameters); well below the conflict limit (IDM decel + 1.5), since IDM brakes
-    harder than its first reaction while the gap is still short..."""
+    traffic's own car-following model, SUMO's IDM, and its parameters); well below the conflict limit (IDM
+    decel + 1.5), since IDM brakes harder than its first reaction while the gap is still short..."""
     lane_change_cross_s: float = 1.0
-    """...and it is checked on the gap left when the ego is over the line, this long after starting."""
+    """...and it is checked on the gap left when the ego is over the line, this long after starting (at the
+    speed its current braking leaves it, and counting followers still on the lane that feeds the target lane)."""
     speed_preview_m: float = 30.0
     """Extra distance beyond the braking distance in which curves and stops are anticipated."""
     noise_correlation_s: float = 1.0
@@ -100,6 +101,8 @@ class _PathData:
     profile_s: np.ndarray
     profile_kappa: np.ndarray
     profile_limit: np.ndarray
+    gap_path: LanePath
+    """`path` with the lanes that feed its first lane in front of it: the lane-change gaps are measured on it."""
 
 
 class ScriptedDriver:
@@ -172,7 +175,9 @@ class ScriptedDriver:
             junctions = [j for j in junctions if j.conflicts]
             s, kappa = path.curvature_profile
             limit = np.array([path.speed_limit_at(v) for v in s])
-            data = _PathData(path, junctions, s, kappa, limit)
+            feeders = feeding_lanes(rm, path.lane_ids[0])
+            gap_path = LanePath.build(rm, [*feeders, *path.lane_ids]) if feeders else path
+            data = _PathData(path, junctions, s, kappa, limit, gap_path)
             self._path_cache[key] = data
         return data
 
@@ -391,8 +396,8 @@ class ScriptedDriver:
         elif self._overtaking and lane.index > 0:
             right = lanes[lane.index - 1].id
             target = self._path_data(rm, route_lane_path(rm, right, self._turn_prefs), p.width_m)
-            pv_t = vehicles_on_path(target.path, traffic, p.width_m, near=near)
-            s_t = target.path.line.project(ego.x, ego.y).s
+            pv_t = vehicles_on_path(target.gap_path, traffic, p.width_m, near=near)
+            s_t = target.gap_path.line.project(ego.x, ego.y).s
             f, r = lane_neighbours(pv_t, s_t)
             front_slow = f is not None and pv_t.s[f] - s_t < cfg.slow_leader_range_m and \
                 pv_t.along_speed[f] < cruise * (1.0 - sty.overtake_speed_gain)
@@ -416,8 +421,8 @@ class ScriptedDriver:
         """Front and rear gaps in the target lane: headways by style, or only the bare minimum when `strict`."""
         cfg, sty, p, ego = self.config, self.style, world.params, world.ego
         traffic = world.state.traffic
-        pv = vehicles_on_path(target.path, traffic, p.width_m, near=near)
-        s_t = target.path.line.project(ego.x, ego.y).s
+        pv = vehicles_on_path(target.gap_path, traffic, p.width_m, near=near)
+        s_t = target.gap_path.line.project(ego.x, ego.y).s
         front, rear = lane_neighbours(pv, s_t)
         v = ego.speed
         ttc_min = 1.5 if strict else cfg.lane_change_ttc_s
@@ -437,8 +442,15 @@ class ScriptedDriver:
             if vr > v and gap / (vr - v) < ttc_min:
                 return False
             idm = world.scenario.traffic.idm
-            gap_over_line = gap - max(vr - v, 0.0) * cfg.lane_change_cross_s
-            follower = interaction_accel(vr, gap_over_line, v, idm.accel, idm.decel, idm.tau, idm.min_gap)
+            # The ego is over the line `lane_change_cross_s` from now, at the speed its braking (a slow
+            # leader in its own lane) leaves it; the follower is assumed to cruise at its desired speed
+            # (at least the lane's limit), the most it brakes for a car cutting in.
+            cross = cfg.lane_change_cross_s
+            v_cross = max(v + min(ego.accel, 0.0) * cross, 0.0)
+            gap_over_line = gap - (vr - (v + v_cross) / 2) * cross
+            limit = target.gap_path.speed_limit_at(float(pv.s[rear]))
+            follower = traffic_follower_accel(vr, max(vr, limit), gap_over_line, v_cross, idm.accel, idm.decel,
+                                              idm.tau, idm.min_gap, idm.delta)
             if not strict and follower < -cfg.lane_change_max_rear_decel_mps2:
                 return False
         return True

@@ -5,9 +5,10 @@ Facts about the world, measured beside collisions and read by everyone else
 Definitions and thresholds are in docs/safety.md; in short:
 
 - **TTC** (time-to-collision): the first time at which the ego's box and another
-  vehicle's box would overlap if both kept their speed, the other vehicles on
-  their lanes and the ego on its junction movement (outside junctions: its
-  heading and yaw rate), searched up to `ttc_horizon_s`; +inf if never.
+  vehicle's box would overlap if both kept their speed on their current paths:
+  the other vehicles on their lanes, the ego on its junction movement inside a
+  junction, else on its lane (a lane change in progress ends in the lane it
+  heads for), searched up to `ttc_horizon_s`; +inf if never.
 - **DRAC** (deceleration rate to avoid a crash): |relative velocity| / (2 TTC),
   the constant deceleration of the relative motion that stops it at contact (for
   a follower this is the classic Δv² / (2 gap)).
@@ -34,7 +35,8 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from stage_sumo.sim.ego import EgoParams, EgoState
-from stage_sumo.sim.geometry import box_corners, boxes_overlap, boxes_overlap_pairwise, to_ego_frame, wrap_angle
+from stage_sumo.sim.geometry import (Polyline, box_corners, boxes_overlap, boxes_overlap_pairwise, to_ego_frame,
+                                     wrap_angle)
 from stage_sumo.sim.junction import JunctionModel
 from stage_sumo.sim.lanes import LanePath, project_points
 from stage_sumo.sim.roadmap import Lane, RoadMap
@@ -180,10 +182,8 @@ class SafetyMonitor:
         spec = self.spec
         wrong = self._wrong_way(t, ego)
         movement = self._active_movement(ego, lane)
-        ego_path = None
-        if movement is not None and lane is not None and lane.internal:
-            ego_path = (movement.path.line, self._s)
-        ttc, drac = time_to_collision(ego, self.params, traffic, spec.ttc_horizon_s, ego_path,
+        ttc, drac = time_to_collision(ego, self.params, traffic, spec.ttc_horizon_s,
+                                      self._ego_path(ego, lane, movement),
                                       self._lane_paths(ego, traffic, spec.ttc_horizon_s))
         located = self._locate(movement, traffic)
         decel, counts, vehicle_in_path = self._forced_braking(ego, traffic, movement, located)
@@ -240,6 +240,44 @@ class SafetyMonitor:
         lane, angle = hit
         return SafetyEvent("wrong_way", t, "heading_diff_deg", math.degrees(angle), lane_id=lane.id)
 
+    def _lane_line(self, lane_id: str):
+        """Polyline of a lane and, for an internal lane, of the way on into the normal lane it leads to."""
+        line = self._lane_lines.get(lane_id)
+        if line is None:
+            line = self._lane_lines[lane_id] = self.roadmap.lane_path_line(self.roadmap.lanes_ahead(lane_id))
+        return line
+
+    def _ego_path(self, ego: EgoState, lane: Lane | None, movement: _Movement | None) -> EgoPath | None:
+        """The path the ego keeps for the TTC: its junction movement inside a junction, else its lane.
+
+        On a lane the ego keeps its speed along the lane and across it (its heading
+        relative to the lane), and a sideways movement ends at the centre of the lane
+        it heads for: its own lane's when drifting back to it, else the neighbour's on
+        the same road (a lane change ends there, it does not sweep on over the next
+        lane); with no neighbour that way it keeps its offset. Off every lane: None
+        (heading and yaw rate, `time_to_collision`).
+        """
+        if movement is not None and lane is not None and lane.internal:
+            return EgoPath(movement.path.line, self._s, ego.speed)
+        if lane is None:
+            return None
+        line = self._lane_line(lane.id)
+        proj = line.project(ego.x, ego.y)
+        rel = wrap_angle(ego.heading - proj.direction)
+        along, across = ego.speed * math.cos(rel), ego.speed * math.sin(rel)
+        lateral = proj.lateral
+        stop = lateral
+        if across != 0.0:
+            side = 1 if across > 0 else -1
+            if side * lateral < 0.0:
+                stop = 0.0  # back to the centre of its own lane
+            else:
+                lanes = self.roadmap.lanes_of_edge(lane.edge_id)
+                k = lane.index + side
+                if 0 <= k < len(lanes):
+                    stop = side * (lane.width + lanes[k].width) / 2
+        return EgoPath(line, proj.s, along, lateral, across, stop)
+
     def _lane_paths(self, ego: EgoState, traffic, horizon_s: float) -> dict:
         """Polyline of the lane ahead -> (vehicle positions on it, their arc lengths), for those that may meet the ego.
 
@@ -255,9 +293,7 @@ class SafetyMonitor:
                 groups.setdefault(lane_id, []).append(int(j))
         out = {}
         for lane_id, idx in groups.items():
-            line = self._lane_lines.get(lane_id)
-            if line is None:
-                line = self._lane_lines[lane_id] = rm.lane_path_line(rm.lanes_ahead(lane_id))
+            line = self._lane_line(lane_id)
             idx = np.asarray(idx)
             out[lane_id] = (line, idx, project_points(line, traffic.x[idx], traffic.y[idx])[0])
         return out
@@ -400,15 +436,40 @@ REPORT_KEYS = ("entry_speed", "stopped_before_junction", "accepted_gap_s", "max_
 """The per-episode safety numbers every report carries (plus the list `safety_events`)."""
 
 
+@dataclass(frozen=True)
+class EgoPath:
+    """The way the ego keeps for the TTC: along a polyline at `along_mps` from arc length `s0_m`, and across
+    it from `lateral_m` at `across_mps` (+ = left) until the offset `stop_m`; straight on past the line's end."""
+
+    line: Polyline
+    s0_m: float
+    along_mps: float
+    lateral_m: float = 0.0
+    across_mps: float = 0.0
+    stop_m: float = 0.0
+
+    def poses(self, times: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(x, y, heading) [T] at the given times (s)."""
+        x, y, h = (a[:, 0] for a in _along(self.line, np.array([self.s0_m]), np.array([self.along_mps]), times))
+        if self.across_mps == 0.0:
+            return x, y, h
+        moving = times < (self.stop_m - self.lateral_m) / self.across_mps
+        lateral = np.where(moving, self.lateral_m + self.across_mps * times, self.stop_m)
+        x = x - lateral * np.sin(h)
+        y = y + lateral * np.cos(h)
+        return x, y, h + np.where(moving, math.atan2(self.across_mps, self.along_mps), 0.0)
+
+
 def time_to_collision(ego: EgoState, params: EgoParams, traffic, horizon_s: float,
-                      ego_path: tuple | None = None, paths: dict | None = None) -> tuple[np.ndarray, np.ndarray]:
+                      ego_path: EgoPath | None = None, paths: dict | None = None) -> tuple[np.ndarray, np.ndarray]:
     """Per vehicle: TTC (s, +inf if no contact within the horizon) and DRAC (m/s², 0 without a TTC).
 
-    Everyone keeps its speed. A vehicle follows its lane (`paths`: lane -> (polyline, positions, arc lengths),
-    straight on past the lane's end); one without (off any lane) and the ego outside a junction
-    keep their heading and turn rate (the ego's yaw rate from its bicycle model); the ego inside
-    a junction follows its movement (`ego_path`). The boxes are tested every `TTC_STEP_S`;
-    vehicles that cannot meet the ego within the horizon even head-on are skipped first.
+    Everyone keeps its speed on its current path. A vehicle follows its lane (`paths`: lane ->
+    (polyline, positions, arc lengths), straight on past the lane's end); one without (off any
+    lane) keeps its heading. The ego follows `ego_path` (its lane, or its junction movement;
+    `SafetyMonitor._ego_path`); without one (off every lane) it keeps its heading and yaw rate.
+    The boxes are tested every `TTC_STEP_S`; vehicles that cannot meet the ego within the
+    horizon even head-on are skipped first.
     """
     n = len(traffic)
     ttc = np.full(n, math.inf)
@@ -421,8 +482,7 @@ def time_to_collision(ego: EgoState, params: EgoParams, traffic, horizon_s: floa
         return ttc, drac
     times = np.arange(0.0, horizon_s + 1e-9, TTC_STEP_S)
     if ego_path is not None:
-        ex, ey, eh = _along(ego_path[0], np.array([ego_path[1]]), np.array([ego.speed]), times)
-        ex, ey, eh = ex[:, 0], ey[:, 0], eh[:, 0]
+        ex, ey, eh = ego_path.poses(times)
     else:
         ex, ey, eh = _ctrv(ego.x, ego.y, ego.heading, ego.speed, ego.yaw_rate, times)   # [T]
     # Everyone straight on first; those on a known lane then follow it.
