@@ -6,6 +6,9 @@ policy: the bundled (or given) model's step at batch 1, median and p90, with 1 t
     torch's default, on an idle machine and with one core kept busy by another process; and the
     per-sample cost of `act_batch` at larger batches.
 eval: closed-loop evaluation episodes per minute (the policy at fixed styles) with 1 and K workers.
+safety: the safety measures' cost per step (`SafetyMonitor.measure`) on a recorded scripted episode, the
+    fast monitor against the reference hot paths (`sim/safety_reference.py`) on the same states,
+    interleaved, median of --repeats runs, and its share of a world step.
 """
 
 from __future__ import annotations
@@ -29,9 +32,10 @@ examples:
   stage-sumo bench --part policy                    # policy step: idle and with one core busy
   stage-sumo bench --part eval --episodes 6 --workers 2
   stage-sumo bench --part all --steps 1000
+  stage-sumo bench --part safety --steps 600 --repeats 5   # fast vs reference safety measures
 """
 
-PARTS = ("env", "policy", "eval")
+PARTS = ("env", "policy", "eval", "safety")
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
@@ -46,6 +50,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--calls", type=int, default=500, help="policy: timed steps per setting (default: 500)")
     p.add_argument("--episodes", type=int, default=6, help="eval: episodes per worker setting (default: 6)")
     p.add_argument("--workers", type=int, default=2, help="eval: worker processes to compare with 1 (default: 2)")
+    p.add_argument("--repeats", type=int, default=5, help="safety: timed replays of each monitor (default: 5)")
     p.set_defaults(func=run)
 
 
@@ -243,14 +248,53 @@ def run_eval(args) -> None:
               f"{60 * len(results) / wall:.1f} episodes/min", flush=True)
 
 
+# --- safety -------------------------------------------------------------------------------------
+def bench_safety(source, steps: int, seed: int, repeats: int) -> dict:
+    """µs per `measure` of the fast and the reference monitor on one recorded scripted (normal) run, A/B
+    interleaved so both see the same machine load; and the fast one's share of a world step."""
+    from stage_sumo.drivers.scripted import ScriptedDriver
+    from stage_sumo.scenarios import EpisodeWorlds, resolve_scenario
+    from stage_sumo.sim.safety import SafetyMonitor
+    from stage_sumo.sim.safety_reference import ReferenceSafetyMonitor, monitor_for, record_frames, replay
+
+    source = resolve_scenario(source) if isinstance(source, str) else source
+    worlds = EpisodeWorlds()
+    try:
+        world = worlds.get(source, seed)
+        frames, _, step_s = record_frames(world, ScriptedDriver("normal"), seed, steps)
+    finally:
+        worlds.close()
+    fast, reference = [], []
+    for _ in range(repeats):
+        fast.append(replay(monitor_for(world, SafetyMonitor), frames)[2])
+        reference.append(replay(monitor_for(world, ReferenceSafetyMonitor), frames)[2])
+    fast_s, reference_s = statistics.median(fast), statistics.median(reference)
+    return {"scenario": source.label, "frames": len(frames), "fast_us": 1e6 * fast_s, "reference_us": 1e6 * reference_s,
+            "speedup": reference_s / fast_s, "step_us": 1e6 * step_s, "share": fast_s / step_s,
+            "vehicles_mean": float(np.mean([len(f[4]) for f in frames]))}
+
+
+def run_safety(args) -> None:
+    from stage_sumo.scenarios import resolve_scenarios
+
+    print(f"safety: SafetyMonitor.measure per step on a scripted (normal) run of {args.steps} steps, fast vs reference "
+          f"hot paths on the same states, interleaved, median of {args.repeats}")
+    print(f"{'scenario':<16} {'vehicles':>9} {'fast us':>9} {'reference us':>13} {'speed-up':>9} {'world step us':>14} "
+          f"{'share':>6}")
+    for source in resolve_scenarios(args.scenario):
+        r = bench_safety(source, args.steps, args.seed, args.repeats)
+        print(f"{r['scenario']:<16} {r['vehicles_mean']:>9.1f} {r['fast_us']:>9.0f} {r['reference_us']:>13.0f} "
+              f"{r['speedup']:>8.2f}x {r['step_us']:>14.0f} {r['share']:>6.0%}", flush=True)
+
+
 def run(args: argparse.Namespace) -> int:
     parts = PARTS if args.part == "all" else tuple(p.strip() for p in args.part.split(",") if p.strip())
     unknown = [p for p in parts if p not in PARTS]
     if unknown or not parts:
         raise UserError(f"--part must name {', '.join(PARTS)} or all, got {args.part!r}")
-    for flag in ("steps", "calls", "episodes", "workers"):
+    for flag in ("steps", "calls", "episodes", "workers", "repeats"):
         if getattr(args, flag) < 1:
             raise UserError(f"--{flag} must be >= 1, got {getattr(args, flag)}")
     for part in parts:
-        {"env": run_env, "policy": run_policy, "eval": run_eval}[part](args)
+        {"env": run_env, "policy": run_policy, "eval": run_eval, "safety": run_safety}[part](args)
     return 0

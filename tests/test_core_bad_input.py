@@ -172,6 +172,16 @@ def test_bench_policy_part_reports_median_and_p90_idle_and_busy():
         assert 0 < median <= p90
 
 
+def test_bench_safety_part_times_fast_and_reference_measures():
+    proc = _cli("bench", "--part", "safety", "--scenario", "left_turn", "--steps", "40", "--repeats", "2")
+    assert proc.returncode == 0, proc.stderr
+    line = [l for l in proc.stdout.splitlines() if l.startswith("left_turn")][0].split()
+    vehicles, fast_us, reference_us, share = float(line[1]), float(line[2]), float(line[3]), float(line[6].rstrip("%"))
+    assert vehicles > 0 and 0 < fast_us and 0 < reference_us and 0 < share < 100
+    speedup = float(line[4].rstrip("x"))  # the ratio of the unrounded medians
+    assert abs(speedup - reference_us / fast_us) <= 0.05 * speedup + 0.01
+
+
 def test_bench_unknown_part_is_one_line():
     proc = _cli("bench", "--part", "gpu")
     assert proc.returncode == 2 and "--part" in proc.stderr and proc.stderr.strip().count("\n") == 0

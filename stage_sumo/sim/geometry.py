@@ -44,8 +44,11 @@ _CORNER_SIGNS = np.array([[1.0, 1.0], [-1.0, 1.0], [-1.0, -1.0], [1.0, -1.0]])
 
 def box_corners(x, y, heading, length, width) -> np.ndarray:
     """Corners [N, 4, 2] of oriented boxes centred at (x, y) (counter-clockwise from front-left)."""
-    x, y, heading, length, width = np.broadcast_arrays(
-        *(np.atleast_1d(np.asarray(v, dtype=np.float64)) for v in (x, y, heading, length, width)))
+    if not (isinstance(x, np.ndarray) and x.ndim == 1 and x.dtype == np.float64
+            and all(isinstance(v, np.ndarray) and v.shape == x.shape for v in (y, heading, length, width))):
+        x, y, heading, length, width = np.broadcast_arrays(
+            *(np.atleast_1d(np.asarray(v, dtype=np.float64)) for v in (x, y, heading, length, width)))
+    # (float64 arrays of one shape skip the broadcasting: the hot callers pass those, and it costs more than the maths)
     c, s = np.cos(heading)[:, None], np.sin(heading)[:, None]
     local_x = (length / 2)[:, None] * _CORNER_SIGNS[:, 0]  # [N, 4]; a sign flip is exact
     local_y = (width / 2)[:, None] * _CORNER_SIGNS[:, 1]

@@ -118,8 +118,14 @@ class JunctionModel:
         self.conflicts = sorted(conflicts, key=lambda c: c.ego_in_s)
         self.ego_line = path.line
         self.area_reach_m = threshold
-        self._area_points: dict[int, tuple[np.ndarray, np.ndarray]] = {}
         """A vehicle whose axis comes this close to the ego's path inside a conflict's interval is in that area."""
+        self._area_points: dict[int, tuple[np.ndarray, np.ndarray]] = {}
+        self._conflict_foes = sorted({c.foe for c in self.conflicts})
+        self._foes_of_lane: dict[str, list[int]] = {}
+        """Lane id -> the conflicting foe paths that run on it (`locate` looks each vehicle's lane up once)."""
+        for f in self._conflict_foes:
+            for lane_id in self.foe_paths[f].lane_ids:
+                self._foes_of_lane.setdefault(lane_id, []).append(f)
 
     def in_area(self, k: int, traffic, idx: np.ndarray, s: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Which of the located vehicles (`idx`, `s` from `locate`) occupy conflict area k right now,
@@ -141,16 +147,17 @@ class JunctionModel:
             self._area_points[k] = (area_s, self.ego_line.sample(area_s))
         area_s, area = self._area_points[k]
         cos_h, sin_h = np.cos(traffic.heading[idx]), np.sin(traffic.heading[idx])
-        best = np.full(len(idx), np.inf)
-        where = np.zeros(len(idx))
-        for along in (-1.0, 0.0, 1.0):  # rear, centre, front of each vehicle
-            px = traffic.x[idx] + along * half * cos_h
-            py = traffic.y[idx] + along * half * sin_h
-            d = np.hypot(px[:, None] - area[None, :, 0], py[:, None] - area[None, :, 1])
-            i = d.argmin(axis=1)
-            d_min = d[np.arange(len(idx)), i]
-            closer = d_min < best
-            best[closer], where[closer] = d_min[closer], area_s[i[closer]]
+        # Rear, centre and front of each vehicle [3, n] at once; the nearest of the three wins (the first on a tie).
+        along = _AXIS_POINTS[:, None] * half[None, :]
+        px = traffic.x[idx][None, :] + along * cos_h[None, :]
+        py = traffic.y[idx][None, :] + along * sin_h[None, :]
+        d = np.hypot(px[..., None] - area[None, None, :, 0], py[..., None] - area[None, None, :, 1])  # [3, n, P]
+        i = d.argmin(axis=2)
+        d_min = np.take_along_axis(d, i[..., None], axis=2)[..., 0]
+        point = d_min.argmin(axis=0)
+        vehicles = np.arange(len(idx))
+        best = d_min[point, vehicles]
+        where = area_s[i[point, vehicles]]
         return on_foe & (best <= self.area_reach_m), where
 
     @property
@@ -169,12 +176,15 @@ class JunctionModel:
         if len(traffic) == 0:
             return out
         lane_ids = getattr(traffic, "lane_ids", None)
-        for foe_index in sorted({c.foe for c in self.conflicts}):
+        known = lane_ids is not None and any(lane_ids)  # SUMO says which lane: only those on the foe's lanes
+        if known:
+            on_foe: dict[int, list[int]] = {f: [] for f in self._conflict_foes}
+            for j, lane in enumerate(lane_ids):
+                for f in self._foes_of_lane.get(lane, ()):
+                    on_foe[f].append(j)
+        for foe_index in self._conflict_foes:
             foe = self.foe_paths[foe_index]
-            if lane_ids is not None and any(lane_ids):  # SUMO says which lane: only those on the foe's lanes
-                pick = np.array([j for j, lane in enumerate(lane_ids) if lane in foe.lane_set], dtype=int)
-            else:
-                pick = np.arange(len(traffic))
+            pick = np.array(on_foe[foe_index], dtype=int) if known else np.arange(len(traffic))
             if not len(pick):
                 out[foe_index] = (pick, np.zeros(0))
                 continue
@@ -228,6 +238,10 @@ class JunctionModel:
                     if t < out[k].time_s:
                         out[k] = FoeArrival(t, traffic.ids[j])
         return out
+
+
+_AXIS_POINTS = np.array([-1.0, 0.0, 1.0])
+"""Rear, centre and front of a vehicle, in half lengths along its heading (`JunctionModel.in_area`)."""
 
 
 def arrival_time(distance_m: float, speed_mps: float, accel_mps2: float) -> float:

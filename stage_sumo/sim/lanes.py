@@ -91,7 +91,8 @@ def project_points(line: Polyline, x: np.ndarray, y: np.ndarray) -> tuple[np.nda
     a = line.points[:-1]
     rel_x = x[:, None] - a[None, :, 0]
     rel_y = y[:, None] - a[None, :, 1]
-    t = np.clip(rel_x * line.seg_dir[:, 0] + rel_y * line.seg_dir[:, 1], 0.0, line.seg_len)
+    # minimum/maximum, not np.clip: the same values at a fraction of the call overhead (as Polyline.project).
+    t = np.minimum(np.maximum(rel_x * line.seg_dir[:, 0] + rel_y * line.seg_dir[:, 1], 0.0), line.seg_len)
     dx = rel_x - t * line.seg_dir[:, 0]
     dy = rel_y - t * line.seg_dir[:, 1]
     dist2 = dx * dx + dy * dy

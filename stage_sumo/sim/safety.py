@@ -35,8 +35,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from stage_sumo.sim.ego import EgoParams, EgoState
-from stage_sumo.sim.geometry import (Polyline, box_corners, boxes_overlap, boxes_overlap_pairwise, to_ego_frame,
-                                     wrap_angle)
+from stage_sumo.sim.geometry import Polyline, box_corners, boxes_overlap, boxes_overlap_pairwise, wrap_angle
 from stage_sumo.sim.junction import JunctionModel
 from stage_sumo.sim.lanes import LanePath, project_points
 from stage_sumo.sim.roadmap import Lane, RoadMap
@@ -182,9 +181,7 @@ class SafetyMonitor:
         spec = self.spec
         wrong = self._wrong_way(t, ego)
         movement = self._active_movement(ego, lane)
-        ttc, drac = time_to_collision(ego, self.params, traffic, spec.ttc_horizon_s,
-                                      self._ego_path(ego, lane, movement),
-                                      self._lane_paths(ego, traffic, spec.ttc_horizon_s))
+        ttc, drac = self._collision_course(ego, traffic, self._ego_path(ego, lane, movement), spec.ttc_horizon_s)
         located = self._locate(movement, traffic)
         decel, counts, vehicle_in_path = self._forced_braking(ego, traffic, movement, located)
         pet = self._post_encroachment(t, movement, located, traffic)
@@ -278,25 +275,45 @@ class SafetyMonitor:
                     stop = side * (lane.width + lanes[k].width) / 2
         return EgoPath(line, proj.s, along, lateral, across, stop)
 
-    def _lane_paths(self, ego: EgoState, traffic, horizon_s: float) -> dict:
-        """Polyline of the lane ahead -> (vehicle positions on it, their arc lengths), for those that may meet the ego.
+    # -- the hot paths: `safety_reference.ReferenceSafetyMonitor` swaps in the straightforward versions that
+    # these must reproduce exactly (tests/test_safety_equivalence.py; timed by `stage-sumo bench --part safety`).
+    def _collision_course(self, ego: EgoState, traffic, ego_path: EgoPath | None, horizon_s: float):
+        """(TTC, DRAC) per vehicle; the vehicles that cannot reach the ego within the horizon are culled once."""
+        if len(traffic) == 0:
+            return time_to_collision(ego, self.params, traffic, horizon_s, ego_path)
+        cand = _reachable(ego, self.params, traffic, horizon_s)
+        return time_to_collision(ego, self.params, traffic, horizon_s, ego_path, self._lane_paths(traffic, cand), cand)
+
+    def _lane_paths(self, traffic, cand: np.ndarray) -> dict:
+        """Polyline of the lane ahead -> (vehicle positions on it, their arc lengths), for the candidates `cand`.
 
         The lane is SUMO's own. On an internal lane the way on is known (the internal chain into
         one outgoing lane); on a normal lane it is that lane (which way it turns next is unknown,
         so straight on).
         """
         groups: dict[str, list[int]] = {}
-        rm = self.roadmap
-        for j in _reachable(ego, self.params, traffic, horizon_s):
-            lane_id = traffic.lane_ids[j]
-            if lane_id in rm.lanes:
-                groups.setdefault(lane_id, []).append(int(j))
+        lanes, lane_ids = self.roadmap.lanes, traffic.lane_ids
+        for j in cand.tolist():
+            lane_id = lane_ids[j]
+            if lane_id in lanes:
+                groups.setdefault(lane_id, []).append(j)
         out = {}
         for lane_id, idx in groups.items():
             line = self._lane_line(lane_id)
             idx = np.asarray(idx)
             out[lane_id] = (line, idx, project_points(line, traffic.x[idx], traffic.y[idx])[0])
         return out
+
+    def _in_corridor(self, ego: EgoState, traffic) -> np.ndarray:
+        return _ego_in_corridor(ego, self.params, traffic)
+
+    def _locate(self, movement: _Movement | None, traffic) -> dict:
+        if movement is None or len(traffic) == 0:
+            return {}
+        return movement.model.locate(traffic)
+
+    def _in_area(self, jm: JunctionModel, k: int, traffic, idx: np.ndarray, s: np.ndarray):
+        return jm.in_area(k, traffic, idx, s)
 
     def _active_movement(self, ego: EgoState, lane: Lane | None) -> _Movement | None:
         """The junction movement the ego is on or heading into (kept while it is inside the junction)."""
@@ -323,11 +340,6 @@ class SafetyMonitor:
                 return None
         return m
 
-    def _locate(self, movement: _Movement | None, traffic) -> dict:
-        if movement is None or len(traffic) == 0:
-            return {}
-        return movement.model.locate(traffic)
-
     def _forced_braking(self, ego: EgoState, traffic, movement: _Movement | None, located: dict):
         """Per vehicle: its braking (m/s², >= 0), whether it counts for a conflict, whether the ego is in its path."""
         n = len(traffic)
@@ -335,7 +347,7 @@ class SafetyMonitor:
             z = np.zeros(0)
             return z, z.astype(bool), z.astype(bool)
         decel = np.maximum(-traffic.accel, 0.0)
-        in_path = _ego_in_corridor(ego, self.params, traffic)
+        in_path = self._in_corridor(ego, traffic)
         follows = in_path & (np.abs(wrap_angle(traffic.heading - ego.heading)) < FOLLOWER_ANGLE_RAD)
         priority = np.zeros(n, dtype=bool)
         must_yield = np.zeros(n, dtype=bool)
@@ -383,7 +395,7 @@ class SafetyMonitor:
             state = self._zone_state.setdefault((key_base, k), [False, False, None])  # ego in, foe in, foe left
             ego_in = front >= c.ego_in_s and rear <= c.ego_out_s
             idx, s = located.get(c.foe, (np.zeros(0, dtype=int), np.zeros(0)))
-            inside, where = jm.in_area(k, traffic, idx, s)
+            inside, where = self._in_area(jm, k, traffic, idx, s)
             foe_in = bool(np.any(inside))
             was_ego, was_foe, foe_left = state
             if ego_in and not was_ego and not foe_in and foe_left is not None:
@@ -461,7 +473,8 @@ class EgoPath:
 
 
 def time_to_collision(ego: EgoState, params: EgoParams, traffic, horizon_s: float,
-                      ego_path: EgoPath | None = None, paths: dict | None = None) -> tuple[np.ndarray, np.ndarray]:
+                      ego_path: EgoPath | None = None, paths: dict | None = None,
+                      cand: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
     """Per vehicle: TTC (s, +inf if no contact within the horizon) and DRAC (m/s², 0 without a TTC).
 
     Everyone keeps its speed on its current path. A vehicle follows its lane (`paths`: lane ->
@@ -469,40 +482,49 @@ def time_to_collision(ego: EgoState, params: EgoParams, traffic, horizon_s: floa
     lane) keeps its heading. The ego follows `ego_path` (its lane, or its junction movement;
     `SafetyMonitor._ego_path`); without one (off every lane) it keeps its heading and yaw rate.
     The boxes are tested every `TTC_STEP_S`; vehicles that cannot meet the ego within the
-    horizon even head-on are skipped first.
+    horizon even head-on are skipped first (`cand`: those that can, if already known), and
+    only the pairs whose centres come within touching distance get a box test.
     """
     n = len(traffic)
     ttc = np.full(n, math.inf)
     drac = np.zeros(n)
     if n == 0:
         return ttc, drac
-    reach = math.hypot(params.length_m, params.width_m) / 2 + np.hypot(traffic.length, traffic.width) / 2
-    cand = _reachable(ego, params, traffic, horizon_s)
+    if cand is None:
+        cand = _reachable(ego, params, traffic, horizon_s)
     if not len(cand):
         return ttc, drac
-    times = np.arange(0.0, horizon_s + 1e-9, TTC_STEP_S)
+    reach = (math.hypot(params.length_m, params.width_m) / 2 + np.hypot(traffic.length[cand], traffic.width[cand]) / 2)
+    times = _ttc_times(horizon_s)
     if ego_path is not None:
         ex, ey, eh = ego_path.poses(times)
     else:
         ex, ey, eh = _ctrv(ego.x, ego.y, ego.heading, ego.speed, ego.yaw_rate, times)   # [T]
-    # Everyone straight on first; those on a known lane then follow it.
-    ox, oy, oh = (np.array(a, dtype=np.float64) for a in
-                  _ctrv(traffic.x[cand], traffic.y[cand], traffic.heading[cand], traffic.speed[cand], 0.0, times[:, None]))
-    column = {int(j): c for c, j in enumerate(cand)}
-    for line, idx, s0 in (paths or {}).values():
-        cols = [column[int(j)] for j in idx]
-        ox[:, cols], oy[:, cols], oh[:, cols] = _along(line, s0, traffic.speed[idx], times)
-    near = np.hypot(ox - ex[:, None], oy - ey[:, None]) <= reach[cand][None, :]
+    shape = (len(times), len(cand))
+    ox, oy, oh = np.empty(shape), np.empty(shape), np.empty(shape)
+    off_lane = np.ones(len(cand), dtype=bool)
+    if paths:
+        column = np.full(n, -1)
+        column[cand] = np.arange(len(cand))
+        for line, idx, s0 in paths.values():
+            cols = column[idx]
+            ox[:, cols], oy[:, cols], oh[:, cols] = _along(line, s0, traffic.speed[idx], times)
+            off_lane[cols] = False
+    if off_lane.any():  # off every lane: straight on
+        j = cand[off_lane]
+        ox[:, off_lane], oy[:, off_lane], oh[:, off_lane] = _ctrv(
+            traffic.x[j], traffic.y[j], traffic.heading[j], traffic.speed[j], 0.0, times[:, None])
+    near = np.hypot(ox - ex[:, None], oy - ey[:, None]) <= reach[None, :]
     ti, ci = np.nonzero(near)
     if len(ti):
-        ego_boxes = box_corners(ex[ti], ey[ti], eh[ti], np.full(len(ti), params.length_m), np.full(len(ti), params.width_m))
+        ego_boxes = box_corners(ex, ey, eh, np.full(len(ex), params.length_m), np.full(len(ex), params.width_m))[ti]
         j = cand[ci]
         other = box_corners(ox[ti, ci], oy[ti, ci], oh[ti, ci], traffic.length[j], traffic.width[j])
         hit = boxes_overlap_pairwise(ego_boxes, other)
-        for t_idx, c_idx in zip(ti[hit], ci[hit]):  # np.nonzero is row-major: the first hit per vehicle is its TTC
-            j = cand[c_idx]
-            if math.isinf(ttc[j]):
-                ttc[j] = times[t_idx]
+        if hit.any():
+            # np.nonzero is row-major (time first): a vehicle's first hit is its TTC.
+            hit_cols, first = np.unique(ci[hit], return_index=True)
+            ttc[cand[hit_cols]] = times[ti[hit][first]]
     finite = np.isfinite(ttc) & (ttc > 0)
     if finite.any():
         vx = traffic.speed * np.cos(traffic.heading) - ego.speed * math.cos(ego.heading)
@@ -511,11 +533,23 @@ def time_to_collision(ego: EgoState, params: EgoParams, traffic, horizon_s: floa
     return ttc, drac
 
 
+_TIMES: dict[float, np.ndarray] = {}
+
+
+def _ttc_times(horizon_s: float) -> np.ndarray:
+    """The TTC search times 0, 0.1, ... horizon (s), made once per horizon (read-only)."""
+    times = _TIMES.get(horizon_s)
+    if times is None:
+        times = _TIMES[horizon_s] = np.arange(0.0, horizon_s + 1e-9, TTC_STEP_S)
+        times.flags.writeable = False
+    return times
+
+
 def _reachable(ego: EgoState, params: EgoParams, traffic, horizon_s: float) -> np.ndarray:
     """Positions of the vehicles that could touch the ego within the horizon, even driving straight at it."""
     reach = math.hypot(params.length_m, params.width_m) / 2 + np.hypot(traffic.length, traffic.width) / 2
     dist = np.hypot(traffic.x - ego.x, traffic.y - ego.y)
-    return np.flatnonzero(dist <= reach + (ego.speed + traffic.speed) * horizon_s)
+    return (dist <= reach + (ego.speed + traffic.speed) * horizon_s).nonzero()[0]
 
 
 def _along(line, s0: np.ndarray, speed: np.ndarray, times: np.ndarray):
@@ -524,7 +558,7 @@ def _along(line, s0: np.ndarray, speed: np.ndarray, times: np.ndarray):
     inside = np.minimum(s, line.length)
     x = np.interp(inside, line.cum_s, line.points[:, 0])
     y = np.interp(inside, line.cum_s, line.points[:, 1])
-    seg = np.clip(np.searchsorted(line.cum_s, inside, side="right") - 1, 0, len(line.seg_len) - 1)
+    seg = np.minimum(np.maximum(np.searchsorted(line.cum_s, inside, side="right") - 1, 0), len(line.seg_len) - 1)
     heading = line.seg_heading[seg]
     beyond = s - inside
     return x + beyond * np.cos(heading), y + beyond * np.sin(heading), heading
@@ -552,8 +586,8 @@ def _ego_in_corridor(ego: EgoState, params: EgoParams, traffic) -> np.ndarray:
     dx, dy = ego.x - traffic.x, ego.y - traffic.y
     ahead, across = dx * cos_h + dy * sin_h, -dx * sin_h + dy * cos_h
     ego_reach = math.hypot(params.length_m, params.width_m) / 2
-    maybe = np.flatnonzero((ahead > start - ego_reach) & (ahead < start + look + ego_reach)
-                           & (np.abs(across) < traffic.width / 2 + PATH_MARGIN_M + ego_reach))
+    maybe = ((ahead > start - ego_reach) & (ahead < start + look + ego_reach)
+             & (np.abs(across) < traffic.width / 2 + PATH_MARGIN_M + ego_reach)).nonzero()[0]
     if not len(maybe):
         return hit
     cx = traffic.x[maybe] + (start[maybe] + look[maybe] / 2) * cos_h[maybe]
@@ -561,14 +595,19 @@ def _ego_in_corridor(ego: EgoState, params: EgoParams, traffic) -> np.ndarray:
     corridors = box_corners(cx, cy, traffic.heading[maybe], look[maybe], traffic.width[maybe] + 2 * PATH_MARGIN_M)
     ego_box = box_corners(ego.x, ego.y, ego.heading, params.length_m, params.width_m)[0]
     hit[maybe] = boxes_overlap(ego_box, corridors)
-    for j in np.flatnonzero(hit):
-        # Someone between the vehicle and the ego is the one it brakes for.
-        local = to_ego_frame(np.stack([traffic.x, traffic.y], axis=-1), traffic.x[j], traffic.y[j], traffic.heading[j])
-        ego_ahead = to_ego_frame(np.array([[ego.x, ego.y]]), traffic.x[j], traffic.y[j], traffic.heading[j])[0, 0]
-        between = (local[:, 0] > 0) & (local[:, 0] < ego_ahead) & (np.abs(local[:, 1]) < traffic.width[j] / 2 + 1.0)
-        between[j] = False
-        if between.any():
-            hit[j] = False
+    js = hit.nonzero()[0]
+    if len(js):
+        # Someone between the vehicle and the ego is the one it brakes for: everyone in each such
+        # vehicle's frame at once [hits, N] (the same arithmetic as `to_ego_frame`).
+        heading = traffic.heading[js].tolist()  # math.cos/sin, as `to_ego_frame`: the same bits
+        c = np.array([math.cos(h) for h in heading])[:, None]
+        s = np.array([math.sin(h) for h in heading])[:, None]
+        dx, dy = traffic.x[None, :] - traffic.x[js, None], traffic.y[None, :] - traffic.y[js, None]
+        forward, left = dx * c + dy * s, dy * c - dx * s
+        ego_ahead = (ego.x - traffic.x[js]) * c[:, 0] + (ego.y - traffic.y[js]) * s[:, 0]
+        between = (forward > 0) & (forward < ego_ahead[:, None]) & (np.abs(left) < traffic.width[js, None] / 2 + 1.0)
+        between[np.arange(len(js)), js] = False
+        hit[js[between.any(axis=1)]] = False
     return hit
 
 
