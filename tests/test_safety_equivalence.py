@@ -31,7 +31,7 @@ def fields(step) -> tuple:
     def key(v):
         return "nan" if isinstance(v, float) and math.isnan(v) else v
     return tuple(key(getattr(step, f)) for f in ("min_ttc_s", "ttc_vehicle", "max_drac_mps2", "max_decel_caused",
-                                                 "decel_vehicle", "pet_s", "conflict", "wrong_way"))
+                                                 "decel_vehicle", "pet_s", "conflict", "wrong_way", "red_light"))
 
 
 def crowded(frames: list, seed: int) -> list:
@@ -43,7 +43,7 @@ def crowded(frames: list, seed: int) -> list:
     length, width = rng.uniform(3, 12, k), rng.uniform(1.5, 2.6, k)
     accel = rng.uniform(-8, 1, k)
     out = []
-    for i, (episode, t, ego, lane, traffic) in enumerate(frames):
+    for i, (episode, t, ego, lane, traffic, signal) in enumerate(frames):
         jitter = 0.3 * np.sin(0.1 * i + np.arange(k))
         extra = TrafficSnapshot(ids=[f"r{j}" for j in range(k)], x=ego.x + offsets[:, 0] + jitter,
                                 y=ego.y + offsets[:, 1] - jitter, heading=heading + 0.02 * jitter, speed=speed,
@@ -56,7 +56,7 @@ def crowded(frames: list, seed: int) -> list:
                                width=np.concatenate([traffic.width, extra.width]),
                                accel=np.concatenate([traffic.accel, extra.accel]),
                                lane_ids=traffic.lane_ids + extra.lane_ids)
-        out.append((episode, t, ego, lane, both))
+        out.append((episode, t, ego, lane, both, signal))
     return out
 
 

@@ -181,15 +181,17 @@ def locate(jm: JunctionModel, traffic, match_lateral_m: float = 1.6,
 def record_frames(world, driver, seed: int, steps: int) -> tuple[list, list, float]:
     """Drive `steps` world steps from `reset(seed)` (a new episode whenever one ends) and keep what the monitor reads.
 
-    Returns (frames, measured, step_s): frames (episode, t, ego, lane, traffic) for `replay`, the
-    world's own per-step measures, and the mean wall time of a world step (s; the driver not counted).
+    Returns (frames, measured, step_s): frames (episode, t, ego, lane, traffic, signal step) for `replay`,
+    the world's own per-step measures, and the mean CPU time of a world step (s; the driver not counted).
+    A replay has no live signals (`SafetyMonitor.signal_state_of`): record on unsignalised routes.
     """
     frames, measured, step_s, episode = [], [], 0.0, 0
     state = world.reset(seed)
     driver.reset(world, seed)
     for k in range(steps + 1):
         ego = state.ego
-        frames.append((episode, state.t, ego, world.roadmap.match_lane(ego.x, ego.y, ego.heading).lane, state.traffic))
+        frames.append((episode, state.t, ego, world.roadmap.match_lane(ego.x, ego.y, ego.heading).lane, state.traffic,
+                       state.signal))
         measured.append(state.safety)
         if k == steps:
             break
@@ -206,16 +208,17 @@ def record_frames(world, driver, seed: int, steps: int) -> tuple[list, list, flo
 
 
 def replay(monitor: SafetyMonitor, frames: list) -> tuple[list, list, float]:
-    """Feed recorded frames to a monitor: (per-step measures, episode reports, mean seconds per `measure`)."""
+    """Feed recorded frames to a monitor: (per-step measures, episode reports, mean CPU seconds per `measure`;
+    CPU, not wall time: on a shared machine the wall clock mostly measures the other processes)."""
     steps, reports, current, spent = [], [], None, 0.0
-    for episode, t, ego, lane, traffic in frames:
+    for episode, t, ego, lane, traffic, signal in frames:
         if episode != current:
             if current is not None:
                 reports.append(monitor.report())
             monitor.reset()
             current = episode
         t0 = time.process_time()
-        steps.append(monitor.measure(t, ego, lane, traffic))
+        steps.append(monitor.measure(t, ego, lane, traffic, signal))
         spent += time.process_time() - t0
     reports.append(monitor.report())
     return steps, reports, spent / max(len(frames), 1)

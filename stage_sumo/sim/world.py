@@ -6,8 +6,9 @@ SUMO advances the traffic, and the world reads the traffic back through one
 context subscription around the ego (per-vehicle queries are slow over TraCI).
 Collisions are detected here with oriented boxes, because SUMO does not reliably
 report junction collisions of remote-controlled vehicles; beside them the
-surrogate safety measures (TTC, DRAC, PET, forced braking) and the `conflict`
-and `wrong_way` events come from `sim.safety`, every step.
+surrogate safety measures (TTC, DRAC, PET, forced braking) and the `conflict`,
+`wrong_way` and `red_light` events come from `sim.safety`, every step; the signal
+governing the ego's next link is read by `sim.signals`.
 
 One process holds one SUMO: libsumo is a process-wide singleton.
 """
@@ -29,14 +30,17 @@ from stage_sumo.sim.netbuild import build_network
 from stage_sumo.sim.roadmap import RoadMap
 from stage_sumo.sim.safety import SafetyEvent, SafetyMonitor, SafetyStep
 from stage_sumo.sim.scenario import Scenario, load_scenario
+from stage_sumo.sim.signals import RouteSignals, SignalStep
 from stage_sumo.sim.sumo_home import sumo_binary
 from stage_sumo.sim.traffic import EGO_ID, EGO_TYPE, IDM_TYPE, additional_file, plan_traffic, route_id
 
-OUTCOMES = ("completed", "collision", "off_road", "wrong_way", "off_route", "conflict", "timeout", "sumo_error")
+OUTCOMES = ("completed", "collision", "off_road", "wrong_way", "off_route", "red_light", "conflict", "timeout",
+            "sumo_error")
 """Episode outcomes. `off_route`: the ego entered an edge that is not on its route; `wrong_way`: its centre
-is on a lane running against its heading; `conflict`: it made a vehicle with the right of way (or a follower)
-brake harder than the scenario's limit, or its TTC fell below the threshold (docs/safety.md)."""
-FAILURE_OUTCOMES = ("collision", "off_road", "wrong_way", "off_route", "conflict", "sumo_error")
+is on a lane running against its heading; `red_light`: its front crossed a stop line on red; `conflict`: it
+made a vehicle with the right of way (or a follower) brake harder than the scenario's limit, or its TTC fell
+below the threshold (docs/safety.md)."""
+FAILURE_OUTCOMES = ("collision", "off_road", "wrong_way", "off_route", "red_light", "conflict", "sumo_error")
 """Outcomes that end the safely driven mileage (the strict Average Completion Rate)."""
 LENIENT_FAILURE_OUTCOMES = ("collision", "off_road", "off_route", "sumo_error")
 """The failures counted before safety was measured (the lenient Average Completion Rate)."""
@@ -68,6 +72,8 @@ class WorldConfig:
     wrong_way_ends_episode: bool = True
     """False: wrong-way driving is only recorded (`WorldState.safety.wrong_way`), as before it was measured;
     the evaluation uses it for the lenient completion rate."""
+    red_light_ends_episode: bool | None = None
+    """Override of the scenario's `safety.red_light_ends_episode` (None: the scenario's; False: record only)."""
 
 
 @dataclass
@@ -137,7 +143,9 @@ class WorldState:
     safety: SafetyStep = field(default_factory=SafetyStep)
     """This step's surrogate safety measures (TTC, DRAC, PET, forced braking, conflict, wrong way)."""
     event: SafetyEvent | None = None
-    """The conflict or wrong-way event that ended the episode (who, when, the measured value)."""
+    """The conflict, wrong-way or red-light event that ended the episode (who, when, the measured value)."""
+    signal: SignalStep = field(default_factory=SignalStep)
+    """The signal governing the ego's next link: its state and the distance to its stop line."""
 
     @property
     def done(self) -> bool:
@@ -145,14 +153,22 @@ class WorldState:
 
     @property
     def failure(self) -> str | None:
-        """The failure at this step, recorded or ending: a failing outcome, else `wrong_way` or `conflict`."""
+        """The failure at this step, recorded or ending: a failing outcome, else `wrong_way`, `red_light` or
+        `conflict`."""
         if self.outcome in FAILURE_OUTCOMES:
             return self.outcome
         if self.safety.wrong_way is not None:
             return "wrong_way"
+        if self.safety.red_light is not None:
+            return "red_light"
         if self.safety.conflict is not None:
             return "conflict"
         return None
+
+
+def _first_line(err: Exception) -> str:
+    text = str(err).strip()
+    return text.splitlines()[0] if text else type(err).__name__
 
 
 def _sumo_module(gui: bool):
@@ -187,11 +203,24 @@ class World:
                                     self.scenario.traffic.idm.decel, self.config.step_length_s)
         ends = self.config.conflict_ends_episode
         self.conflict_ends_episode = self.scenario.safety.conflict_ends_episode if ends is None else ends
+        ends = self.config.red_light_ends_episode
+        self.red_light_ends_episode = self.scenario.safety.red_light_ends_episode if ends is None else ends
+        self.signals = RouteSignals(self.roadmap)
+        if self.signals.any:
+            self.safety.signal_state_of = self.signals.state_of
+        self.signal_offsets: dict[str, float] = {}
+        """Each signal's phase offset (s) drawn for this episode (empty: none, or `signals.random_offset` off)."""
 
     # -- life cycle -----------------------------------------------------------
-    def _sumo_args(self, seed: int) -> list[str]:
+    def _sumo_args(self, seed: int, density: float = 1.0) -> list[str]:
+        # The scenario's own additional files first: vehicle types they define are then known to ours and to
+        # the route files. Route-file traffic is scaled by the episode's density draw, as the flows are.
+        additional = [*self.scenario.additional_files, additional_file(self.scenario)]
+        routes = ["-r", ",".join(str(f) for f in self.scenario.route_files),
+                  "--scale", f"{density:.6f}"] if self.scenario.route_files else []
         return [
-            "-n", str(self.net_file), "-a", str(additional_file(self.scenario)),
+            "-n", str(self.net_file), "-a", ",".join(str(f) for f in additional), *routes,
+            "--begin", str(self.scenario.traffic.begin_s),
             "--step-length", str(self.config.step_length_s),
             "--seed", str(int(seed) % (2**31)),
             "--no-step-log", "true", "--no-warnings", "true",
@@ -201,8 +230,8 @@ class World:
             *self.config.sumo_extra_args,
         ]
 
-    def _start(self, seed: int) -> None:
-        args = self._sumo_args(seed)
+    def _start(self, seed: int, density: float = 1.0) -> None:
+        args = self._sumo_args(seed, density)
         if self.gui:
             args += ["--start", "true", "--quit-on-end", "true", "--delay", "100"]
         if not self._started:
@@ -210,10 +239,19 @@ class World:
             try:
                 self.sumo.start([binary] + args)
             except Exception as err:  # SUMO reports bad networks / options here
-                raise UserError(f"SUMO could not start scenario '{self.scenario.name}': {err}") from None
+                raise UserError(f"SUMO could not load scenario '{self.scenario.name}' ({self._files_named()}): "
+                                f"{_first_line(err)}") from None
             self._started = True
         else:
-            self.sumo.load(args)
+            try:
+                self.sumo.load(args)
+            except self.sumo.TraCIException as err:
+                raise UserError(f"SUMO could not load scenario '{self.scenario.name}' ({self._files_named()}): "
+                                f"{_first_line(err)}") from None
+
+    def _files_named(self) -> str:
+        s = self.scenario
+        return ", ".join(str(f) for f in (self.net_file, *s.additional_files, *s.route_files))
 
     def close(self) -> None:
         if self._started:
@@ -237,20 +275,24 @@ class World:
     # -- episode ------------------------------------------------------------------
     def reset(self, seed: int) -> WorldState:
         """Start a new episode: traffic warms up, then the ego appears at its spawn point."""
-        self._start(seed)
-        rng = np.random.default_rng([int(seed), 0xE90])
         plan = plan_traffic(self.scenario, seed)
+        self._start(seed, plan.density)
+        self.signal_offsets = {}
+        if self.scenario.signals.random_offset:
+            self.signal_offsets = self.signals.randomize_offsets(self.sumo.trafficlight, seed)
+        rng = np.random.default_rng([int(seed), 0xE90])
+        begin_s = self.scenario.traffic.begin_s
         veh = self.sumo.vehicle
         for pv in plan.vehicles:
             # A fixed departure speed above the vehicle's desired speed is a fatal SUMO error.
             depart_speed = "max" if pv.depart_speed_mps is None else f"{pv.depart_speed_mps * min(pv.speed_factor, 1.0):.2f}"
-            veh.add(pv.id, pv.route_id, typeID=IDM_TYPE, depart=f"{pv.depart_s:.1f}",
+            veh.add(pv.id, pv.route_id, typeID=IDM_TYPE, depart=f"{begin_s + pv.depart_s:.1f}",
                     departLane=str(pv.lane) if pv.lane is not None else "best",
                     departSpeed=depart_speed, departPos="base")
             veh.setSpeedFactor(pv.id, pv.speed_factor)
         warmup_s = self.scenario.traffic.warmup_s
         if warmup_s > 0:
-            self.sumo.simulationStep(warmup_s)
+            self.sumo.simulationStep(begin_s + warmup_s)  # runs up to this simulation time
 
         x, y, heading = self.roadmap.spawn_pose()
         speed = float(rng.uniform(*self.scenario.ego.depart_speed_mps))
@@ -268,6 +310,7 @@ class World:
         self._s_last = self.roadmap.start_s
         self._step = 0
         self.safety.reset()
+        self.signals.reset()
         self._place_ego_and_step(first=True)
         for leader in plan.leaders:  # slow leaders keep their lane: they are the reason to overtake
             if leader.id in self.sumo.vehicle.getIDList():
@@ -368,9 +411,8 @@ class World:
         match = rm.match_lane(ego.x, ego.y, ego.heading)
         lane = match.lane
         if lane is not None and not lane.internal:
-            n_lanes = len(rm.lanes_of_edge(lane.edge_id))
-            left = (n_lanes - 1 - lane.index) * lane.width + lane.width / 2 - match.lateral
-            right = lane.index * lane.width + lane.width / 2 + match.lateral
+            to_left, to_right = rm.road_borders(lane)
+            left, right = to_left - match.lateral, to_right + match.lateral
         elif lane is not None:
             left, right = lane.width / 2 - match.lateral, lane.width / 2 + match.lateral
         else:
@@ -383,7 +425,11 @@ class World:
 
         gap, collided = self._gap_and_collision(traffic)
         t = round(self._step * self.config.step_length_s, 6)
-        safety = SafetyStep() if outcome is not None else self.safety.measure(t, ego, lane, traffic)
+        signal = SignalStep()
+        if outcome is None:
+            front_s = self._s_last + self.params.length_m / 2
+            signal = self.signals.observe(t, ego, front_s, lane, self.sumo.trafficlight)
+        safety = SafetyStep() if outcome is not None else self.safety.measure(t, ego, lane, traffic, signal)
         event = None
         if outcome is None:
             if collided is not None:
@@ -394,6 +440,8 @@ class World:
                 outcome, event = "wrong_way", safety.wrong_way
             elif lane is not None and not lane.internal and lane.edge_id not in rm.route_edges:
                 outcome = "off_route"
+            elif safety.red_light is not None and self.red_light_ends_episode:
+                outcome, event = "red_light", safety.red_light
             elif safety.conflict is not None and self.conflict_ends_episode:
                 outcome, event = "conflict", safety.conflict
             elif self._s_last >= rm.goal_s:
@@ -406,7 +454,7 @@ class World:
             lane_offset=match.lateral, heading_error=match.heading_error,
             dist_left_edge=max(left, 0.0), dist_right_edge=max(right, 0.0), speed_limit=speed_limit,
             gap=gap, progress_m=progress, progress_fraction=progress / rm.route_length,
-            traffic=traffic, outcome=outcome, collided_with=collided, safety=safety, event=event)
+            traffic=traffic, outcome=outcome, collided_with=collided, safety=safety, event=event, signal=signal)
 
     def _gap_and_collision(self, traffic: TrafficSnapshot) -> tuple[float, str | None]:
         if len(traffic) == 0:
