@@ -20,7 +20,7 @@ import numpy as np
 
 from stage_sumo.closed_loop import run_episode
 from stage_sumo.files import write_json_atomic
-from stage_sumo.drive import load_policy_or_fail
+from stage_sumo.checkpoints import load_policy_or_fail
 from stage_sumo.drivers.policy import PolicyDriver
 from stage_sumo.evaluation.metrics import spearman
 from stage_sumo.sim.world import World

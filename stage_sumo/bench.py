@@ -178,7 +178,7 @@ def time_policy(policy, observation: dict, calls: int, batch: int = 1) -> list[f
 def run_policy(args) -> None:
     import torch
 
-    from stage_sumo.drive import load_policy_or_fail
+    from stage_sumo.checkpoints import load_policy_or_fail
 
     default_threads = torch.get_num_threads()
     policy = load_policy_or_fail(args.checkpoint)
@@ -208,7 +208,7 @@ def eval_jobs(checkpoint, episodes: int, seed: int) -> list:
     """Policy episodes at fixed styles over the scenarios, as `stage-sumo eval`'s sweep plans them."""
     import hashlib
 
-    from stage_sumo.drive import BUNDLED_MODEL, FIRST_EVAL_SEED
+    from stage_sumo.checkpoints import BUNDLED_MODEL, FIRST_EVAL_SEED
     from stage_sumo.evaluation.jobs import EpisodeJob
     from stage_sumo.sim.scenario import list_scenarios
 

@@ -6,6 +6,8 @@ import argparse
 import math
 from pathlib import Path
 
+from stage_sumo.checkpoints import (BUNDLED_MODEL, FIRST_EVAL_SEED, add_torch_threads_option, apply_torch_threads,
+                                    load_policy_or_fail, threads_in_use)
 from stage_sumo.errors import UserError
 from stage_sumo.scenarios.resolve import SCENARIO_HELP
 
@@ -22,13 +24,6 @@ the window (opened when a display is available and neither --headless nor --gui 
   view             top-down, heading up; red: the planned 1 s trajectory at the current style,
                    blue / orange: the plans at style -1 / +1
 """
-
-BUNDLED_MODEL = Path(__file__).resolve().parent / "models" / "stage_cpu.pt"
-"""The default model shipped in the package, trained by scripts/train_bundled_model.sh."""
-
-FIRST_EVAL_SEED = 100_000
-"""Default first seed of `drive` and `eval`. Not a guard by itself (training seeds are hashed into
-0-999,999): evaluation checks its seeds against the checkpoint's episode ids (`check_unseen`)."""
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
@@ -50,42 +45,6 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--realtime-factor", type=float, default=1.0, help="window speed: 2 = twice real time")
     add_torch_threads_option(p)
     p.set_defaults(func=run)
-
-
-def add_torch_threads_option(parser: argparse.ArgumentParser) -> None:
-    """`--torch-threads N` for the commands that run a policy in closed loop (drive, eval)."""
-    parser.add_argument("--torch-threads", type=int, default=1, metavar="N",
-                        help="torch threads per process for the policy (default 1: at batch 1 more threads "
-                             "only add waiting when the machine is busy)")
-
-
-def apply_torch_threads(threads: int) -> int:
-    """Set this process's inference threads once, before the policy runs (a one-line error if < 1)."""
-    if threads < 1:
-        raise UserError(f"--torch-threads must be >= 1, got {threads}")
-    from training import set_inference_threads
-
-    return set_inference_threads(threads)
-
-
-def _threads_in_use() -> int:
-    import torch
-
-    return torch.get_num_threads()
-
-
-def load_policy_or_fail(checkpoint: str | None):
-    """The checkpoint (or the bundled model) as a Policy, with a one-line error if it cannot be used."""
-    path = Path(checkpoint) if checkpoint else BUNDLED_MODEL
-    if not checkpoint and not path.is_file():
-        raise UserError(f"no bundled model at {path}: pass --checkpoint CKPT (see scripts/train_bundled_model.sh)")
-    from training import load_policy
-    from training.errors import TrainingError
-
-    try:
-        return load_policy(path)  # missing, directory, truncated, foreign: one line each (training.checkpoint)
-    except TrainingError as err:
-        raise UserError(str(err).strip().splitlines()[0]) from None
 
 
 def format_row(r: dict) -> str:
@@ -190,6 +149,6 @@ def run(args: argparse.Namespace) -> int:
               f"mean speed {summary['mean_speed']:.2f} m/s, policy step {summary.get('policy_step_ms', 0):.2f} ms")
     if args.report:
         write_json_atomic(Path(args.report), {"checkpoint": str(args.checkpoint or BUNDLED_MODEL),
-                                              "execute": args.execute, "torch_threads": _threads_in_use(),
+                                              "execute": args.execute, "torch_threads": threads_in_use(),
                                               "episodes": episodes, "summary": summary})
     return 0

@@ -11,8 +11,9 @@ import pygame
 import pytest
 
 from drive_fixtures import RecordingPolicy
+from stage_sumo.checkpoints import load_policy_or_fail
 from stage_sumo.closed_loop import run_episode
-from stage_sumo.drive import load_policy_or_fail, window_hook
+from stage_sumo.drive import window_hook
 from stage_sumo.drivers.policy import PolicyDriver
 from stage_sumo.sim.world import OUTCOMES, World, WorldConfig
 from stage_sumo.ui.drive_window import DriveWindow
@@ -178,7 +179,7 @@ def test_the_bundled_model_drives_without_a_checkpoint(tmp_path):
     assert episode["outcome"] == "completed" and episode["route_completion"] == pytest.approx(1.0)
     assert episode["mean_speed"] > 3.0
     # The same episode in this process (same seed, same model) ends the same way, at the same step.
-    from stage_sumo.drive import BUNDLED_MODEL
+    from stage_sumo.checkpoints import BUNDLED_MODEL
 
     driver = PolicyDriver(load_policy_or_fail(str(BUNDLED_MODEL)), style=0.8)
     with World("right_turn") as world:

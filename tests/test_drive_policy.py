@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from drive_fixtures import RecordingPolicy
-from stage_sumo.drive import load_policy_or_fail
+from stage_sumo.checkpoints import load_policy_or_fail
 from stage_sumo.drivers.policy import PolicyDriver, observation_config_for
 from stage_sumo.observations import ObservationBuilder
 from stage_sumo.sim.world import World

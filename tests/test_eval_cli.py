@@ -221,7 +221,7 @@ def test_training_seed_overlap_is_refused(baselines, capsys):
 def test_bundled_model_records_its_training_episodes():
     """The seed guard has teeth for the bundled model: its episodes (seeds hashed into 0-999,999) are recorded."""
     from stage_sumo.collect.runner import CollectConfig, plan_jobs
-    from stage_sumo.drive import BUNDLED_MODEL
+    from stage_sumo.checkpoints import BUNDLED_MODEL
     from stage_sumo.evaluation import methods
 
     seen = methods.training_episodes(BUNDLED_MODEL)

@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 
 from stage_sumo.collect.episode import EpisodeJob, record_episode
-from stage_sumo.drive import BUNDLED_MODEL
+from stage_sumo.checkpoints import BUNDLED_MODEL
 from stage_sumo.drivers.policy import PolicyDriver
 from stage_sumo.drivers.recovery import (
     ActionNoiseConfig,

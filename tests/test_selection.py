@@ -8,7 +8,7 @@ import shutil
 import pytest
 import torch
 
-from stage_sumo.drive import BUNDLED_MODEL, FIRST_EVAL_SEED
+from stage_sumo.checkpoints import BUNDLED_MODEL, FIRST_EVAL_SEED
 from stage_sumo.evaluation.selection import (
     EVAL_SEED_RESERVE,
     SelectionConfig,

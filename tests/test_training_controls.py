@@ -11,7 +11,7 @@ import torch
 
 from training_fixtures import synthetic_data, tiny_config  # noqa: F401  (pytest fixture)
 
-from stage_sumo.drive import BUNDLED_MODEL
+from stage_sumo.checkpoints import BUNDLED_MODEL
 from training.checkpoint import load_checkpoint
 from training.data import load_episode_dataset
 from training.inference import load_policy

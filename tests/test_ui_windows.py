@@ -26,7 +26,7 @@ def _right_edge_is_empty(screen) -> bool:
 
 @pytest.fixture(scope="module")
 def policy(tmp_path_factory):
-    from stage_sumo.drive import load_policy_or_fail
+    from stage_sumo.checkpoints import load_policy_or_fail
 
     return load_policy_or_fail(str(tiny_checkpoint(tmp_path_factory.mktemp("windows"))))
 

@@ -186,7 +186,7 @@ def make_collect_driver(config: CollectConfig):
     from stage_sumo.drivers.scripted import ScriptedDriver
 
     if config.relabels:
-        from stage_sumo.drive import load_policy_or_fail
+        from stage_sumo.checkpoints import load_policy_or_fail
         from stage_sumo.drivers.policy import PolicyDriver
 
         import torch

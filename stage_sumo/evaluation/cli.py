@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 import shlex
 
-from stage_sumo.drive import add_torch_threads_option
+from stage_sumo.checkpoints import add_torch_threads_option
 from stage_sumo.errors import UserError
 
 EXAMPLE = """\

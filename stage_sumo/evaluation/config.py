@@ -5,7 +5,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 
-from stage_sumo.drive import FIRST_EVAL_SEED
+from stage_sumo.checkpoints import FIRST_EVAL_SEED
 from stage_sumo.drivers.style import PRESET_AGGRESSIVENESS
 
 DEFAULT_STYLES = (-1.0, -0.5, 0.0, 0.5, 1.0)

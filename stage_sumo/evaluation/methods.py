@@ -73,7 +73,7 @@ def portable_checkpoint_path(checkpoint: str | Path, report_dir: Path) -> str:
     Never the absolute path: a committed report must not carry the machine it ran on (the sha256
     beside it identifies the weights).
     """
-    from stage_sumo.drive import BUNDLED_MODEL
+    from stage_sumo.checkpoints import BUNDLED_MODEL
 
     path = Path(checkpoint).resolve()
     if path == BUNDLED_MODEL.resolve():
@@ -124,7 +124,7 @@ def _episode_keys(state: dict) -> set[tuple[str, int]]:
 
 def load_method(path: Path, expected_variant: str) -> Method:
     """Check that `path` is a usable checkpoint of `expected_variant` and describe it."""
-    from stage_sumo.drive import load_policy_or_fail
+    from stage_sumo.checkpoints import load_policy_or_fail
     from stage_sumo.drivers.policy import observation_config_for
 
     policy = load_policy_or_fail(str(path))
@@ -174,7 +174,7 @@ def resolve_methods(checkpoint: str | None, baselines: str | None, variants: lis
 
 
 def _bundled() -> Method:
-    from stage_sumo.drive import BUNDLED_MODEL, load_policy_or_fail
+    from stage_sumo.checkpoints import BUNDLED_MODEL, load_policy_or_fail
 
     load_policy_or_fail(None)  # the one-line "no bundled model, pass --checkpoint" error
     return load_method(BUNDLED_MODEL, "stage")

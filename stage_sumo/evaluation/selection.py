@@ -24,7 +24,7 @@ from typing import Callable
 
 import numpy as np
 
-from stage_sumo.drive import FIRST_EVAL_SEED
+from stage_sumo.checkpoints import FIRST_EVAL_SEED
 from stage_sumo.errors import UserError
 
 VALIDATION_FIRST_SEED = 60_000
