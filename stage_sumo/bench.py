@@ -52,7 +52,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
 # --- env ----------------------------------------------------------------------------------------
 def bench_scenario(source, steps: int, seed: int) -> dict:
     """`source`: a ScenarioSource (or spec); a per-episode family changes map at every reset, which is timed too."""
-    from stage_sumo.drivers.lane_keeping import LaneKeepingDriver
+    from stage_sumo.drivers.factory import LANE_KEEPING_DRIVER, DriverSpec, make_driver
     from stage_sumo.observations import ObservationBuilder
     from stage_sumo.scenarios import EpisodeWorlds, resolve_scenario
 
@@ -60,7 +60,7 @@ def bench_scenario(source, steps: int, seed: int) -> dict:
     worlds = EpisodeWorlds()
     world = worlds.get(source, seed)
     builder = ObservationBuilder()
-    driver = LaneKeepingDriver()
+    driver = make_driver(DriverSpec(LANE_KEEPING_DRIVER))
     try:
         episode_seed = seed
         world.reset(episode_seed)

@@ -4,9 +4,11 @@ from __future__ import annotations
 
 import argparse
 
+from stage_sumo.drivers.factory import LANE_KEEPING_DRIVER, SCRIPTED_DRIVERS, DriverSpec, check_driver_name, make_driver
 from stage_sumo.errors import UserError
 from stage_sumo.scenarios.resolve import SCENARIO_HELP
 
+DEMO_DRIVERS = (*SCRIPTED_DRIVERS, LANE_KEEPING_DRIVER)
 EXAMPLE = "example:\n  stage-sumo demo --scenario all --driver normal --episodes 2\n"
 
 
@@ -14,23 +16,10 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("demo", help="headless scripted drive with a printed summary", description=__doc__,
                        epilog=EXAMPLE, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--scenario", default="all", help=SCENARIO_HELP)
-    p.add_argument("--driver", default="normal", help="conservative, normal, aggressive, mixed or lane_keeping (default: normal)")
+    p.add_argument("--driver", default="normal", help=f"one of {', '.join(DEMO_DRIVERS)} (default: normal)")
     p.add_argument("--episodes", type=int, default=1, help="episodes per scenario (default: 1)")
     p.add_argument("--seed", type=int, default=0)
     p.set_defaults(func=run)
-
-
-def make_driver(name: str):
-    if name == "lane_keeping":
-        from stage_sumo.drivers.lane_keeping import LaneKeepingDriver
-
-        return LaneKeepingDriver()
-    from stage_sumo.drivers.scripted import ScriptedDriver
-    from stage_sumo.drivers.style import SCRIPTED_DRIVERS
-
-    if name not in SCRIPTED_DRIVERS:
-        raise UserError(f"unknown driver '{name}' (choose one of: {', '.join(SCRIPTED_DRIVERS)}, lane_keeping)")
-    return ScriptedDriver(name)
 
 
 def run(args: argparse.Namespace) -> int:
@@ -40,7 +29,7 @@ def run(args: argparse.Namespace) -> int:
     if args.episodes < 1:
         raise UserError(f"--episodes must be >= 1, got {args.episodes}")
     sources = resolve_scenarios(args.scenario)
-    driver = make_driver(args.driver)
+    driver = make_driver(DriverSpec(check_driver_name(args.driver, DEMO_DRIVERS)))
     worlds = EpisodeWorlds()
     print(f"{'scenario':<16} {'seed':>5} {'outcome':<10} {'route':>6} {'steps':>6} {'mean v':>7} {'min gap':>8}")
     try:

@@ -90,7 +90,8 @@ def window_hook(window, driver):
 def run(args: argparse.Namespace) -> int:
     from stage_sumo.closed_loop import aggregate, run_episode, summarize
     from stage_sumo.files import write_json_atomic
-    from stage_sumo.drivers.policy import PolicyDriver, check_style
+    from stage_sumo.drivers.factory import POLICY_DRIVER, DriverSpec, make_driver
+    from stage_sumo.drivers.policy import check_style
     from stage_sumo.scenarios import EpisodeWorlds, resolve_scenarios
     from stage_sumo.ui.display import display_available
 
@@ -112,7 +113,8 @@ def run(args: argparse.Namespace) -> int:
         print("stage-sumo drive: no display found, running headless")
         windowed = False
 
-    driver = PolicyDriver(policy, style=style, execute=args.execute, show_extremes=windowed)
+    driver = make_driver(DriverSpec(POLICY_DRIVER, checkpoint=args.checkpoint, style=style, execute=args.execute,
+                                    show_extremes=windowed), policy=policy)
     window = None
     if windowed:
         from stage_sumo.ui.drive_window import DriveWindow

@@ -138,12 +138,12 @@ def format_backends(report: dict, episodes: int, workers: int) -> str:
 def _competence_task(task: tuple[str, str, int, int | None]) -> dict:
     scenario, preset, seeds, first_seed = task
     from stage_sumo.collect.competence import collect_seeds, drive_episodes
-    from stage_sumo.drivers.scripted import ScriptedDriver
+    from stage_sumo.drivers.factory import DriverSpec, make_driver
     from stage_sumo.sim.world import World, WorldConfig
 
     seed_list = collect_seeds(0, scenario, seeds) if first_seed is None else list(range(first_seed, first_seed + seeds))
     with World(scenario, config=WorldConfig(conflict_ends_episode=False)) as world:
-        episodes = drive_episodes(world, ScriptedDriver(preset), seed_list)
+        episodes = drive_episodes(world, make_driver(DriverSpec(preset)), seed_list)
     outcomes = [e.outcome for e in episodes]
     conflicted = [e for e in episodes if e.metrics["conflicts"]]
 

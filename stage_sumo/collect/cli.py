@@ -12,16 +12,17 @@ import math
 import sys
 from pathlib import Path
 
-from stage_sumo.collect.runner import HUMAN_DRIVERS, POLICY_DRIVER, CollectConfig, collect
+from stage_sumo.collect.runner import CollectConfig, collect
+from stage_sumo.drivers.factory import (EXPERTS, HUMAN_DRIVERS, POLICY_DRIVER, SCRIPTED_DRIVERS, check_driver_name,
+                                        make_driver)
 from stage_sumo.drivers.recovery import ActionNoiseConfig, TakeoverConfig
-from stage_sumo.drivers.style import PRESET_AGGRESSIVENESS, SCRIPTED_DRIVERS
+from stage_sumo.drivers.style import PRESET_AGGRESSIVENESS
 from stage_sumo.errors import UserError
 from stage_sumo.parallel import connect_ray, require_ray
 from stage_sumo.scenarios.resolve import SCENARIO_HELP
 from stage_sumo.sim.world import WorldConfig
 
 DRIVERS = (*SCRIPTED_DRIVERS, *HUMAN_DRIVERS, POLICY_DRIVER)
-EXPERTS = ("mixed", *PRESET_AGGRESSIVENESS)
 DEFAULT_OUT_ROOT = Path("data")
 """Without --out, a driver's episodes go to data/<driver> (relative to the current directory)."""
 
@@ -126,9 +127,7 @@ def config_from_args(args) -> CollectConfig:
     """Validate every argument (no side effects) into a CollectConfig."""
     from stage_sumo.scenarios import resolve_scenarios
 
-    driver = args.driver
-    if driver not in DRIVERS:
-        raise UserError(f"unknown driver '{driver}' (choose one of: {', '.join(DRIVERS)})")
+    driver = check_driver_name(args.driver, DRIVERS)
     aggressiveness = None
     if args.aggressiveness is not None:
         if driver not in PRESET_AGGRESSIVENESS and not (driver == POLICY_DRIVER and args.expert != "mixed"):
@@ -215,7 +214,7 @@ def run(args) -> int:
 
         if not display_available():
             raise UserError("--gui opens sumo-gui, which needs a display (DISPLAY/WAYLAND_DISPLAY is not set)")
-    driver = make_human_driver(config) if config.human else None  # checks display, profile, joystick
+    driver = make_driver(config.driver_spec) if config.human else None  # checks display, profile, joystick
     try:
         check_output_dir(config.out)
         if config.ray_address is not None:
@@ -231,24 +230,3 @@ def run(args) -> int:
     print(result.summary())
     return 0
 
-
-def make_human_driver(config: CollectConfig):
-    """The keyboard or wheel driver with its window; every way it can fail is a one-line UserError."""
-    from stage_sumo.ui.display import display_available
-
-    if not display_available():
-        raise UserError(f"the {config.driver} driver needs a window but there is no display (DISPLAY/WAYLAND_DISPLAY "
-                        "unset): run it on a desktop session (tests: SDL_VIDEODRIVER=dummy)")
-    if config.driver == "wheel":
-        from stage_sumo.drivers.wheel import WheelDriver, load_profile, open_joystick
-
-        profile = load_profile(config.wheel_profile)
-        joystick = open_joystick(config.joystick_index, profile)
-        from stage_sumo.ui.human_window import HumanWindow
-
-        return WheelDriver(HumanWindow(realtime_factor=config.realtime_factor, title="stage-sumo collect: wheel"),
-                           profile, joystick=joystick)
-    from stage_sumo.drivers.keyboard import KeyboardDriver
-    from stage_sumo.ui.human_window import HumanWindow
-
-    return KeyboardDriver(HumanWindow(realtime_factor=config.realtime_factor, title="stage-sumo collect: keyboard"))

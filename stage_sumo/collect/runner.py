@@ -22,17 +22,13 @@ from stage_sumo.collect.format import episode_seed
 from stage_sumo.collect.metrics import format_summary, summary_rows
 from stage_sumo.collect.store import DatasetStore, episode_file_bytes, write_episode_bytes
 from stage_sumo.drivers.human import HumanStop
-from stage_sumo.drivers.recovery import ActionNoiseConfig, NoisyDriver, ShadowExpertDriver, TakeoverConfig
-from stage_sumo.drivers.style import PRESET_AGGRESSIVENESS
+from stage_sumo.drivers.factory import HUMAN_DRIVERS, POLICY_DRIVER, DriverSpec, make_driver
+from stage_sumo.drivers.recovery import ActionNoiseConfig, TakeoverConfig
 from stage_sumo.errors import UserError
 from stage_sumo.observations import ObservationBuilder, ObservationConfig, observation_spec
 from stage_sumo.parallel import Backend, Work, run_episodes
 from stage_sumo.scenarios import EpisodeWorlds
 from stage_sumo.sim.world import World, WorldConfig
-
-HUMAN_DRIVERS = ("keyboard", "wheel")
-POLICY_DRIVER = "policy"
-
 
 @dataclass(frozen=True)
 class CollectConfig:
@@ -86,14 +82,19 @@ class CollectConfig:
     def backend(self) -> Backend:
         return Backend(workers=self.workers, ray_address=self.ray_address)
 
+    @property
+    def driver_spec(self) -> DriverSpec:
+        """The driver this collection drives with, as the driver factory takes it."""
+        return DriverSpec(name=self.driver, aggressiveness=self.aggressiveness, noise=self.noise,
+                          checkpoint=self.checkpoint, expert=self.expert if self.relabels else None,
+                          takeover=self.takeover, realtime_factor=self.realtime_factor,
+                          window_title=f"stage-sumo collect: {self.driver}", wheel_profile=self.wheel_profile,
+                          joystick_index=self.joystick_index)
+
     def fixed_aggressiveness(self) -> float | None:
-        if self.relabels:
-            if self.expert == "mixed":
-                return None
-            return self.aggressiveness if self.aggressiveness is not None else PRESET_AGGRESSIVENESS[self.expert]
-        if self.human or self.driver == "mixed":
-            return None
-        return self.aggressiveness if self.aggressiveness is not None else PRESET_AGGRESSIVENESS[self.driver]
+        """The aggressiveness every episode is recorded with: the preset's, the override, or a fixed
+        expert's (None: drawn per episode, or a person)."""
+        return self.driver_spec.fixed_aggressiveness
 
 
 @dataclass
@@ -154,7 +155,11 @@ class EpisodeCollector:
 
     def driver(self):
         if self._driver is None:
-            self._driver = make_collect_driver(self.config)
+            if self.config.relabels:
+                import torch
+
+                torch.set_num_threads(1)  # one SUMO and one small network per process; workers add processes
+            self._driver = make_driver(self.config.driver_spec)
         return self._driver
 
     def run(self, job: EpisodeJob) -> EpisodeFile:
@@ -179,28 +184,6 @@ class EpisodeCollector:
 
     def close(self) -> None:
         self._worlds.close()
-
-
-def make_collect_driver(config: CollectConfig):
-    """The driver a non-human collection drives with: scripted (optionally with action noise) or DAgger."""
-    from stage_sumo.drivers.scripted import ScriptedDriver
-
-    if config.relabels:
-        from stage_sumo.checkpoints import load_policy_or_fail
-        from stage_sumo.drivers.policy import PolicyDriver
-
-        import torch
-
-        torch.set_num_threads(1)  # one SUMO and one small network per process; workers add processes
-        policy = load_policy_or_fail(str(config.checkpoint) if config.checkpoint else None)
-        percentiles = tuple(policy.style_calibration.get("percentiles", (5.0, 95.0)))
-        return ShadowExpertDriver(PolicyDriver(policy), lambda a: ScriptedDriver("normal", aggressiveness=a),
-                                  takeover=config.takeover, calibration_percentiles=percentiles,
-                                  fixed_aggressiveness=config.fixed_aggressiveness())
-    driver = ScriptedDriver(config.driver, aggressiveness=config.fixed_aggressiveness())
-    if config.noise.active:
-        return NoisyDriver(driver, config.noise)
-    return driver
 
 
 # -- worker processes (local or Ray) ------------------------------------------------------

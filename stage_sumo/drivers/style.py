@@ -16,9 +16,8 @@ from dataclasses import dataclass
 import numpy as np
 
 PRESET_AGGRESSIVENESS = {"conservative": 0.15, "normal": 0.5, "aggressive": 0.85}
-"""Scripted presets; `mixed` draws aggressiveness uniformly in [0, 1] per episode."""
-
-SCRIPTED_DRIVERS = (*PRESET_AGGRESSIVENESS, "mixed")
+"""Scripted presets; `mixed` draws aggressiveness uniformly in [0, 1] per episode (the driver names:
+`drivers/factory.py`)."""
 
 
 @dataclass(frozen=True)

@@ -128,15 +128,15 @@ def _policy(path: str):
 
 
 def _driver(job: EpisodeJob):
-    from stage_sumo.drivers.policy import PolicyDriver
-    from stage_sumo.drivers.scripted import ScriptedDriver
+    from stage_sumo.drivers.factory import MIXED_DRIVER, POLICY_DRIVER, SCRIPTED_AT, DriverSpec, make_driver
 
-    if job.method == "mixed":
-        return ScriptedDriver("mixed")
-    if job.method == "scripted":
-        return ScriptedDriver("scripted", aggressiveness=float(job.aggressiveness))
+    if job.method == MIXED_DRIVER:
+        return make_driver(DriverSpec(MIXED_DRIVER))
+    if job.method == SCRIPTED_AT:
+        return make_driver(DriverSpec(SCRIPTED_AT, aggressiveness=float(job.aggressiveness)))
     first = job.style if job.style is not None else (job.style_schedule[0] if job.style_schedule else 0.0)
-    return PolicyDriver(_policy(job.checkpoint), style=float(np.clip(first, -1, 1)), execute=job.execute)
+    spec = DriverSpec(POLICY_DRIVER, checkpoint=job.checkpoint, style=float(np.clip(first, -1, 1)), execute=job.execute)
+    return make_driver(spec, policy=_policy(job.checkpoint))
 
 
 def _builders(job: EpisodeJob) -> tuple[dict, dict]:
