@@ -27,7 +27,8 @@ def main(argv=None) -> int:
     p.add_argument("--out", required=True)
     args = p.parse_args(argv)
 
-    from stage_sumo.closed_loop import run_episode, summarize
+    from stage_sumo.closed_loop import run_episode
+    from stage_sumo.episode_metrics import summarize
     from stage_sumo.drivers.scripted import ScriptedDriver
     from stage_sumo.scenarios import EpisodeWorlds, resolve_scenario
 

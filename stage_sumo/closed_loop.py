@@ -1,12 +1,10 @@
-"""Closed-loop episodes with any driver, and the per-episode summary `drive` and `eval` report.
+"""Closed-loop episodes with any driver: drive one to its end and keep its per-step trace.
 
-The summary's aggressiveness score is the rule scorer's (scoring.score_episode)
-mean over the episode's 1 s windows, so "more aggressive" means the same thing
-in training labels and in evaluation. Route completion comes twice: strict (up
-to the first failure, conflicts and wrong-way driving included: the headline)
-and lenient (up to where the episode ended; conflicts and wrong way only count
-there when the world was told not to end on them, as `eval` does). The junction
-behaviour and safety numbers are the world's (docs/safety.md).
+`drive`, `demo` and `eval` run episodes here; what they report of one is
+`stage_sumo.episode_metrics.summarize(trace)`. The trace keeps the strict outcome
+(the first failure, conflicts and wrong-way driving included) beside the lenient one
+(where the episode ended; conflicts and wrong way only differ when the world was told
+not to end on them, as `eval` does).
 """
 
 from __future__ import annotations
@@ -18,12 +16,8 @@ from typing import Callable
 import numpy as np
 import pandas as pd
 
-from stage_sumo.collect.metrics import safety_metrics
 from stage_sumo.drivers.base import Driver
 from stage_sumo.sim.world import World, WorldState
-
-BRAKE_USE_THRESHOLD = 0.05
-"""A step counts as braking when brake exceeds this."""
 
 
 @dataclass
@@ -109,107 +103,3 @@ def run_episode(world: World, driver: Driver, seed: int, on_step: Callable[[Worl
         trace.strict_outcome, trace.strict_route_completion = trace.outcome, trace.route_completion
     trace.safety = world.safety.report()
     return trace
-
-
-def lane_changes(lane_ids: list[str]) -> int:
-    """Changes of lane index within one normal edge (junction lanes do not count)."""
-    count, last = 0, None
-    for lane in lane_ids:
-        if not lane or lane.startswith(":"):
-            continue
-        edge, _, index = lane.rpartition("_")
-        if last is not None and last[0] == edge and last[1] != index:
-            count += 1
-        last = (edge, index)
-    return count
-
-
-def aggressiveness_score(trace: EpisodeTrace) -> float | None:
-    """Mean rule score over the episode's windows (None for episodes shorter than a window)."""
-    import scoring
-
-    frame = trace.frame()
-    rules = scoring.Rules.default()
-    if len(frame) < rules.window_steps:
-        return None
-    scored = scoring.score_episode(frame, rules)
-    return float(scored["score"].mean()) if len(scored) else None
-
-
-def style_sequence(styles: list[float]) -> list[list[float]]:
-    """The style as it was set step by step, compactly: [[step, style], ...] at the first step and every change."""
-    sequence: list[list[float]] = []
-    for step, value in enumerate(styles):
-        if math.isfinite(value) and (not sequence or value != sequence[-1][1]):
-            sequence.append([step, float(value)])
-    return sequence
-
-
-def style_statistics(styles: list[float]) -> dict:
-    """Mean / min / max of the style over the episode's steps and its sequence (None without a style input)."""
-    values = np.asarray([s for s in styles if math.isfinite(s)], dtype=np.float64)
-    if not len(values):
-        return {"style_mean": None, "style_min": None, "style_max": None, "style_sequence": []}
-    return {"style_mean": float(values.mean()), "style_min": float(values.min()), "style_max": float(values.max()),
-            "style_sequence": style_sequence(styles)}
-
-
-def summarize(trace: EpisodeTrace, style: float | None) -> dict:
-    """One episode's row. `style` is the style it started with; when a slider moved it during the episode,
-    `style_mean` / `style_min` / `style_max` and `style_sequence` ([[step, style], ...]) say what was driven."""
-    gaps = np.asarray(trace.gap, dtype=np.float64)
-    finite = gaps[np.isfinite(gaps)]
-    return {
-        "scenario": trace.scenario,
-        "seed": trace.seed,
-        "style": style,
-        **style_statistics(trace.style),
-        # Strict: the first failure, conflicts and wrong-way driving included; a failed episode keeps
-        # what it drove before failing. Lenient: as the episode ended (the measure before issue 10).
-        "outcome": trace.strict_outcome or trace.outcome,
-        "route_completion": trace.strict_route_completion if trace.strict_outcome else trace.route_completion,
-        "outcome_lenient": trace.outcome,
-        "route_completion_lenient": trace.route_completion,
-        "mean_speed": float(np.mean(trace.speed)) if trace.speed else 0.0,
-        "mean_throttle": float(np.mean(trace.throttle)) if trace.throttle else 0.0,
-        "brake_fraction": float(np.mean(np.asarray(trace.brake) > BRAKE_USE_THRESHOLD)) if trace.brake else 0.0,
-        "min_gap": float(finite.min()) if len(finite) else None,
-        "lane_changes": lane_changes(trace.lane_id),
-        "aggressiveness_score": aggressiveness_score(trace),
-        "steps": len(trace.speed),
-        **safety_metrics(trace.safety),
-    }
-
-
-def aggregate(episodes: list[dict]) -> dict:
-    """Summary over episodes, overall and per scenario."""
-    def block(rows: list[dict]) -> dict:
-        completion = np.array([r["route_completion"] for r in rows])
-        lenient = np.array([r.get("route_completion_lenient", r["route_completion"]) for r in rows])
-        scores = [r["aggressiveness_score"] for r in rows if r["aggressiveness_score"] is not None]
-        outcomes: dict[str, int] = {}
-        for r in rows:
-            outcomes[r["outcome"]] = outcomes.get(r["outcome"], 0) + 1
-        return {
-            "episodes": len(rows),
-            "route_completion_mean": float(completion.mean()),
-            "route_completion_std": float(completion.std()),
-            "route_completion_lenient_mean": float(lenient.mean()),
-            "route_completion_lenient_std": float(lenient.std()),
-            "completed_rate": outcomes.get("completed", 0) / len(rows),
-            "collision_rate": outcomes.get("collision", 0) / len(rows),
-            "conflict_rate": float(np.mean([bool(r.get("conflicts")) for r in rows])),
-            "wrong_way_rate": outcomes.get("wrong_way", 0) / len(rows),
-            "mean_speed": float(np.mean([r["mean_speed"] for r in rows])),
-            "mean_throttle": float(np.mean([r["mean_throttle"] for r in rows])),
-            "brake_fraction": float(np.mean([r["brake_fraction"] for r in rows])),
-            "aggressiveness_score": float(np.mean(scores)) if scores else None,
-            "outcomes": outcomes,
-        }
-    if not episodes:
-        return {"episodes": 0}
-    out = block(episodes)
-    out["by_scenario"] = {name: block([r for r in episodes if r["scenario"] == name])
-                          for name in sorted({r["scenario"] for r in episodes})}
-    return out
-

@@ -23,7 +23,8 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from stage_sumo.closed_loop import run_episode, summarize
+    from stage_sumo.closed_loop import run_episode
+    from stage_sumo.episode_metrics import summarize
     from stage_sumo.scenarios import EpisodeWorlds, resolve_scenarios
 
     if args.episodes < 1:
@@ -37,9 +38,9 @@ def run(args: argparse.Namespace) -> int:
             for k in range(args.episodes):
                 seed = args.seed + k
                 row = summarize(run_episode(worlds.get(source, seed), driver, seed), style=None)
-                gap = "-" if row["min_gap"] is None else f"{row['min_gap']:.1f}"
+                gap = "-" if row["min_gap_m"] is None else f"{row['min_gap_m']:.1f}"
                 print(f"{source.label:<16} {row['seed']:>5} {row['outcome']:<10} {row['route_completion']:>6.0%} "
-                      f"{row['steps']:>6} {row['mean_speed']:>6.1f}  {gap:>7}")
+                      f"{row['steps']:>6} {row['mean_speed_mps']:>6.1f}  {gap:>7}")
     finally:
         worlds.close()
     return 0

@@ -56,7 +56,7 @@ def format_row(r: dict) -> str:
     style = f"~{r['style_mean']:+.2f}" if moved else f"{r['style']:>+6.2f}"
     stopped = {True: "yes", False: "no", None: "-"}[r["stopped_before_junction"]]
     line = (f"{r['scenario']:<16} {r['seed']:>7} {style:>6} {r['outcome']:<10} {r['route_completion']:>6.0%} "
-            f"{r['mean_speed']:>6.2f} {r['mean_throttle']:>6.2f} {r['brake_fraction']:>6.0%} {num(r['min_gap'], '.1f', 5)} "
+            f"{r['mean_speed_mps']:>6.2f} {r['mean_throttle']:>6.2f} {r['brake_fraction']:>6.0%} {num(r['min_gap_m'], '.1f', 5)} "
             f"{r['lane_changes']:>3} {num(r['aggressiveness_score'], '.2f', 5)} {num(r['entry_speed'], '.1f', 5)} "
             f"{stopped:>4} {num(r['accepted_gap_s'], '.1f', 5)} {num(r['min_ttc_s'], '.1f', 5)} "
             f"{r['max_decel_caused']:>5.1f} {r['conflicts']:>4} {r['steps']:>5}")
@@ -88,7 +88,8 @@ def window_hook(window, driver):
 
 
 def run(args: argparse.Namespace) -> int:
-    from stage_sumo.closed_loop import aggregate, run_episode, summarize
+    from stage_sumo.closed_loop import run_episode
+    from stage_sumo.episode_metrics import aggregate, summarize
     from stage_sumo.files import write_json_atomic
     from stage_sumo.drivers.factory import POLICY_DRIVER, DriverSpec, make_driver
     from stage_sumo.drivers.policy import check_style
@@ -148,7 +149,7 @@ def run(args: argparse.Namespace) -> int:
     if episodes:
         print(f"route completion {summary['route_completion_mean']:.1%} ± {summary['route_completion_std']:.1%}, "
               f"episodes with a conflict {summary['conflict_rate']:.0%}, "
-              f"mean speed {summary['mean_speed']:.2f} m/s, policy step {summary.get('policy_step_ms', 0):.2f} ms")
+              f"mean speed {summary['mean_speed_mps']:.2f} m/s, policy step {summary.get('policy_step_ms', 0):.2f} ms")
     if args.report:
         write_json_atomic(Path(args.report), {"checkpoint": str(args.checkpoint or BUNDLED_MODEL),
                                               "execute": args.execute, "torch_threads": threads_in_use(),

@@ -66,7 +66,7 @@ def ladder_scenario():
 
 def run_gap_ladder(world, driver, seed: int) -> dict:
     """Drive one ladder episode; returns outcome, the measured accepted gap and the headway taken."""
-    from stage_sumo.collect.metrics import EpisodeMetrics
+    from stage_sumo.episode_metrics import EpisodeMetrics
 
     state = world.reset(seed)
     driver.reset(world, seed)

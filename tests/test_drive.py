@@ -42,8 +42,8 @@ def test_short_closed_loop_run_per_scenario_with_report(checkpoint, tmp_path, ex
     assert data["execute"] == execute
     episodes = data["episodes"]
     assert [e["scenario"] for e in episodes] == ["left_turn", "right_turn", "straight"]
-    keys = {"scenario", "seed", "style", "outcome", "route_completion", "mean_speed", "mean_throttle",
-            "brake_fraction", "min_gap", "lane_changes", "aggressiveness_score", "steps",
+    keys = {"scenario", "seed", "style", "outcome", "route_completion", "mean_speed_mps", "mean_throttle",
+            "brake_fraction", "min_gap_m", "lane_changes", "aggressiveness_score", "steps",
             "entry_speed", "stopped_before_junction", "accepted_gap_s", "max_decel_caused", "min_ttc_s", "conflicts"}
     for e in episodes:
         assert keys <= set(e)
@@ -53,7 +53,7 @@ def test_short_closed_loop_run_per_scenario_with_report(checkpoint, tmp_path, ex
         assert e["max_decel_caused"] >= 0.0 and e["conflicts"] >= (e["outcome"] == "conflict")
         # The junction behaviour is measured on the two junction scenarios, not on the straight road.
         assert (e["stopped_before_junction"] is None) == (e["scenario"] == "straight")
-        assert 0.0 <= e["brake_fraction"] <= 1.0 and e["mean_speed"] >= 0.0
+        assert 0.0 <= e["brake_fraction"] <= 1.0 and e["mean_speed_mps"] >= 0.0
     summary = data["summary"]
     assert summary["episodes"] == 3 and set(summary["by_scenario"]) == {"left_turn", "right_turn", "straight"}
     assert summary["route_completion_mean"] == pytest.approx(np.mean([e["route_completion"] for e in episodes]))
@@ -177,7 +177,7 @@ def test_the_bundled_model_drives_without_a_checkpoint(tmp_path):
     episode = data["episodes"][0]
     assert episode["seed"] == 100001 and episode["style"] == 0.8
     assert episode["outcome"] == "completed" and episode["route_completion"] == pytest.approx(1.0)
-    assert episode["mean_speed"] > 3.0
+    assert episode["mean_speed_mps"] > 3.0
     # The same episode in this process (same seed, same model) ends the same way, at the same step.
     from stage_sumo.checkpoints import BUNDLED_MODEL
 

@@ -8,7 +8,8 @@ import math
 import pytest
 
 from collect_fixtures import ladder_scenario
-from stage_sumo.closed_loop import aggregate, run_episode, summarize
+from stage_sumo.closed_loop import run_episode
+from stage_sumo.episode_metrics import aggregate, summarize
 from stage_sumo.drivers.control import speed_control, track_path
 from stage_sumo.sim.ego import Action
 from stage_sumo.sim.geometry import Polyline

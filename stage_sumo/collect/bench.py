@@ -157,7 +157,7 @@ def _competence_task(task: tuple[str, str, int, int | None]) -> dict:
         "completion": outcomes.count("completed") / len(outcomes),
         "collision": outcomes.count("collision") / len(outcomes),
         "other": sorted({o for o in outcomes if o not in ("completed", "collision")}),
-        "mean_speed": mean("mean_speed_mps"), "mean_throttle": mean("mean_throttle"),
+        "mean_speed_mps": mean("mean_speed_mps"), "mean_throttle": mean("mean_throttle"),
         "conflict": len(conflicted) / len(episodes),
         "conflict_seeds": [e.seed for e in conflicted],
         "accepted_gap": mean("accepted_gap_s", cap=10.0), "wait": mean("wait_s"),
@@ -185,7 +185,7 @@ def format_competence(rows: list[dict]) -> str:
         ok = _meets_bars(r)
         lines.append((r["scenario"], r["preset"], str(r["episodes"]), f"{100 * r['completion']:.0f}%",
                       f"{100 * r['collision']:.0f}%", f"{100 * r['conflict']:.0f}%",
-                      f"{r['mean_speed']:.2f}", f"{r['mean_throttle']:.3f}",
+                      f"{r['mean_speed_mps']:.2f}", f"{r['mean_throttle']:.3f}",
                       "-" if np.isnan(r["accepted_gap"]) else f"{r['accepted_gap']:.2f}", f"{r['wait']:.1f}",
                       f"{r['overtakes']:.2f}", f"{r['lane_changes']:.2f}", f"{r['wide_turns']:.2f}",
                       "yes" if ok else "NO"))

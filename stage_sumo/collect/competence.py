@@ -10,7 +10,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 from stage_sumo.collect.format import episode_seed
-from stage_sumo.collect.metrics import EpisodeMetrics
+from stage_sumo.episode_metrics import EpisodeMetrics
 from stage_sumo.drivers.scripted import ScriptedDriver
 from stage_sumo.sim.world import World
 

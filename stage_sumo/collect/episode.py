@@ -19,7 +19,7 @@ import numpy as np
 import pyarrow as pa
 
 from stage_sumo.collect.format import EPISODE_METADATA_KEY, FUTURE_STEPS, SCALAR_COLUMNS, arrow_schema, episode_id
-from stage_sumo.collect.metrics import EpisodeMetrics
+from stage_sumo.episode_metrics import EpisodeMetrics
 from stage_sumo.drivers.base import LabelledAction
 from stage_sumo.observations import ObservationBuilder
 from stage_sumo.scenarios.generate import map_record

@@ -19,7 +19,7 @@ from pathlib import Path
 
 from stage_sumo.collect.episode import EpisodeJob, record_episode
 from stage_sumo.collect.format import episode_seed
-from stage_sumo.collect.metrics import format_summary, summary_rows
+from stage_sumo.collect.summary import format_summary, summary_rows
 from stage_sumo.collect.store import DatasetStore, episode_file_bytes, write_episode_bytes
 from stage_sumo.drivers.human import HumanStop
 from stage_sumo.drivers.factory import HUMAN_DRIVERS, POLICY_DRIVER, DriverSpec, make_driver

@@ -156,7 +156,8 @@ def _builders(job: EpisodeJob) -> tuple[dict, dict]:
 
 def run_job(job: EpisodeJob) -> dict:
     """Drive the episode, summarise it, run the encoders: a JSON-ready dict (see `EpisodeJob`)."""
-    from stage_sumo.closed_loop import run_episode, summarize
+    from stage_sumo.closed_loop import run_episode
+    from stage_sumo.episode_metrics import summarize
     from stage_sumo.evaluation.metrics import throttle_brake_counts
     from stage_sumo.evaluation.recording import InstrumentedDriver, round_values
 

@@ -101,8 +101,8 @@ def _behaviour(results: dict) -> list[str]:
     lines = ["![style behaviour](style_behaviour.png)", "",
              "STAGE from the same start state (the first evaluation seed) at each style; one row per scenario.", ""]
     for scenario, cells in results["behaviour"].items():
-        rows = [[style, c["outcome"], _num(100 * c["route_completion"], ".0f"), _num(c["mean_speed"]),
-                 _num(c["aggressiveness_score"]), c["lane_changes"], _num(c["min_gap"], ".1f"), c["steps"]]
+        rows = [[style, c["outcome"], _num(100 * c["route_completion"], ".0f"), _num(c["mean_speed_mps"]),
+                 _num(c["aggressiveness_score"]), c["lane_changes"], _num(c["min_gap_m"], ".1f"), c["steps"]]
                 for style, c in cells.items()]
         lines += [f"**{scenario}**", ""]
         lines += _table(["style", "outcome", "route %", "mean speed m/s", "rule score", "lane changes",

@@ -13,6 +13,7 @@ import json
 from contextlib import closing
 from pathlib import Path
 
+from stage_sumo.episode_metrics import upgrade_summary
 from stage_sumo.errors import UserError
 from stage_sumo.evaluation.jobs import EpisodeJob, close_worlds, init_worker, run_job_safely
 from stage_sumo.files import atomic_write
@@ -34,9 +35,12 @@ class ResultCache:
         if not path.is_file():
             return None
         try:
-            return json.loads(path.read_text())
+            result = json.loads(path.read_text())
         except (OSError, json.JSONDecodeError):
             return None  # a damaged entry is simply run again
+        if isinstance(result, dict) and isinstance(result.get("summary"), dict):
+            result["summary"] = upgrade_summary(result["summary"])  # written before the keys had units
+        return result
 
     def put(self, result: dict) -> None:
         text = json.dumps(result, allow_nan=False, separators=(",", ":"))

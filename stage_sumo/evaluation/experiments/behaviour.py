@@ -9,8 +9,8 @@ from __future__ import annotations
 
 from stage_sumo.evaluation.config import EvalConfig
 
-CELL_FIELDS = ("outcome", "route_completion", "mean_speed", "mean_throttle", "brake_fraction", "lane_changes",
-               "aggressiveness_score", "min_gap", "steps")
+CELL_FIELDS = ("outcome", "route_completion", "mean_speed_mps", "mean_throttle", "brake_fraction", "lane_changes",
+               "aggressiveness_score", "min_gap_m", "steps")
 
 
 def figure_runs(results: list[dict], config: EvalConfig) -> dict[str, dict[float, dict]]:
