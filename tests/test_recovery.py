@@ -13,7 +13,7 @@ import dataclasses
 import numpy as np
 import pytest
 
-from stage_sumo.collect.episode import EpisodeJob, record_episode
+from stage_sumo.collect.episode import CollectJob, record_episode
 from stage_sumo.checkpoints import BUNDLED_MODEL
 from stage_sumo.drivers.policy import PolicyDriver
 from stage_sumo.drivers.recovery import (
@@ -44,7 +44,7 @@ def world():
 
 
 def _record(world, driver, seed=SEED):
-    job = EpisodeJob(scenario=world.scenario.name, driver=driver.name, seed=seed, index=0, base_seed=0)
+    job = CollectJob(scenario=world.scenario.name, driver=driver.name, seed=seed, index=0, base_seed=0)
     return record_episode(world, driver, ObservationBuilder(), job).table.to_pandas()
 
 

@@ -27,7 +27,7 @@ from stage_sumo.sim.ego import Action
 
 
 @dataclass(frozen=True)
-class EpisodeJob:
+class CollectJob:
     """One episode to collect: what the manifest will say about it before it is driven."""
 
     scenario: str
@@ -70,7 +70,7 @@ def future_targets(poses: np.ndarray, rows: int, steps: int = FUTURE_STEPS) -> t
     return local.astype(np.float32), valid
 
 
-def record_episode(world, driver, builder: ObservationBuilder, job: EpisodeJob, on_step=None) -> RecordedEpisode:
+def record_episode(world, driver, builder: ObservationBuilder, job: CollectJob, on_step=None) -> RecordedEpisode:
     """Reset, drive until the episode ends, and build the episode table.
 
     `on_step(world)` is called after every step (the progress bar counts steps there).

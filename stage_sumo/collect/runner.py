@@ -17,7 +17,7 @@ from contextlib import closing
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from stage_sumo.collect.episode import EpisodeJob, record_episode
+from stage_sumo.collect.episode import CollectJob, record_episode
 from stage_sumo.collect.format import episode_seed
 from stage_sumo.collect.summary import format_summary, summary_rows
 from stage_sumo.collect.store import DatasetStore, episode_file_bytes, write_episode_bytes
@@ -118,7 +118,7 @@ class EpisodeFile:
     steps: int
 
 
-def plan_jobs(config: CollectConfig) -> list[EpisodeJob]:
+def plan_jobs(config: CollectConfig) -> list[CollectJob]:
     """Every episode the command asks for, in a fixed order (scenario by scenario, then index)."""
     jobs = []
     for scenario in config.scenarios:
@@ -126,13 +126,13 @@ def plan_jobs(config: CollectConfig) -> list[EpisodeJob]:
         for index in range(config.episodes):
             seed = episode_seed(config.seed, scenario, index, taken)
             taken.add(seed)
-            jobs.append(EpisodeJob(scenario=scenario, driver=config.driver, seed=seed, index=index,
+            jobs.append(CollectJob(scenario=scenario, driver=config.driver, seed=seed, index=index,
                                    base_seed=config.seed, aggressiveness=config.fixed_aggressiveness(),
                                    human=config.human))
     return jobs
 
 
-def _check_same_job(existing: dict, job: EpisodeJob) -> None:
+def _check_same_job(existing: dict, job: CollectJob) -> None:
     """A finished episode with this id must be the episode this command would produce."""
     if job.aggressiveness is not None and existing.get("aggressiveness") is not None \
             and abs(existing["aggressiveness"] - job.aggressiveness) > 1e-6:
@@ -162,7 +162,7 @@ class EpisodeCollector:
             self._driver = make_driver(self.config.driver_spec)
         return self._driver
 
-    def run(self, job: EpisodeJob) -> EpisodeFile:
+    def run(self, job: CollectJob) -> EpisodeFile:
         world = self.world_for(job.scenario, job.seed)
         before = self.steps
 
@@ -195,7 +195,7 @@ def _init_worker(config: CollectConfig) -> None:
     _WORKER = EpisodeCollector(config)
 
 
-def _work(job: EpisodeJob) -> EpisodeFile:
+def _work(job: CollectJob) -> EpisodeFile:
     return _WORKER.run(job)
 
 
@@ -233,7 +233,7 @@ def collect(config: CollectConfig, driver=None, stream=sys.stderr) -> CollectRes
     collected: list[dict] = []
     stopped = False
 
-    def keep(job: EpisodeJob, episode: EpisodeFile) -> None:
+    def keep(job: CollectJob, episode: EpisodeFile) -> None:
         write_episode_bytes(config.out, job.file, episode.data)
         store.add(episode.entry)
         collected.append(episode.entry)
@@ -264,7 +264,7 @@ def collect(config: CollectConfig, driver=None, stream=sys.stderr) -> CollectRes
                          stopped_by_user=stopped)
 
 
-def _describe(job: EpisodeJob) -> str:
+def _describe(job: CollectJob) -> str:
     return job.episode_id
 
 
