@@ -8,9 +8,10 @@ import pytest
 import torch
 
 from training.losses import (
-    LossTerms, kl_to_standard_normal, masked_trajectory_error_sum, preference_correct, preference_logit,
+    LossTargets, LossTerms, kl_to_standard_normal, masked_trajectory_error_sum, preference_correct, preference_logit,
     preference_loss_sum, stage_loss,
 )
+from training.modeling import ModelOutput
 
 
 def t(values) -> torch.Tensor:
@@ -56,17 +57,21 @@ def test_masked_trajectory_error_counts_only_real_future_points():
     assert masked_trajectory_error_sum(predicted, target, torch.tensor([0, 1])).item() == pytest.approx(4)
 
 
-def _batch():
-    trajectory = torch.zeros(2, 3, 2)
-    target_trajectory = torch.ones(2, 3, 2)
-    controls = t([[0.0, 0.5, 0.0], [0.1, 0.0, 1.0]])
-    target_controls = t([[0.2, 0.5, 0.0], [0.1, 0.3, 0.0]])
-    return dict(trajectory=trajectory, target_trajectory=target_trajectory, trajectory_valid=torch.tensor([3, 1]),
-                controls=controls, target_controls=target_controls)
+def _loss(*, global_samples, global_trajectory_points, pref_weight, kl_weight, latent_mean=None, latent_logvar=None,
+          style_a=None, style_b=None, pair_label=None, global_pairs=0, style_logits=None, style_class=None):
+    """Two samples: predictions zero / controls as below; the pair's styles are the samples' style values."""
+    output = ModelOutput(trajectory=torch.zeros(2, 3, 2), controls=t([[0.0, 0.5, 0.0], [0.1, 0.0, 1.0]]),
+                          style_value=torch.cat([style_a, style_b]) if style_a is not None else None,
+                          style_logits=style_logits, latent_mean=latent_mean, latent_logvar=latent_logvar)
+    targets = LossTargets(trajectory=torch.ones(2, 3, 2), trajectory_valid=torch.tensor([3, 1]),
+                          controls=t([[0.2, 0.5, 0.0], [0.1, 0.3, 0.0]]), global_samples=global_samples,
+                          global_trajectory_points=global_trajectory_points, pair_label=pair_label,
+                          global_pairs=global_pairs, style_class=style_class)
+    return stage_loss(output, targets, pref_weight, kl_weight)
 
 
 def test_stage_loss_terms_are_means_over_the_global_batch():
-    terms = stage_loss(**_batch(), global_samples=2, global_trajectory_points=4, pref_weight=0.5, kl_weight=10.0,
+    terms = _loss(global_samples=2, global_trajectory_points=4, pref_weight=0.5, kl_weight=10.0,
                        latent_mean=t([[1.0], [0.0]]), latent_logvar=t([[0.0], [0.0]]),
                        style_a=t([2.0]), style_b=t([0.0]), pair_label=t([1.0]), global_pairs=1)
     assert isinstance(terms, LossTerms)
@@ -88,7 +93,7 @@ def test_stage_loss_terms_are_means_over_the_global_batch():
 
 def test_stage_loss_divides_by_global_counts_so_ddp_shares_add_up():
     """A process holding half the batch divides by the global counts: its share is half the mean."""
-    terms = stage_loss(**_batch(), global_samples=4, global_trajectory_points=8, pref_weight=1.0, kl_weight=1.0,
+    terms = _loss(global_samples=4, global_trajectory_points=8, pref_weight=1.0, kl_weight=1.0,
                        style_a=t([2.0]), style_b=t([0.0]), pair_label=t([0.0]), global_pairs=2)
     assert terms.trajectory_mae.item() == pytest.approx(8 / 16)
     assert terms.control_mae.item() == pytest.approx(1.5 / 12, rel=1e-6)
@@ -98,13 +103,13 @@ def test_stage_loss_divides_by_global_counts_so_ddp_shares_add_up():
 
 
 def test_stage_loss_without_pairs_or_with_the_discrete_style_head():
-    plain = stage_loss(**_batch(), global_samples=2, global_trajectory_points=4, pref_weight=1.0, kl_weight=1.0,
+    plain = _loss(global_samples=2, global_trajectory_points=4, pref_weight=1.0, kl_weight=1.0,
                        style_a=t([2.0]), style_b=t([0.0]), pair_label=t([1.0]), global_pairs=0)
     assert plain.pref_loss.item() == 0.0 and plain.pref_accuracy.item() == 0.0
     assert plain.total.item() == pytest.approx(1.25, rel=1e-6)
     # cvae-discrete: cross-entropy of the style classes; logits (0, ln 3) give P(class 1) = 3/4.
     logits = t([[0.0, math.log(3.0)], [0.0, math.log(3.0)]])
-    discrete = stage_loss(**_batch(), global_samples=2, global_trajectory_points=4, pref_weight=2.0, kl_weight=1.0,
+    discrete = _loss(global_samples=2, global_trajectory_points=4, pref_weight=2.0, kl_weight=1.0,
                           style_logits=logits, style_class=torch.tensor([1, 0]))
     expected = (-math.log(0.75) - math.log(0.25)) / 2
     assert discrete.pref_loss.item() == pytest.approx(expected, rel=1e-6)

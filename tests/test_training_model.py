@@ -228,3 +228,44 @@ def test_paper_preset_builds_a_resnet18_sized_model():
     image_parameters = sum(p.numel() for p in model.image_encoder.parameters())
     assert 10.5e6 < image_parameters < 11.5e6  # ResNet-18's convolutional body (~11.2 M)
     assert model.config.feedforward_dim == 3200 and len(model.encoder.layers) == 4 and len(model.decoder.layers) == 1
+
+
+# --- what a variant has: config properties, and the network and checkpoints built from them ----------------
+@pytest.mark.parametrize("variant", VARIANTS)
+def test_variant_capabilities_decide_the_network_parts(variant, synthetic_data):
+    config = StageConfig.preset("tiny", variant=variant)
+    model = StagePolicyModel(config, load_episode_dataset(synthetic_data.data_dir).observation_spec)
+    encoder = model.modality_encoder
+    assert (encoder is not None) == config.uses_modality == (variant not in ("bc", "gail"))
+    assert (encoder is not None and encoder.style_head is not None) == config.uses_style_value
+    assert (encoder is not None and encoder.class_head is not None) == config.uses_discrete_style
+    assert (encoder is not None and encoder.latent_head is not None) == config.uses_latent
+    assert config.needs_pairs == (config.uses_style_value or config.uses_discrete_style)
+    assert not {"uses_style_value", "uses_latent", "needs_pairs", "standardises_controls"} & set(config.to_dict())
+
+
+def test_the_bundled_model_loads_into_the_network_its_config_describes():
+    """The shipped checkpoint (written by the trainer before the capabilities were config properties) loads
+    strictly, has exactly the parts its variant's properties name, and drives and encodes deterministically."""
+    from stage_sumo.checkpoints import BUNDLED_MODEL
+    from training.checkpoint import checkpoint_config_values, load_checkpoint
+    from training.inference import load_policy
+
+    payload = load_checkpoint(BUNDLED_MODEL)
+    config = StageConfig.from_dict(checkpoint_config_values(payload))
+    assert config.variant == "stage" and config.uses_style_value and config.uses_latent and config.uses_modality
+    assert not config.uses_discrete_style and not config.standardises_controls
+    names = set(payload["model_state"])
+    assert {"modality_encoder.style_head.weight", "modality_encoder.latent_head.weight"} <= names
+    assert not any(n.startswith("modality_encoder.class_head") for n in names)
+    assert set(StagePolicyModel(config, payload["observation_spec"]).state_dict()) == names
+    policy = load_policy(BUNDLED_MODEL)
+    spec = policy.observation_spec
+    rng = np.random.default_rng(0)
+    observation = {name: rng.uniform(0, 1, [4, *e["shape"]]).astype(e["dtype"]) for name, e in spec.items()}
+    first, again = policy.act_batch(observation, 0.5), policy.act_batch(observation, 0.5)
+    np.testing.assert_array_equal(first.trajectory, again.trajectory)
+    assert np.all(np.isfinite(first.trajectory)) and first.trajectory.shape == (4, policy.chunk_size, 2)
+    action = {"trajectory": first.trajectory.astype(np.float64),
+              "controls": np.stack([first.steer, first.throttle, first.brake], axis=-1)}
+    assert np.all(np.isfinite(policy.encode_style(observation, action)))

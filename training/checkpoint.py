@@ -138,3 +138,53 @@ def checkpoint_config_values(payload: dict[str, Any]) -> dict[str, Any]:
     values = dict(payload["config"])
     values.setdefault("normalize_controls", "controls" in payload.get("normalization", {}))
     return values
+
+
+# --- the two halves of a training run's checkpoint: what `train` writes, and how `--resume` restores it
+def training_payload(*, config, observation_spec: dict, normalizer, style_calibration: dict, model, optimizer,
+                     scheduler, step: int, best_val_loss: float, device: torch.device, provenance: dict[str, Any],
+                     metrics: dict[str, Any]) -> dict[str, Any]:
+    """The payload `save_checkpoint` writes during training (each key: this module's docstring).
+
+    `provenance`: what the run was trained on and how, kept in `training_state` after the resume state:
+    train_episodes, val_episodes (the episode ids `check_unseen` reads), data_dir, pairs_path, scores_path,
+    world_size, init_from.
+    """
+    return {
+        "variant": config.variant,
+        "config": config.to_dict(),
+        "observation_spec": observation_spec,
+        "chunk_size": config.chunk_size,
+        "normalization": normalizer.state_dict(),
+        "style_calibration": style_calibration,
+        "model_state": {k: v.detach().cpu().clone() for k, v in model.state_dict().items()},
+        "training_state": {
+            "step": step,
+            "optimizer": optimizer.state_dict(),
+            "scheduler": scheduler.state_dict(),
+            "torch_rng": torch.get_rng_state(),
+            "cuda_rng": torch.cuda.get_rng_state(device) if device.type == "cuda" else None,
+            "best_val_loss": best_val_loss,
+            **provenance,
+        },
+        "metrics": metrics,
+    }
+
+
+def snapshot_payload(payload: dict[str, Any]) -> dict[str, Any]:
+    """A training payload without the optimiser and the schedule: weights to drive, not a run to resume."""
+    return {**payload, "training_state": {k: v for k, v in payload["training_state"].items()
+                                          if k not in ("optimizer", "scheduler")}}
+
+
+def restore_training(saved: dict[str, Any], model, optimizer, scheduler, device: torch.device) -> tuple[int, float]:
+    """Put a run back exactly where the checkpoint `saved` left it: weights, optimiser, schedule and RNG
+    state. Returns (step, best validation loss) to continue from."""
+    state = saved["training_state"]
+    model.load_state_dict(saved["model_state"])
+    optimizer.load_state_dict(state["optimizer"])
+    scheduler.load_state_dict(state["scheduler"])
+    torch.set_rng_state(state["torch_rng"])
+    if device.type == "cuda" and state.get("cuda_rng") is not None:
+        torch.cuda.set_rng_state(state["cuda_rng"], device)
+    return int(state["step"]), float(state["best_val_loss"])

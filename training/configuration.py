@@ -28,37 +28,6 @@ OFFLINE_VARIANTS = ("stage", "bc", "cvae", "cvae-discrete", "bc-pref")
 IMAGE_ENCODERS = ("small_cnn", "resnet18")
 
 
-def variant_uses_style_value(variant: str) -> bool:
-    """A continuous style value V(x, a) learnt from preference pairs."""
-    return variant in ("stage", "bc-pref")
-
-
-def variant_uses_discrete_style(variant: str) -> bool:
-    """A 3-class style (conservative / normal / aggressive) from score terciles."""
-    return variant == "cvae-discrete"
-
-
-def standardises_controls(config: "StageConfig") -> bool:
-    """Whether the control head is linear in standardised units (`normalize_controls`). GAIL's actor
-    is PPO over the squashed head (training.adversarial), so `gail` keeps bounded controls always."""
-    return bool(config.normalize_controls) and config.variant in OFFLINE_VARIANTS
-
-
-def variant_uses_latent(variant: str) -> bool:
-    """A VAE latent z with a KL term to N(0, I)."""
-    return variant in ("stage", "cvae", "cvae-discrete")
-
-
-def variant_uses_modality(variant: str) -> bool:
-    """Whether the action-modality module (and its encoder token) exists at all."""
-    return variant not in ("bc", "gail")
-
-
-def variant_needs_pairs(variant: str) -> bool:
-    """Variants whose style is learnt from preference pairs (or, cvae-discrete, the scores beside them)."""
-    return variant_uses_style_value(variant) or variant_uses_discrete_style(variant)
-
-
 @dataclass
 class StageConfig:
     """Everything that shapes a training run. Defaults are the `cpu` preset.
@@ -112,7 +81,7 @@ class StageConfig:
         lane-keeping steer of ~0.01 is as visible to the loss as a throttle of ~0.3; the
         decoder's control head is then linear and inference un-standardises and clips. False:
         the decoder emits them in their ranges (tanh, sigmoid; checkpoints before this field,
-        and always for `gail`, whose PPO actor squashes the head: `standardises_controls`).
+        and always for `gail`, whose PPO actor squashes the head: `StageConfig.standardises_controls`).
 
     Bookkeeping
     -----------
@@ -218,9 +187,41 @@ class StageConfig:
         _check(isinstance(self.include_tie_pairs, bool), "include_tie_pairs",
                f"must be true or false, got {self.include_tie_pairs!r}")
 
+    # --- what the variant has: derived from `variant`, not fields (never in to_dict or a checkpoint's config)
+    @property
+    def uses_style_value(self) -> bool:
+        """A continuous style value V(x, a) learnt from preference pairs (stage, bc-pref)."""
+        return self.variant in ("stage", "bc-pref")
+
+    @property
+    def uses_discrete_style(self) -> bool:
+        """A 3-class style (conservative / normal / aggressive) from score terciles (cvae-discrete)."""
+        return self.variant == "cvae-discrete"
+
+    @property
+    def uses_latent(self) -> bool:
+        """A VAE latent z with a KL term to N(0, I) (stage, cvae, cvae-discrete)."""
+        return self.variant in ("stage", "cvae", "cvae-discrete")
+
+    @property
+    def uses_modality(self) -> bool:
+        """Whether the action-modality module (and its encoder token) exists at all (not bc, gail)."""
+        return self.variant not in ("bc", "gail")
+
+    @property
+    def needs_pairs(self) -> bool:
+        """Whose style is learnt from preference pairs (or, cvae-discrete, the scores beside them)."""
+        return self.uses_style_value or self.uses_discrete_style
+
+    @property
+    def standardises_controls(self) -> bool:
+        """Whether the control head is linear in standardised units (`normalize_controls`). GAIL's actor
+        is PPO over the squashed head (training.adversarial), so `gail` keeps bounded controls always."""
+        return bool(self.normalize_controls) and self.variant in OFFLINE_VARIANTS
+
     def pairs_per_batch(self, have_pairs: bool = True) -> int:
         """Preference pairs in one global batch (both samples of each are in the same forward pass)."""
-        if not have_pairs or not variant_needs_pairs(self.variant):
+        if not have_pairs or not self.needs_pairs:
             return 0
         return max(1, int(round(self.batch_size * self.pair_fraction / 2)))
 

@@ -22,7 +22,7 @@ import numpy as np
 import torch
 
 from training.checkpoint import checkpoint_config_values, load_checkpoint
-from training.configuration import StageConfig, variant_uses_discrete_style, variant_uses_style_value
+from training.configuration import StageConfig
 from training.errors import CheckpointError, TrainingError
 from training.modeling import StagePolicyModel
 from training.processing import Normalizer
@@ -154,9 +154,9 @@ class Policy:
         observation = self.normalizer.normalize_observation(
             {name: torch.from_numpy(np.ascontiguousarray(value)).to(self.device) for name, value in batch.items()})
         style_value = style_class = None
-        if variant_uses_style_value(self.variant):
+        if self.config.uses_style_value:
             style_value = torch.from_numpy(self.raw_style_value(styles).astype(np.float32)).to(self.device)
-        if variant_uses_discrete_style(self.variant):
+        if self.config.uses_discrete_style:
             style_class = torch.from_numpy(self.style_class(styles)).to(self.device)
         output = self.model(observation, style_value=style_value, style_class=style_class)
         trajectory = self.normalizer.denormalize_trajectory(output.trajectory).cpu().numpy().astype(np.float32)
@@ -176,7 +176,7 @@ class Policy:
         (the calibration percentiles map to -1 / +1, not clipped). cvae-discrete: its discrete
         style encoder's class as -1 / 0 / +1. bc and cvae have no style encoder (an error).
         """
-        if not (variant_uses_style_value(self.variant) or variant_uses_discrete_style(self.variant)):
+        if not (self.config.uses_style_value or self.config.uses_discrete_style):
             raise PolicyInputError(f"variant {self.variant!r} has no style encoder")
         batch = {name: self._array(observation, name, shape, batched=True) for name, shape in self._shapes.items()}
         size = next(iter(batch.values())).shape[0]

@@ -60,14 +60,29 @@ class LossTerms:
     NAMES = ("loss", "mae", "trajectory_mae", "control_mae", "kl", "pref_loss", "pref_accuracy")
 
 
-def stage_loss(*, trajectory: torch.Tensor, target_trajectory: torch.Tensor, trajectory_valid: torch.Tensor,
-               controls: torch.Tensor, target_controls: torch.Tensor, global_samples: int,
-               global_trajectory_points: int, pref_weight: float, kl_weight: float,
-               latent_mean: torch.Tensor | None = None, latent_logvar: torch.Tensor | None = None,
-               style_a: torch.Tensor | None = None, style_b: torch.Tensor | None = None,
-               pair_label: torch.Tensor | None = None, global_pairs: int = 0,
-               style_logits: torch.Tensor | None = None, style_class: torch.Tensor | None = None) -> LossTerms:
-    """The loss of one forward pass.
+@dataclass(frozen=True)
+class LossTargets:
+    """What one forward pass is scored against (normalised units), and the global batch's counts that make
+    each term this process's share of a global mean.
+
+    trajectory [B, T, 2], trajectory_valid [B] (real future points), controls [B, 3].
+    pair_label [P] (1: a preferred, 0: b, 0.5 a soft tie): pair k compares samples k and P + k (a BatchPlan's
+    order); None without pairs. style_class [B]: cvae-discrete's score tercile, else None.
+    """
+
+    trajectory: torch.Tensor
+    trajectory_valid: torch.Tensor
+    controls: torch.Tensor
+    global_samples: int
+    global_trajectory_points: int
+    pair_label: torch.Tensor | None = None
+    global_pairs: int = 0
+    style_class: torch.Tensor | None = None
+
+
+def stage_loss(output, targets: LossTargets, pref_weight: float, kl_weight: float) -> LossTerms:
+    """The loss of one forward pass (`output`: a modeling.ModelOutput, the modality fields None where the
+    variant has none).
 
     L_mae = mean |trajectory error| over real points (normalised units) + mean |control error|:
     two means added, so the three controls weigh as much as the 10-point trajectory (the
@@ -76,21 +91,24 @@ def stage_loss(*, trajectory: torch.Tensor, target_trajectory: torch.Tensor, tra
     cvae-discrete the cross-entropy of its discrete style encoder against the score tercile.
     L_kl = KL(q(z | x, a) || N(0, I)), summed over latent dims, mean over samples.
     """
+    trajectory, controls, global_samples = output.trajectory, output.controls, targets.global_samples
     zero = trajectory.new_zeros(())
-    trajectory_mae = masked_trajectory_error_sum(trajectory, target_trajectory, trajectory_valid) / max(
-        2 * global_trajectory_points, 1)
-    control_mae = (controls - target_controls).abs().sum() / (global_samples * controls.shape[1])
+    trajectory_mae = masked_trajectory_error_sum(trajectory, targets.trajectory, targets.trajectory_valid) / max(
+        2 * targets.global_trajectory_points, 1)
+    control_mae = (controls - targets.controls).abs().sum() / (global_samples * controls.shape[1])
     mae = trajectory_mae + control_mae
     kl = zero
-    if latent_mean is not None:
-        kl = kl_to_standard_normal(latent_mean, latent_logvar).sum() / global_samples
+    if output.latent_mean is not None:
+        kl = kl_to_standard_normal(output.latent_mean, output.latent_logvar).sum() / global_samples
     pref_loss = zero
     pref_accuracy = zero
-    if style_a is not None and global_pairs > 0:
-        pref_loss = preference_loss_sum(style_a, style_b, pair_label) / global_pairs
-        pref_accuracy = preference_correct(style_a, style_b, pair_label).sum() / global_pairs
-    elif style_logits is not None:
-        pref_loss = F.cross_entropy(style_logits, style_class, reduction="sum") / global_samples
-        pref_accuracy = (style_logits.argmax(dim=1) == style_class).float().sum() / global_samples
+    if output.style_value is not None and targets.pair_label is not None and targets.global_pairs > 0:
+        pairs = len(targets.pair_label)
+        style_a, style_b = output.style_value[:pairs], output.style_value[pairs: 2 * pairs]
+        pref_loss = preference_loss_sum(style_a, style_b, targets.pair_label) / targets.global_pairs
+        pref_accuracy = preference_correct(style_a, style_b, targets.pair_label).sum() / targets.global_pairs
+    elif output.style_logits is not None:
+        pref_loss = F.cross_entropy(output.style_logits, targets.style_class, reduction="sum") / global_samples
+        pref_accuracy = (output.style_logits.argmax(dim=1) == targets.style_class).float().sum() / global_samples
     total = mae + pref_weight * pref_loss + kl_weight * kl
     return LossTerms(total, mae, trajectory_mae, control_mae, kl, pref_loss, pref_accuracy)

@@ -37,14 +37,7 @@ import torch
 from torch import nn
 from torch.nn import functional as F
 
-from training.configuration import (
-    StageConfig,
-    standardises_controls,
-    variant_uses_discrete_style,
-    variant_uses_latent,
-    variant_uses_modality,
-    variant_uses_style_value,
-)
+from training.configuration import StageConfig
 from training.processing import is_image_feature
 
 NUM_STYLE_CLASSES = 3  # conservative, normal, aggressive
@@ -171,12 +164,12 @@ class ModalityEncoder(nn.Module):
         action_dim = config.chunk_size * (2 + NUM_CONTROLS)
         in_dim = sum(_numel(shape) for shape in vector_features.values()) + action_dim
         self.trunk = _mlp(in_dim, config.modality_hidden_dim, config.modality_hidden_dim, config.modality_layers)
-        self.style_head = nn.Linear(config.modality_hidden_dim, 1) if variant_uses_style_value(config.variant) else None
+        self.style_head = nn.Linear(config.modality_hidden_dim, 1) if config.uses_style_value else None
         self.class_head = (nn.Linear(config.modality_hidden_dim, NUM_STYLE_CLASSES)
-                           if variant_uses_discrete_style(config.variant) else None)
+                           if config.uses_discrete_style else None)
         self.latent_dim = config.latent_dim
         self.latent_head = (nn.Linear(config.modality_hidden_dim, 2 * config.latent_dim)
-                            if variant_uses_latent(config.variant) else None)
+                            if config.uses_latent else None)
 
     def forward(self, observation: Mapping[str, torch.Tensor], action: Mapping[str, torch.Tensor]) -> ModalityPosterior:
         batch = action["trajectory"].shape[0]
@@ -231,14 +224,14 @@ class StagePolicyModel(nn.Module):
 
         self.modality_encoder: ModalityEncoder | None = None
         self.modality_projection: nn.Linear | None = None
-        if variant_uses_modality(config.variant):
+        if config.uses_modality:
             self.modality_encoder = ModalityEncoder(config, self.vector_shapes)
             token_in = 0
-            if variant_uses_style_value(config.variant):
+            if config.uses_style_value:
                 token_in += 1
-            if variant_uses_discrete_style(config.variant):
+            if config.uses_discrete_style:
                 token_in += NUM_STYLE_CLASSES
-            if variant_uses_latent(config.variant):
+            if config.uses_latent:
                 token_in += config.latent_dim
             self.modality_projection = nn.Linear(token_in, hidden)
             num_tokens += 1
@@ -296,16 +289,16 @@ class StagePolicyModel(nn.Module):
             if action is not None:
                 posterior = self.modality_encoder(observation, action)
             token_parts = []
-            if variant_uses_style_value(self.variant):
+            if self.config.uses_style_value:
                 value = posterior.style_value if action is not None else style_value
                 if value is None:
                     raise ValueError("inference needs style_value for this variant")
                 token_parts.append(value.reshape(batch, 1).to(image.dtype))
-            if variant_uses_discrete_style(self.variant):
+            if self.config.uses_discrete_style:
                 if style_class is None:
                     raise ValueError("cvae-discrete needs style_class (0 conservative, 1 normal, 2 aggressive)")
                 token_parts.append(F.one_hot(style_class.long(), NUM_STYLE_CLASSES).to(image.dtype))
-            if variant_uses_latent(self.variant):
+            if self.config.uses_latent:
                 if action is None:
                     z = image.new_zeros(batch, self.config.latent_dim)  # the prior's mean: the most trained mode
                 elif latent_noise is None:
@@ -318,7 +311,7 @@ class StagePolicyModel(nn.Module):
         decoded = self.decode(tokens)
         trajectory = self.trajectory_head(decoded[:, : self.chunk_size])
         raw_controls = self.control_head(decoded[:, self.chunk_size])
-        if standardises_controls(self.config):  # standardised units; the Normalizer maps them back
+        if self.config.standardises_controls:  # standardised units; the Normalizer maps them back
             controls = raw_controls
         else:
             controls = squash_controls(raw_controls)

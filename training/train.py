@@ -22,23 +22,16 @@ import torch
 import torch.distributed as dist
 from tqdm import tqdm
 
-from training.checkpoint import checkpoint_config_values, load_checkpoint, save_checkpoint
-from training.configuration import (
-    OFFLINE_VARIANTS,
-    StageConfig,
-    standardises_controls,
-    variant_needs_pairs,
-    variant_uses_discrete_style,
-    variant_uses_latent,
-    variant_uses_modality,
-    variant_uses_style_value,
-)
+from training.checkpoint import (checkpoint_config_values, load_checkpoint, restore_training, save_checkpoint,
+                                 snapshot_payload, training_payload)
+from training.configuration import OFFLINE_VARIANTS, StageConfig
 from training.data import (
     CONTROL_COLUMNS,
     BatchPlan,
     BatchSampler,
     DatasetSplit,
     EpisodeDataset,
+    PreferencePairs,
     load_episode_dataset,
     load_pairs,
     load_sample_scores,
@@ -47,7 +40,8 @@ from training.data import (
     style_classes,
 )
 from training.errors import CheckpointError, ConfigError, DatasetError
-from training.losses import LossTerms, kl_to_standard_normal, preference_correct, preference_loss_sum, stage_loss
+from training.losses import (LossTargets, LossTerms, kl_to_standard_normal, preference_correct, preference_loss_sum,
+                             stage_loss)
 from training.modeling import StagePolicyModel
 from training.processing import Normalizer
 
@@ -130,24 +124,18 @@ def forward_and_loss(model: torch.nn.Module, normalizer: Normalizer, batch: dict
     target_trajectory = normalizer.normalize_trajectory(batch["trajectory"])
     action = {"trajectory": target_trajectory, "controls": normalizer.normalize_controls(batch["control_window"])}
     latent_noise = None
-    if variant_uses_latent(config.variant):
+    if config.uses_latent:
         latent_noise = torch.from_numpy(plan.latent_noise).to(target_trajectory.device)
-    output = model(observation, action=action if variant_uses_modality(config.variant) else None,
+    output = model(observation, action=action if config.uses_modality else None,
                    latent_noise=latent_noise, style_class=batch.get("style_class"))
-    pairs = plan.num_pairs
-    style_a = style_b = pair_label = None
-    if output.style_value is not None:
-        style_a, style_b = output.style_value[:pairs], output.style_value[pairs: 2 * pairs]
-        pair_label = torch.from_numpy(plan.pair_label).to(target_trajectory.device)
-    return stage_loss(
-        trajectory=output.trajectory, target_trajectory=target_trajectory, trajectory_valid=batch["trajectory_valid"],
-        controls=output.controls, target_controls=normalizer.normalize_controls(batch["controls"]),
-        global_samples=plan.global_samples,
-        global_trajectory_points=plan.global_trajectory_points, pref_weight=config.pref_weight,
-        kl_weight=config.kl_weight, latent_mean=output.latent_mean, latent_logvar=output.latent_logvar,
-        style_a=style_a, style_b=style_b, pair_label=pair_label, global_pairs=plan.global_pairs,
-        style_logits=output.style_logits, style_class=batch.get("style_class"),
-    )
+    targets = LossTargets(
+        trajectory=target_trajectory, trajectory_valid=batch["trajectory_valid"],
+        controls=normalizer.normalize_controls(batch["controls"]), global_samples=plan.global_samples,
+        global_trajectory_points=plan.global_trajectory_points, global_pairs=plan.global_pairs,
+        pair_label=(torch.from_numpy(plan.pair_label).to(target_trajectory.device)
+                    if output.style_value is not None else None),
+        style_class=batch.get("style_class"))
+    return stage_loss(output, targets, config.pref_weight, config.kl_weight)
 
 
 def warmup_then_constant(warmup_steps: int):
@@ -185,7 +173,7 @@ def style_calibration(model: StagePolicyModel, normalizer: Normalizer, dataset: 
                       train_samples: np.ndarray, config: StageConfig,
                       score_thresholds: tuple[float, float] | None, device: torch.device) -> dict[str, Any]:
     """What maps a user style s in [-1, 1] to the model's style input (see inference.Policy)."""
-    if variant_uses_style_value(config.variant):
+    if config.uses_style_value:
         was_training = model.training
         model.eval()
         samples = _subset(train_samples, config.calibration_max_samples, config.seed, 17)
@@ -206,7 +194,7 @@ def style_calibration(model: StagePolicyModel, normalizer: Normalizer, dataset: 
             high = low + 1e-6
         return {"kind": "continuous", "raw_low": low, "raw_high": high,
                 "percentiles": list(config.calibration_percentiles), "unit": unit}
-    if variant_uses_discrete_style(config.variant):
+    if config.uses_discrete_style:
         return {"kind": "discrete", "score_thresholds": list(score_thresholds),
                 "classes": ["conservative", "normal", "aggressive"]}
     return {"kind": "none"}
@@ -229,7 +217,7 @@ def evaluate(model: StagePolicyModel, normalizer: Normalizer, dataset: EpisodeDa
         observation = normalizer.normalize_observation(batch["observation"])
         target = normalizer.normalize_trajectory(batch["trajectory"])
         style_value = None
-        if variant_uses_modality(config.variant):
+        if config.uses_modality:
             posterior = model.encode_modality(observation, {
                 "trajectory": target, "controls": normalizer.normalize_controls(batch["control_window"])})
             style_value = posterior.style_value
@@ -255,7 +243,7 @@ def evaluate(model: StagePolicyModel, normalizer: Normalizer, dataset: EpisodeDa
         "trajectory_mae": sums["trajectory"] / max(2 * sums["points"], 1),
         "control_mae": sums["controls"] / (3 * count),
         "trajectory_ade_m": sums["trajectory_m"] / max(sums["points"], 1),
-        "kl": sums["kl"] / count if variant_uses_latent(config.variant) else None,
+        "kl": sums["kl"] / count if config.uses_latent else None,
         "pref_loss": None,
         "pref_accuracy": None,
         "val_samples": int(len(samples)),
@@ -267,7 +255,7 @@ def evaluate(model: StagePolicyModel, normalizer: Normalizer, dataset: EpisodeDa
     }
     metrics["mae"] = metrics["trajectory_mae"] + metrics["control_mae"]
     pairs = split.val_pairs
-    if pairs is not None and len(pairs) and variant_needs_pairs(config.variant):
+    if pairs is not None and len(pairs) and config.needs_pairs:
         rows = _subset(np.arange(len(pairs)), config.eval_max_pairs, config.seed, 23)
         both = np.concatenate([pairs.a[rows], pairs.b[rows]])
         values, logits = raw_style_values(model, normalizer, dataset, both, device)
@@ -278,7 +266,7 @@ def evaluate(model: StagePolicyModel, normalizer: Normalizer, dataset: EpisodeDa
         label = torch.from_numpy(pairs.label[rows]).double()
         decided = label != 0.5
         metrics["pref_accuracy"] = float(preference_correct(value_a, value_b, label).sum() / max(int(decided.sum()), 1))
-        if variant_uses_style_value(config.variant):
+        if config.uses_style_value:
             metrics["pref_loss"] = float(preference_loss_sum(value_a, value_b, label) / len(rows))
         metrics["val_pairs"] = int(len(rows))
     metrics["loss"] = (metrics["mae"] + config.pref_weight * (metrics["pref_loss"] or 0.0)
@@ -360,7 +348,7 @@ def train(data_dir: str | Path, pairs_path: str | Path | None, out_dir: str | Pa
     if resume and init_from is not None:
         raise ConfigError("--resume and --init-from contradict each other; pick one")
     scores_path = Path(scores_path) if scores_path else default_scores_path(pairs_path)
-    if variant_uses_discrete_style(config.variant) and (scores_path is None or not scores_path.is_file()):
+    if config.uses_discrete_style and (scores_path is None or not scores_path.is_file()):
         where = f"{scores_path} does not exist" if scores_path else "no --pairs or --scores was given"
         raise DatasetError(f"variant {config.variant!r} needs the per-sample rule scores (scores.parquet of "
                            f"`stage-sumo score`) but {where}; pass --scores FILE")
@@ -379,19 +367,26 @@ def train(data_dir: str | Path, pairs_path: str | Path | None, out_dir: str | Pa
             dist.destroy_process_group()
 
 
-def _train(data_dir: Path, pairs_path: Path | None, scores_path: Path | None, out_dir: Path, config: StageConfig,
-           saved: dict | None, group: ProcessGroup, progress: bool, initial: dict | None = None,
-           init_from: str | Path | None = None) -> TrainResult:
-    torch.manual_seed(config.seed)
-    device = group.device
+@dataclass
+class TrainingData:
+    """What a run trains on: the episodes, its preference pairs, the split, and cvae-discrete's classes."""
 
-    # --- data: episodes, pairs, split, per-sample style classes, normalisation (training split only)
+    dataset: EpisodeDataset
+    pairs: PreferencePairs | None
+    split: DatasetSplit
+    style_class: np.ndarray | None
+    score_thresholds: tuple[float, float] | None
+
+
+def _load_training_data(data_dir: Path, pairs_path: Path | None, scores_path: Path | None, config: StageConfig,
+                        saved: dict | None) -> TrainingData:
+    """Read and check the data; a resumed run must find the validation episodes its checkpoint names."""
     dataset = load_episode_dataset(data_dir)
     if dataset.chunk_size != config.chunk_size:
         raise ConfigError(f"field 'chunk_size' is {config.chunk_size} but {data_dir / 'manifest.json'} has "
                           f"{dataset.chunk_size} future steps in target_spec")
     pairs = None
-    if variant_needs_pairs(config.variant):
+    if config.needs_pairs:
         if pairs_path is None:
             raise DatasetError(f"variant {config.variant!r} needs --pairs (the pairs.parquet of `stage-sumo score`)")
         pairs = load_pairs(pairs_path, dataset, include_ties=config.include_tie_pairs)
@@ -400,14 +395,26 @@ def _train(data_dir: Path, pairs_path: Path | None, scores_path: Path | None, ou
         raise DatasetError(f"{data_dir}: not the dataset the checkpoint was trained on (the validation episodes "
                            "differ); resume with the same data")
     style_class = score_thresholds = None
-    if variant_uses_discrete_style(config.variant):
+    if config.uses_discrete_style:
         scores = load_sample_scores(scores_path, dataset)
         score_thresholds = style_class_thresholds(scores[split.train_samples])
         style_class = style_classes(scores, score_thresholds)
+    return TrainingData(dataset, pairs, split, style_class, score_thresholds)
+
+
+def _train(data_dir: Path, pairs_path: Path | None, scores_path: Path | None, out_dir: Path, config: StageConfig,
+           saved: dict | None, group: ProcessGroup, progress: bool, initial: dict | None = None,
+           init_from: str | Path | None = None) -> TrainResult:
+    torch.manual_seed(config.seed)
+    device = group.device
+
+    # --- data: episodes, pairs, split, per-sample style classes, normalisation (training split only)
+    data = _load_training_data(data_dir, pairs_path, scores_path, config, saved)
+    dataset, pairs, split, style_class = data.dataset, data.pairs, data.split, data.style_class
     train_arrays = dataset.gather(split.train_samples)
     normalizer = Normalizer.fit(train_arrays["observation"], dataset.observation_spec, train_arrays["trajectory"],
                                 train_arrays["trajectory_valid"], config.min_std,
-                                controls=train_arrays["controls"] if standardises_controls(config) else None)
+                                controls=train_arrays["controls"] if config.standardises_controls else None)
     del train_arrays
     if saved is not None:
         normalizer = Normalizer.from_state_dict(saved["normalization"])
@@ -424,14 +431,7 @@ def _train(data_dir: Path, pairs_path: Path | None, scores_path: Path | None, ou
     if initial is not None:
         model.load_state_dict(initial["model_state"])
     if saved is not None:
-        state = saved["training_state"]
-        model.load_state_dict(saved["model_state"])
-        optimizer.load_state_dict(state["optimizer"])
-        scheduler.load_state_dict(state["scheduler"])
-        torch.set_rng_state(state["torch_rng"])
-        if device.type == "cuda" and state.get("cuda_rng") is not None:
-            torch.cuda.set_rng_state(state["cuda_rng"], device)
-        start_step, best_val_loss = int(state["step"]), float(state["best_val_loss"])
+        start_step, best_val_loss = restore_training(saved, model, optimizer, scheduler, device)
     trained_model = model
     if group.world_size > 1:
         trained_model = torch.nn.parallel.DistributedDataParallel(
@@ -454,34 +454,24 @@ def _train(data_dir: Path, pairs_path: Path | None, scores_path: Path | None, ou
         with metrics_path.open("a") as stream:
             stream.write(json.dumps(record) + "\n")
 
+    provenance = {
+        "train_episodes": split.train_episodes,
+        "val_episodes": split.val_episodes,
+        "data_dir": str(data_dir),
+        "pairs_path": str(pairs_path) if pairs_path else None,
+        "scores_path": str(scores_path) if style_class is not None else None,
+        "world_size": group.world_size,
+        "init_from": str(init_from) if init_from is not None else
+        (saved["training_state"].get("init_from") if saved is not None else None),
+    }
+
     def checkpoint_payload(step: int, val_metrics: dict[str, Any]) -> dict[str, Any]:
-        return {
-            "variant": config.variant,
-            "config": config.to_dict(),
-            "observation_spec": dataset.observation_spec,
-            "chunk_size": config.chunk_size,
-            "normalization": normalizer.state_dict(),
-            "style_calibration": style_calibration(model, normalizer, dataset, split.train_samples, config,
-                                                   score_thresholds, device),
-            "model_state": {k: v.detach().cpu().clone() for k, v in model.state_dict().items()},
-            "training_state": {
-                "step": step,
-                "optimizer": optimizer.state_dict(),
-                "scheduler": scheduler.state_dict(),
-                "torch_rng": torch.get_rng_state(),
-                "cuda_rng": torch.cuda.get_rng_state(device) if device.type == "cuda" else None,
-                "best_val_loss": best_val_loss,
-                "train_episodes": split.train_episodes,
-                "val_episodes": split.val_episodes,
-                "data_dir": str(data_dir),
-                "pairs_path": str(pairs_path) if pairs_path else None,
-                "scores_path": str(scores_path) if style_class is not None else None,
-                "world_size": group.world_size,
-                "init_from": str(init_from) if init_from is not None else
-                (saved["training_state"].get("init_from") if saved is not None else None),
-            },
-            "metrics": val_metrics,
-        }
+        calibration = style_calibration(model, normalizer, dataset, split.train_samples, config,
+                                        data.score_thresholds, device)
+        return training_payload(config=config, observation_spec=dataset.observation_spec, normalizer=normalizer,
+                                style_calibration=calibration, model=model, optimizer=optimizer, scheduler=scheduler,
+                                step=step, best_val_loss=best_val_loss, device=device, provenance=provenance,
+                                metrics=val_metrics)
 
     # --- the loop
     val_metrics: dict[str, Any] = {}
@@ -514,9 +504,9 @@ def _train(data_dir: Path, pairs_path: Path | None, scores_path: Path | None, ou
             record = {"split": "train", "step": done, **dict(zip(LossTerms.NAMES, values.tolist())),
                       "lr": scheduler.get_last_lr()[0], "samples_per_s": window_samples / max(window_seconds, 1e-9)}
             window_seconds, window_samples = 0.0, 0
-            if not variant_needs_pairs(config.variant):
+            if not config.needs_pairs:
                 record["pref_loss"] = record["pref_accuracy"] = None
-            if not variant_uses_latent(config.variant):
+            if not config.uses_latent:
                 record["kl"] = None
             if group.is_main:
                 write_metrics(record)
@@ -532,9 +522,7 @@ def _train(data_dir: Path, pairs_path: Path | None, scores_path: Path | None, ou
             if improved:
                 save_checkpoint(out_dir / BEST_CHECKPOINT, payload)
             if config.keep_snapshots:
-                snapshot = {**payload, "training_state": {k: v for k, v in payload["training_state"].items()
-                                                          if k not in ("optimizer", "scheduler")}}
-                save_checkpoint(out_dir / SNAPSHOT_DIR / f"step_{done:06d}.pt", snapshot)
+                save_checkpoint(out_dir / SNAPSHOT_DIR / f"step_{done:06d}.pt", snapshot_payload(payload))
     bar.close()
     if group.world_size > 1:
         dist.barrier()
