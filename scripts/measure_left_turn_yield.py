@@ -18,10 +18,10 @@ import json
 
 import numpy as np
 
-from stage_sumo.closed_loop import run_episode
-from stage_sumo.files import write_json_atomic
 from stage_sumo.checkpoints import load_policy_or_fail
-from stage_sumo.drivers.policy import PolicyDriver
+from stage_sumo.closed_loop import run_episode
+from stage_sumo.drivers.factory import POLICY_DRIVER, DriverSpec, make_driver
+from stage_sumo.files import write_json_atomic
 from stage_sumo.evaluation.metrics import spearman
 from stage_sumo.sim.world import World
 
@@ -43,7 +43,7 @@ def main(argv=None) -> int:
     rows = []
     with World("left_turn") as world:
         for style in styles:
-            driver = PolicyDriver(policy, style=style)
+            driver = make_driver(DriverSpec(POLICY_DRIVER, style=style), policy=policy)
             for seed in range(args.first_seed, args.first_seed + args.seeds):
                 trace = run_episode(world, driver, seed)
                 report = world.safety.report()

@@ -26,7 +26,7 @@ from collections import defaultdict
 import numpy as np
 
 from stage_sumo.collect.format import episode_seed
-from stage_sumo.drivers.scripted import ScriptedDriver
+from stage_sumo.drivers.factory import DriverSpec, make_driver
 from stage_sumo.observations import ObservationBuilder, ObservationConfig
 from stage_sumo.sim.geometry import to_ego_frame
 from stage_sumo.sim.world import World
@@ -65,7 +65,7 @@ def main(argv=None) -> int:
     for index in range(args.episodes):
         seed = episode_seed(args.seed, args.scenario, index, taken)
         taken.add(seed)
-        driver = ScriptedDriver("normal")
+        driver = make_driver(DriverSpec("normal"))
         state = world.reset(seed)
         driver.reset(world, seed)
         earliest: dict[tuple[str, str], float] = {}

@@ -28,8 +28,8 @@ def main(argv=None) -> int:
     args = p.parse_args(argv)
 
     from stage_sumo.closed_loop import run_episode
+    from stage_sumo.drivers.factory import DriverSpec, make_driver
     from stage_sumo.episode_metrics import summarize
-    from stage_sumo.drivers.scripted import ScriptedDriver
     from stage_sumo.scenarios import EpisodeWorlds, resolve_scenario
 
     rows, started = [], time.perf_counter()
@@ -40,7 +40,7 @@ def main(argv=None) -> int:
         for seed in range(args.first_seed, args.first_seed + args.maps):
             for name in args.drivers.split(","):
                 world = worlds.get(source, seed)
-                driver = ScriptedDriver(name)
+                driver = make_driver(DriverSpec(name))
                 trace = run_episode(world, driver, seed)
                 row = summarize(trace, style=None)
                 row.update(family=family, driver=name, map=world.scenario.name)
