@@ -57,7 +57,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
 # --- env ----------------------------------------------------------------------------------------
 def bench_scenario(source, steps: int, seed: int) -> dict:
     """`source`: a ScenarioSource (or spec); a per-episode family changes map at every reset, which is timed too."""
-    from stage_sumo.drivers.lane_keeping import LaneKeepingDriver
+    from stage_sumo.drivers.factory import LANE_KEEPING_DRIVER, DriverSpec, make_driver
     from stage_sumo.observations import ObservationBuilder
     from stage_sumo.scenarios import EpisodeWorlds, resolve_scenario
 
@@ -65,7 +65,7 @@ def bench_scenario(source, steps: int, seed: int) -> dict:
     worlds = EpisodeWorlds()
     world = worlds.get(source, seed)
     builder = ObservationBuilder()
-    driver = LaneKeepingDriver()
+    driver = make_driver(DriverSpec(LANE_KEEPING_DRIVER))
     try:
         episode_seed = seed
         world.reset(episode_seed)
@@ -183,7 +183,7 @@ def time_policy(policy, observation: dict, calls: int, batch: int = 1) -> list[f
 def run_policy(args) -> None:
     import torch
 
-    from stage_sumo.drive import load_policy_or_fail
+    from stage_sumo.checkpoints import load_policy_or_fail
 
     default_threads = torch.get_num_threads()
     policy = load_policy_or_fail(args.checkpoint)
@@ -213,7 +213,7 @@ def eval_jobs(checkpoint, episodes: int, seed: int) -> list:
     """Policy episodes at fixed styles over the scenarios, as `stage-sumo eval`'s sweep plans them."""
     import hashlib
 
-    from stage_sumo.drive import BUNDLED_MODEL, FIRST_EVAL_SEED
+    from stage_sumo.checkpoints import BUNDLED_MODEL, FIRST_EVAL_SEED
     from stage_sumo.evaluation.jobs import EpisodeJob
     from stage_sumo.sim.scenario import list_scenarios
 

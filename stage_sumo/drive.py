@@ -6,6 +6,8 @@ import argparse
 import math
 from pathlib import Path
 
+from stage_sumo.checkpoints import (BUNDLED_MODEL, FIRST_EVAL_SEED, add_torch_threads_option, apply_torch_threads,
+                                    load_policy_or_fail, threads_in_use)
 from stage_sumo.errors import UserError
 from stage_sumo.scenarios.resolve import SCENARIO_HELP
 
@@ -22,13 +24,6 @@ the window (opened when a display is available and neither --headless nor --gui 
   view             top-down, heading up; red: the planned 1 s trajectory at the current style,
                    blue / orange: the plans at style -1 / +1
 """
-
-BUNDLED_MODEL = Path(__file__).resolve().parent / "models" / "stage_cpu.pt"
-"""The default model shipped in the package, trained by scripts/train_bundled_model.sh."""
-
-FIRST_EVAL_SEED = 100_000
-"""Default first seed of `drive` and `eval`. Not a guard by itself (training seeds are hashed into
-0-999,999): evaluation checks its seeds against the checkpoint's episode ids (`check_unseen`)."""
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
@@ -52,42 +47,6 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.set_defaults(func=run)
 
 
-def add_torch_threads_option(parser: argparse.ArgumentParser) -> None:
-    """`--torch-threads N` for the commands that run a policy in closed loop (drive, eval)."""
-    parser.add_argument("--torch-threads", type=int, default=1, metavar="N",
-                        help="torch threads per process for the policy (default 1: at batch 1 more threads "
-                             "only add waiting when the machine is busy)")
-
-
-def apply_torch_threads(threads: int) -> int:
-    """Set this process's inference threads once, before the policy runs (a one-line error if < 1)."""
-    if threads < 1:
-        raise UserError(f"--torch-threads must be >= 1, got {threads}")
-    from training import set_inference_threads
-
-    return set_inference_threads(threads)
-
-
-def _threads_in_use() -> int:
-    import torch
-
-    return torch.get_num_threads()
-
-
-def load_policy_or_fail(checkpoint: str | None):
-    """The checkpoint (or the bundled model) as a Policy, with a one-line error if it cannot be used."""
-    path = Path(checkpoint) if checkpoint else BUNDLED_MODEL
-    if not checkpoint and not path.is_file():
-        raise UserError(f"no bundled model at {path}: pass --checkpoint CKPT (see scripts/train_bundled_model.sh)")
-    from training import load_policy
-    from training.errors import TrainingError
-
-    try:
-        return load_policy(path)  # missing, directory, truncated, foreign: one line each (training.checkpoint)
-    except TrainingError as err:
-        raise UserError(str(err).strip().splitlines()[0]) from None
-
-
 def format_row(r: dict) -> str:
     """One table line; an episode whose style was moved shows its mean style, marked `~`, and a second line."""
     def num(value, spec: str, width: int) -> str:
@@ -97,7 +56,7 @@ def format_row(r: dict) -> str:
     style = f"~{r['style_mean']:+.2f}" if moved else f"{r['style']:>+6.2f}"
     stopped = {True: "yes", False: "no", None: "-"}[r["stopped_before_junction"]]
     line = (f"{r['scenario']:<16} {r['seed']:>7} {style:>6} {r['outcome']:<10} {r['route_completion']:>6.0%} "
-            f"{r['mean_speed']:>6.2f} {r['mean_throttle']:>6.2f} {r['brake_fraction']:>6.0%} {num(r['min_gap'], '.1f', 5)} "
+            f"{r['mean_speed_mps']:>6.2f} {r['mean_throttle']:>6.2f} {r['brake_fraction']:>6.0%} {num(r['min_gap_m'], '.1f', 5)} "
             f"{r['lane_changes']:>3} {num(r['aggressiveness_score'], '.2f', 5)} {num(r['entry_speed'], '.1f', 5)} "
             f"{stopped:>4} {num(r['accepted_gap_s'], '.1f', 5)} {num(r['min_ttc_s'], '.1f', 5)} "
             f"{r['max_decel_caused']:>5.1f} {r['conflicts']:>4} {r['steps']:>5}")
@@ -129,9 +88,11 @@ def window_hook(window, driver):
 
 
 def run(args: argparse.Namespace) -> int:
-    from stage_sumo.closed_loop import aggregate, run_episode, summarize
+    from stage_sumo.closed_loop import run_episode
+    from stage_sumo.episode_metrics import aggregate, summarize
     from stage_sumo.files import write_json_atomic
-    from stage_sumo.drivers.policy import PolicyDriver, check_style
+    from stage_sumo.drivers.factory import POLICY_DRIVER, DriverSpec, make_driver
+    from stage_sumo.drivers.policy import check_style
     from stage_sumo.scenarios import EpisodeWorlds, resolve_scenarios
     from stage_sumo.ui.display import display_available
 
@@ -153,7 +114,8 @@ def run(args: argparse.Namespace) -> int:
         print("stage-sumo drive: no display found, running headless")
         windowed = False
 
-    driver = PolicyDriver(policy, style=style, execute=args.execute, show_extremes=windowed)
+    driver = make_driver(DriverSpec(POLICY_DRIVER, checkpoint=args.checkpoint, style=style, execute=args.execute,
+                                    show_extremes=windowed), policy=policy)
     window = None
     if windowed:
         from stage_sumo.ui.drive_window import DriveWindow
@@ -187,9 +149,9 @@ def run(args: argparse.Namespace) -> int:
     if episodes:
         print(f"route completion {summary['route_completion_mean']:.1%} ± {summary['route_completion_std']:.1%}, "
               f"episodes with a conflict {summary['conflict_rate']:.0%}, "
-              f"mean speed {summary['mean_speed']:.2f} m/s, policy step {summary.get('policy_step_ms', 0):.2f} ms")
+              f"mean speed {summary['mean_speed_mps']:.2f} m/s, policy step {summary.get('policy_step_ms', 0):.2f} ms")
     if args.report:
         write_json_atomic(Path(args.report), {"checkpoint": str(args.checkpoint or BUNDLED_MODEL),
-                                              "execute": args.execute, "torch_threads": _threads_in_use(),
+                                              "execute": args.execute, "torch_threads": threads_in_use(),
                                               "episodes": episodes, "summary": summary})
     return 0

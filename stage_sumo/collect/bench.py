@@ -138,12 +138,12 @@ def format_backends(report: dict, episodes: int, workers: int) -> str:
 def _competence_task(task: tuple[str, str, int, int | None]) -> dict:
     scenario, preset, seeds, first_seed = task
     from stage_sumo.collect.competence import collect_seeds, drive_episodes
-    from stage_sumo.drivers.scripted import ScriptedDriver
+    from stage_sumo.drivers.factory import DriverSpec, make_driver
     from stage_sumo.sim.world import World, WorldConfig
 
     seed_list = collect_seeds(0, scenario, seeds) if first_seed is None else list(range(first_seed, first_seed + seeds))
     with World(scenario, config=WorldConfig(conflict_ends_episode=False)) as world:
-        episodes = drive_episodes(world, ScriptedDriver(preset), seed_list)
+        episodes = drive_episodes(world, make_driver(DriverSpec(preset)), seed_list)
     outcomes = [e.outcome for e in episodes]
     conflicted = [e for e in episodes if e.metrics["conflicts"]]
 
@@ -157,7 +157,7 @@ def _competence_task(task: tuple[str, str, int, int | None]) -> dict:
         "completion": outcomes.count("completed") / len(outcomes),
         "collision": outcomes.count("collision") / len(outcomes),
         "other": sorted({o for o in outcomes if o not in ("completed", "collision")}),
-        "mean_speed": mean("mean_speed_mps"), "mean_throttle": mean("mean_throttle"),
+        "mean_speed_mps": mean("mean_speed_mps"), "mean_throttle": mean("mean_throttle"),
         "conflict": len(conflicted) / len(episodes),
         "conflict_seeds": [e.seed for e in conflicted],
         "accepted_gap": mean("accepted_gap_s", cap=10.0), "wait": mean("wait_s"),
@@ -185,7 +185,7 @@ def format_competence(rows: list[dict]) -> str:
         ok = _meets_bars(r)
         lines.append((r["scenario"], r["preset"], str(r["episodes"]), f"{100 * r['completion']:.0f}%",
                       f"{100 * r['collision']:.0f}%", f"{100 * r['conflict']:.0f}%",
-                      f"{r['mean_speed']:.2f}", f"{r['mean_throttle']:.3f}",
+                      f"{r['mean_speed_mps']:.2f}", f"{r['mean_throttle']:.3f}",
                       "-" if np.isnan(r["accepted_gap"]) else f"{r['accepted_gap']:.2f}", f"{r['wait']:.1f}",
                       f"{r['overtakes']:.2f}", f"{r['lane_changes']:.2f}", f"{r['wide_turns']:.2f}",
                       "yes" if ok else "NO"))

@@ -19,7 +19,7 @@ import numpy as np
 import pyarrow as pa
 
 from stage_sumo.collect.format import EPISODE_METADATA_KEY, FUTURE_STEPS, SCALAR_COLUMNS, arrow_schema, episode_id
-from stage_sumo.collect.metrics import EpisodeMetrics
+from stage_sumo.episode_metrics import EpisodeMetrics
 from stage_sumo.drivers.base import LabelledAction
 from stage_sumo.observations import ObservationBuilder
 from stage_sumo.scenarios.generate import map_record
@@ -27,7 +27,7 @@ from stage_sumo.sim.ego import Action
 
 
 @dataclass(frozen=True)
-class EpisodeJob:
+class CollectJob:
     """One episode to collect: what the manifest will say about it before it is driven."""
 
     scenario: str
@@ -70,7 +70,7 @@ def future_targets(poses: np.ndarray, rows: int, steps: int = FUTURE_STEPS) -> t
     return local.astype(np.float32), valid
 
 
-def record_episode(world, driver, builder: ObservationBuilder, job: EpisodeJob, on_step=None) -> RecordedEpisode:
+def record_episode(world, driver, builder: ObservationBuilder, job: CollectJob, on_step=None) -> RecordedEpisode:
     """Reset, drive until the episode ends, and build the episode table.
 
     `on_step(world)` is called after every step (the progress bar counts steps there).
