@@ -42,6 +42,10 @@ stage-sumo collect --driver mixed --scenario all --episodes "$NOISY_EPISODES" --
 train_round() {  # $1 = round, $2 = init checkpoint or ""
     local round=$1 init=$2 steps=$MAX_STEPS
     local ckpt="$RUN/ckpt$round"
+    if [ -f "$ckpt/selection.json" ]; then  # trained and selected in an earlier run; later rounds added data
+        stamp "round $round: done before ($ckpt/selection.json), skipped"
+        return
+    fi
     if [ ! -f "$RUN/pairs$round/pairs.parquet" ]; then
         stamp "round $round: score"
         stage-sumo score "$RUN/data" --pairs "$PAIRS" --out "$RUN/pairs$round" --seed 0
