@@ -32,7 +32,7 @@ def main(run_dir: str, ckpt_dir: str | None = None, pairs_dir: str | None = None
     state = payload["training_state"]
     payload["training_state"] = {key: state[key] for key in KEPT_TRAINING_STATE}
     save_checkpoint(MODELS / "stage_cpu.pt", payload)
-    manifest = json.loads((run / "data" / "manifest.json").read_text())
+    manifest = _trained_on(json.loads((run / "data" / "manifest.json").read_text()), payload["training_state"])
     metrics = [json.loads(line) for line in (ckpt / "metrics.jsonl").read_text().splitlines() if line]
     summary = {
         "checkpoint": "stage_cpu.pt",
@@ -58,6 +58,24 @@ def main(run_dir: str, ckpt_dir: str | None = None, pairs_dir: str | None = None
         pass
     (MODELS / "stage_cpu.json").write_text(json.dumps(summary, indent=2) + "\n")
     print(f"bundled {ckpt / 'best.pt'} -> {MODELS / 'stage_cpu.pt'}")
+
+
+def _trained_on(manifest: dict, state: dict) -> dict:
+    """The manifest restricted to the episodes the checkpoint was trained and validated on.
+
+    A later DAgger round may have added episodes to the dataset after this checkpoint was trained
+    (bundling an earlier round's best.pt): the summary must describe the model, not the folder.
+    """
+    seen = set(state["train_episodes"]) | set(state["val_episodes"])
+    episodes = [entry for entry in manifest["episodes"] if entry["episode_id"] in seen]
+    outcomes: dict[str, int] = {}
+    for entry in episodes:
+        outcomes[entry["outcome"]] = outcomes.get(entry["outcome"], 0) + 1
+    counts = {"episodes": len(episodes), "steps": sum(int(entry["steps"]) for entry in episodes), "outcomes": outcomes}
+    return {**manifest, "episodes": episodes, "counts": counts,
+            "drivers": sorted({entry["driver"] for entry in episodes}),
+            "scenarios": sorted({entry["scenario"] for entry in episodes}),
+            "seeds": [entry["seed"] for entry in episodes]}
 
 
 def _executed_counts(manifest: dict) -> dict:
