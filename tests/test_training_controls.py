@@ -11,8 +11,7 @@ import torch
 
 from training_fixtures import synthetic_data, tiny_config  # noqa: F401  (pytest fixture)
 
-from stage_sumo.checkpoints import BUNDLED_MODEL
-from training.checkpoint import load_checkpoint
+from training.checkpoint import DIGEST_KEY, load_checkpoint, save_checkpoint
 from training.data import load_episode_dataset
 from training.inference import load_policy
 from training.processing import Normalizer
@@ -73,8 +72,18 @@ def test_a_constant_channel_gets_the_floored_std_and_normalising_is_invertible()
     torch.testing.assert_close(again.denormalize_controls(normalizer.normalize_controls(x)), x)
 
 
-def test_a_checkpoint_without_control_statistics_keeps_its_bounded_outputs():
-    policy = load_policy(BUNDLED_MODEL)  # trained before normalised controls existed
+def test_a_checkpoint_without_control_statistics_keeps_its_bounded_outputs(synthetic_data, tmp_path):
+    """A checkpoint written before normalised controls existed (no `normalize_controls` in its config, no
+    control statistics) loads with the bounded tanh/sigmoid heads it was trained with."""
+    run = tmp_path / "old"
+    train(synthetic_data.data_dir, synthetic_data.pairs_path, run, tiny_config(max_steps=2, normalize_controls=False),
+          progress=False)
+    payload = load_checkpoint(run / "last.pt")
+    payload.pop(DIGEST_KEY)
+    del payload["config"]["normalize_controls"]
+    payload["normalization"].pop("controls", None)
+    save_checkpoint(tmp_path / "old.pt", payload)
+    policy = load_policy(tmp_path / "old.pt")
     assert not policy.config.normalize_controls and not policy.normalizer.normalizes_controls
     spec = policy.observation_spec
     observation = {name: np.zeros([3, *entry["shape"]], dtype=entry["dtype"]) for name, entry in spec.items()}

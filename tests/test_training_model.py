@@ -254,7 +254,8 @@ def test_the_bundled_model_loads_into_the_network_its_config_describes():
     payload = load_checkpoint(BUNDLED_MODEL)
     config = StageConfig.from_dict(checkpoint_config_values(payload))
     assert config.variant == "stage" and config.uses_style_value and config.uses_latent and config.uses_modality
-    assert not config.uses_discrete_style and not config.standardises_controls
+    assert not config.uses_discrete_style and config.standardises_controls  # trained with normalised controls
+    assert "controls" in payload["normalization"]
     names = set(payload["model_state"])
     assert {"modality_encoder.style_head.weight", "modality_encoder.latent_head.weight"} <= names
     assert not any(n.startswith("modality_encoder.class_head") for n in names)
