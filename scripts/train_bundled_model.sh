@@ -4,19 +4,27 @@
 #   2. collect DART recovery episodes: the same drivers with noise on the executed controls
 #   3. score (rule pairs) -> train (cpu preset, normalised controls) -> select best.pt in closed loop
 #   4. DAgger rounds: the policy drives, a shadow expert labels -> aggregate -> score -> warm-started
-#      train -> select
-#   5. bundle the last round's best.pt
+#      train -> select. From round MAP_ROUND on, the data also grows on generated maps (a fresh map
+#      of each family per episode seed: clean, DART and DAgger episodes), so the later rounds learn
+#      roads beyond the three fixed ones once the policy drives those well
+#   5. bundle the round whose best.pt drove best on the (shared) validation episodes
 # Every stage resumes (collect skips finished episodes, train/select skip what is done), so an
 # interrupted run is continued by running the same command again.
 # Usage: scripts/train_bundled_model.sh [RUN_DIR]
 # env: EPISODES (clean, per scenario), NOISY_EPISODES, DAGGER_EPISODES, DAGGER_ROUNDS, PAIRS,
-#      MAX_STEPS, DAGGER_STEPS, SELECT_SEEDS, SELECT_CANDIDATES, WORKERS, BUNDLE (0: stop before bundling)
+#      MAX_STEPS, DAGGER_STEPS, SELECT_SEEDS, SELECT_CANDIDATES, WORKERS, BUNDLE (0: stop before bundling),
+#      MAP_ROUND, MAP_EPISODES, MAP_NOISY_EPISODES, MAP_DAGGER_EPISODES (per family)
 set -euo pipefail
 RUN=${1:-runs/bundled}
 EPISODES=${EPISODES:-60}
 NOISY_EPISODES=${NOISY_EPISODES:-40}
 DAGGER_EPISODES=${DAGGER_EPISODES:-30}
-DAGGER_ROUNDS=${DAGGER_ROUNDS:-1}
+DAGGER_ROUNDS=${DAGGER_ROUNDS:-3}
+MAP_ROUND=${MAP_ROUND:-3}
+MAP_EPISODES=${MAP_EPISODES:-20}
+MAP_NOISY_EPISODES=${MAP_NOISY_EPISODES:-10}
+MAP_DAGGER_EPISODES=${MAP_DAGGER_EPISODES:-10}
+MAPS=left_turn:random,right_turn:random,straight:random
 PAIRS=${PAIRS:-100000}
 MAX_STEPS=${MAX_STEPS:-6000}
 DAGGER_STEPS=${DAGGER_STEPS:-3000}
@@ -29,7 +37,8 @@ mkdir -p "$RUN"
 start=$(date +%s)
 stamp() { echo "[$(( $(date +%s) - start )) s] $*"; }
 
-# --seed 0 / 1 / 1+round are the bases of hashed episode seeds (0-999,999); the checkpoint records its
+# --seed 0 / 1 / 1+round (fixed maps) and 20 / 21 / 21+round (generated maps) are the bases of hashed
+# episode seeds (0-999,999; a generated map's seed is its episode's); the checkpoint records its
 # episode ids, and stage-sumo eval refuses any evaluation seed among them; selection uses validation
 # seeds from 60000 on, skipping the dataset's and the evaluation's.
 stamp "collect clean"
@@ -70,9 +79,29 @@ for round in $(seq 1 "$DAGGER_ROUNDS"); do
     stamp "round $round: DAgger collect (policy drives, shadow expert labels)"
     stage-sumo collect --driver policy --checkpoint "$previous" --expert mixed --scenario all \
         --episodes "$DAGGER_EPISODES" --seed $((1 + round)) --out "$RUN/data" --workers "$WORKERS" --no-progress
+    if [ "$round" -ge "$MAP_ROUND" ]; then
+        if [ "$round" -eq "$MAP_ROUND" ]; then
+            stamp "round $round: clean + DART episodes on generated maps"
+            stage-sumo collect --driver mixed --scenario "$MAPS" --episodes "$MAP_EPISODES" --seed 20 \
+                --out "$RUN/data" --workers "$WORKERS" --no-progress
+            stage-sumo collect --driver mixed --scenario "$MAPS" --episodes "$MAP_NOISY_EPISODES" --seed 21 \
+                --out "$RUN/data" --noise 0.1 --noise-steer 0.06 --noise-correlation-s 0.5 --workers "$WORKERS" \
+                --no-progress
+        fi
+        stamp "round $round: DAgger on generated maps"
+        stage-sumo collect --driver policy --checkpoint "$previous" --expert mixed --scenario "$MAPS" \
+            --episodes "$MAP_DAGGER_EPISODES" --seed $((21 + round)) --out "$RUN/data" --workers "$WORKERS" \
+            --no-progress
+    fi
     train_round "$round" "$previous"
 done
 if [ "$BUNDLE" = 1 ]; then
-    python "$(dirname "$0")/bundle_model.py" "$RUN" "$RUN/ckpt$DAGGER_ROUNDS" "$RUN/pairs$DAGGER_ROUNDS"
+    # Every round is selected on the same validation episodes, so their best strict ACRs compare.
+    best=$(python -c 'import json, sys
+rounds = range(int(sys.argv[2]) + 1)
+acr = {r: json.load(open(f"{sys.argv[1]}/ckpt{r}/selection.json"))["best"]["acr_pct"] for r in rounds}
+print(max(rounds, key=lambda r: (acr[r], r)))' "$RUN" "$DAGGER_ROUNDS")
+    stamp "bundling round $best (best validation strict ACR)"
+    python "$(dirname "$0")/bundle_model.py" "$RUN" "$RUN/ckpt$best" "$RUN/pairs$best"
 fi
 stamp "done"

@@ -151,7 +151,7 @@ def busy_core():
 
 
 def _sample_observation(policy) -> dict:
-    from stage_sumo.drivers.policy import observation_config_for
+    from stage_sumo.observations import observation_config_for
     from stage_sumo.observations import ObservationBuilder
     from stage_sumo.sim.world import World
 

@@ -194,3 +194,35 @@ def test_workers_drive_the_preset_and_aggressiveness_asked_for(tmp_path):
     high_first = pd.read_parquet(a[0], columns=["throttle", "brake"])
     low_first = pd.read_parquet(episode_files(tmp_path / "low")[0], columns=["throttle", "brake"])
     assert not high_first.equals(low_first)
+
+
+def test_a_dataset_started_with_an_earlier_observation_spec_grows_in_that_spec(tmp_path):
+    """Collecting into a version-2 dataset (no traffic-signal observations) records version-2 episodes,
+    so a DAgger round can extend a dataset that predates the current default spec."""
+    import io
+
+    from stage_sumo.collect.runner import CollectConfig, collect
+    from stage_sumo.observations import ObservationConfig
+
+    out = tmp_path / "data"
+    old = ObservationConfig(traffic_signals=False)
+    collect(CollectConfig(driver="normal", scenarios=("straight",), episodes=1, seed=0, out=out, progress=False,
+                          observation=old), stream=io.StringIO())
+    assert manifest(out)["observation_spec_version"] == 2
+
+    r = run_cli("collect", "--driver", "aggressive", "--scenario", "straight", "--episodes", "1", "--out", str(out),
+                "--no-progress")
+    assert r.returncode == 0, r.stderr
+    assert "earlier observation spec" in r.stderr
+    m = manifest(out)
+    assert m["counts"]["episodes"] == 2 and m["observation_spec_version"] == 2
+    assert m["observation_spec"]["ego"]["shape"] == [9] and m["observation_spec"]["bev"]["shape"][0] == 4
+    for path in episode_files(out):
+        table = pq.read_table(path, columns=["obs_ego", "obs_bev"]).to_pandas()
+        assert len(table.obs_ego.iloc[0]) == 9
+        assert len(table.obs_bev.iloc[0]) == 4 * 64 * 64
+
+    fresh = run_cli("collect", "--driver", "aggressive", "--scenario", "straight", "--episodes", "1",
+                    "--out", str(tmp_path / "new"), "--no-progress")
+    assert fresh.returncode == 0, fresh.stderr
+    assert manifest(tmp_path / "new")["observation_spec"]["ego"]["shape"] == [14]

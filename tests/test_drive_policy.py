@@ -11,7 +11,8 @@ import pytest
 
 from drive_fixtures import RecordingPolicy
 from stage_sumo.checkpoints import load_policy_or_fail
-from stage_sumo.drivers.policy import PolicyDriver, observation_config_for
+from stage_sumo.drivers.policy import PolicyDriver
+from stage_sumo.observations import observation_config_for
 from stage_sumo.observations import ObservationBuilder
 from stage_sumo.sim.world import World
 

@@ -14,18 +14,18 @@ import sys
 import time
 from collections import Counter
 from contextlib import closing
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 from stage_sumo.collect.episode import CollectJob, record_episode
 from stage_sumo.collect.format import episode_seed
 from stage_sumo.collect.summary import format_summary, summary_rows
-from stage_sumo.collect.store import DatasetStore, episode_file_bytes, write_episode_bytes
+from stage_sumo.collect.store import DatasetStore, episode_file_bytes, existing_observation_spec, write_episode_bytes
 from stage_sumo.drivers.human import HumanStop
 from stage_sumo.drivers.factory import HUMAN_DRIVERS, POLICY_DRIVER, DriverSpec, make_driver
 from stage_sumo.drivers.recovery import ActionNoiseConfig, TakeoverConfig
 from stage_sumo.errors import UserError
-from stage_sumo.observations import ObservationBuilder, ObservationConfig, observation_spec
+from stage_sumo.observations import ObservationBuilder, ObservationConfig, observation_config_for, observation_spec
 from stage_sumo.parallel import Backend, Work, run_episodes
 from stage_sumo.scenarios import EpisodeWorlds
 from stage_sumo.sim.world import World, WorldConfig
@@ -205,11 +205,35 @@ def _close_worker() -> None:
 
 
 # -- the loop -------------------------------------------------------------------------
+def with_dataset_observations(config: CollectConfig, stream=sys.stderr) -> CollectConfig:
+    """`config` recording the observations of the dataset already in `config.out`, when that is an older spec.
+
+    A dataset is one format: episodes added to it (a DAgger round, more seeds) must have the shapes of
+    those already there, or no trainer could read them together. When the default spec has grown since
+    the dataset was started (version 3 added traffic signals), its episodes go on being recorded with
+    the spec it was started with (`observation_config_for`), instead of refusing the folder.
+    """
+    if config.overwrite:
+        return config
+    existing = existing_observation_spec(config.out)
+    if existing is None or _shapes_of(existing) == _shapes_of(observation_spec(config.observation)):
+        return config
+    observation = observation_config_for(existing, owner=f"the dataset in {config.out}")
+    print(f"stage-sumo collect: {config.out} was started with an earlier observation spec; "
+          "recording these episodes with it", file=stream)
+    return replace(config, observation=observation)
+
+
+def _shapes_of(spec: dict) -> dict:
+    return {name: list(entry["shape"]) for name, entry in spec.items()}
+
+
 def collect(config: CollectConfig, driver=None, stream=sys.stderr) -> CollectResult:
     """Collect every missing episode of `config` into `config.out`; returns what was done.
 
     `driver` replaces the scripted driver (human drivers are passed in by the CLI).
     """
+    config = with_dataset_observations(config, stream)
     spec = observation_spec(config.observation)
     store = DatasetStore(config.out, spec, config.world.step_length_s, overwrite=config.overwrite)
     store.warn(stream)

@@ -27,7 +27,7 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 
 from stage_sumo import __version__
-from stage_sumo.observations.spec import OBSERVATION_SPEC_VERSION
+from stage_sumo.observations.spec import observation_spec_version_of
 from stage_sumo.collect.format import EPISODE_ID_RE, EPISODE_METADATA_KEY, FORMAT, FORMAT_VERSION, FUTURE_STEPS, target_spec
 from stage_sumo.errors import UserError
 from stage_sumo.files import TEMP_MARK, atomic_write
@@ -74,6 +74,12 @@ def _writable(directory: Path) -> bool:
     os.close(fd)
     os.unlink(name)
     return True
+
+
+def existing_observation_spec(out: Path) -> dict | None:
+    """The observation spec of the dataset already in `out`, or None (no dataset there yet)."""
+    path = Path(out) / MANIFEST
+    return read_manifest(path).get("observation_spec") if path.is_file() else None
 
 
 def read_manifest(path: Path) -> dict:
@@ -141,6 +147,8 @@ class DatasetStore:
     def __init__(self, out: Path, observation_spec: dict, step_length_s: float, overwrite: bool = False):
         self.out = Path(out)
         self.observation_spec = observation_spec
+        self.observation_spec_version = observation_spec_version_of(observation_spec)
+        """The manifest's, when this store extends an existing dataset (kept through every rewrite)."""
         self.step_length_s = step_length_s
         self.notes: list[str] = []
         self.out.mkdir(parents=True, exist_ok=True)
@@ -176,6 +184,7 @@ class DatasetStore:
                             f"now {self.step_length_s}; use another --out or --overwrite")
         if _shapes(manifest.get("observation_spec", {})) != _shapes(self.observation_spec):
             raise UserError(f"{where}: collected with other observation shapes; use another --out or --overwrite")
+        self.observation_spec_version = manifest.get("observation_spec_version", self.observation_spec_version)
         for entry in manifest["episodes"]:
             if not isinstance(entry, dict) or "episode_id" not in entry:
                 raise UserError(f"{where}: an episode entry has no episode_id; use another --out or --overwrite")
@@ -245,7 +254,7 @@ class DatasetStore:
             "step_length_s": self.step_length_s,
             "future_steps": FUTURE_STEPS,
             "observation_spec": self.observation_spec,
-            "observation_spec_version": OBSERVATION_SPEC_VERSION,
+            "observation_spec_version": self.observation_spec_version,
             "target_spec": target_spec(),
             "scenarios": sorted({e["scenario"] for e in episodes}),
             "drivers": sorted({e["driver"] for e in episodes}),

@@ -15,7 +15,7 @@ import numpy as np
 
 from stage_sumo.drivers.control import speed_control, track_path
 from stage_sumo.errors import UserError
-from stage_sumo.observations import ObservationBuilder, ObservationConfig
+from stage_sumo.observations import ObservationBuilder, observation_config_for
 from stage_sumo.sim.ego import Action
 from stage_sumo.sim.geometry import Polyline
 from stage_sumo.sim.world import World
@@ -32,30 +32,6 @@ def check_style(value: float) -> float:
     if not math.isfinite(style) or not -1.0 <= style <= 1.0:
         raise UserError(f"style must be in [-1, 1], got {value!r}")
     return style
-
-
-def observation_config_for(spec: dict) -> ObservationConfig:
-    """The ObservationConfig that reproduces a policy's observation spec (sizes from its shapes).
-
-    A checkpoint of spec version 2 or earlier (ego vector [9], BEV of 4 channels) gets the observations
-    it was trained on, without the traffic-signal entries of version 3 (`ObservationConfig.traffic_signals`).
-    """
-    from stage_sumo.observations.spec import BASE_BEV_CHANNELS, BASE_EGO_FEATURES
-
-    bev = spec["bev"]["shape"]
-    history = spec["history"]["shape"]
-    signals = not (int(bev[0]) == len(BASE_BEV_CHANNELS) and int(spec["ego"]["shape"][0]) == len(BASE_EGO_FEATURES))
-    config = ObservationConfig(bev_size_px=int(bev[1]), lidar_beams=int(spec["lidar"]["shape"][0]),
-                               route_points=int(spec["route"]["shape"][0]), history_steps=int(history[1]),
-                               history_vehicles=int(history[0]) - 1, traffic_signals=signals)
-    from stage_sumo.observations import observation_spec
-
-    mine = observation_spec(config)
-    for name, entry in spec.items():
-        if name not in mine or list(mine[name]["shape"]) != list(entry["shape"]):
-            raise UserError(f"the checkpoint expects observation '{name}' shaped {entry['shape']}, "
-                            "which this version of stage-sumo does not produce")
-    return config
 
 
 @dataclass

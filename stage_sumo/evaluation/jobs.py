@@ -142,7 +142,7 @@ def _driver(job: EpisodeJob):
 
 def _builders(job: EpisodeJob) -> tuple[dict, dict]:
     """One ObservationBuilder per distinct observation spec among the job's encoders."""
-    from stage_sumo.drivers.policy import observation_config_for
+    from stage_sumo.observations import observation_config_for
     from stage_sumo.observations import ObservationBuilder
 
     builders, key_of = {}, {}

@@ -125,7 +125,7 @@ def _episode_keys(state: dict) -> set[tuple[str, int]]:
 def load_method(path: Path, expected_variant: str) -> Method:
     """Check that `path` is a usable checkpoint of `expected_variant` and describe it."""
     from stage_sumo.checkpoints import load_policy_or_fail
-    from stage_sumo.drivers.policy import observation_config_for
+    from stage_sumo.observations import observation_config_for
 
     policy = load_policy_or_fail(str(path))
     if policy.variant != expected_variant:

@@ -73,7 +73,7 @@ class ScenarioCycleEnv(gym.Env):
         if scenario not in self._envs:
             config = None
             if self.observation_spec is not None:
-                from stage_sumo.drivers.policy import observation_config_for
+                from stage_sumo.observations import observation_config_for
 
                 config = observation_config_for(self.observation_spec)
             self._envs[scenario] = StageSumoEnv(scenario, observation_config=config)

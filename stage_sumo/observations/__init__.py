@@ -6,6 +6,6 @@ dataset manifest); `ObservationBuilder.build(world)` computes them.
 """
 
 from stage_sumo.observations.builder import ObservationBuilder
-from stage_sumo.observations.spec import ObservationConfig, observation_spec
+from stage_sumo.observations.spec import ObservationConfig, observation_config_for, observation_spec
 
-__all__ = ["ObservationBuilder", "ObservationConfig", "observation_spec"]
+__all__ = ["ObservationBuilder", "ObservationConfig", "observation_config_for", "observation_spec"]

@@ -25,7 +25,7 @@ OBSERVATION_SPEC_VERSION = 3
 2: `history_vehicles` 4 -> 8 (the [9, 10, 4] history; see ObservationConfig.history_vehicles).
 3: traffic signals: the ego vector gains `SIGNAL_FEATURES` ([14]) and the BEV the `stop_line` channel
 ([5, 64, 64]); see ObservationConfig.traffic_signals. Checkpoints and datasets of earlier versions keep
-their shapes: `drivers.policy.observation_config_for` rebuilds the config their spec describes."""
+their shapes: `observation_config_for` rebuilds the config their spec describes."""
 
 
 @dataclass(frozen=True)
@@ -109,3 +109,33 @@ def observation_spec(config: ObservationConfig | None = None) -> dict[str, dict]
                             f"{list(HISTORY_FEATURES)} in the ego frame now; zeros where absent"),
         },
     }
+
+
+def observation_config_for(spec: dict, owner: str = "the checkpoint") -> ObservationConfig:
+    """The ObservationConfig that reproduces an observation spec (a checkpoint's or a dataset's; sizes from its shapes).
+
+    A spec of version 2 or earlier (ego vector [9], BEV of 4 channels) gets the observations it was
+    made with, without the traffic-signal entries of version 3 (`ObservationConfig.traffic_signals`).
+    `owner` names whose spec it is in the error raised when this version cannot produce it.
+    """
+    from stage_sumo.errors import UserError
+
+    bev = spec["bev"]["shape"]
+    history = spec["history"]["shape"]
+    signals = not (int(bev[0]) == len(BASE_BEV_CHANNELS) and int(spec["ego"]["shape"][0]) == len(BASE_EGO_FEATURES))
+    config = ObservationConfig(bev_size_px=int(bev[1]), lidar_beams=int(spec["lidar"]["shape"][0]),
+                               route_points=int(spec["route"]["shape"][0]), history_steps=int(history[1]),
+                               history_vehicles=int(history[0]) - 1, traffic_signals=signals)
+    mine = observation_spec(config)
+    for name, entry in spec.items():
+        if name not in mine or list(mine[name]["shape"]) != list(entry["shape"]):
+            raise UserError(f"{owner} expects observation '{name}' shaped {entry['shape']}, "
+                            "which this version of stage-sumo does not produce")
+    return config
+
+
+def observation_spec_version_of(spec: dict) -> int:
+    """The `OBSERVATION_SPEC_VERSION` whose default shapes `spec` has (3: signals; 2: 8-vehicle history; 1)."""
+    if int(spec["ego"]["shape"][0]) == len(EGO_FEATURES) and int(spec["bev"]["shape"][0]) == len(BEV_CHANNELS):
+        return OBSERVATION_SPEC_VERSION
+    return 2 if int(spec["history"]["shape"][0]) == 1 + ObservationConfig.history_vehicles else 1
