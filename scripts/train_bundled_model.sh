@@ -7,7 +7,7 @@
 #      train -> select. From round MAP_ROUND on, the data also grows on generated maps (a fresh map
 #      of each family per episode seed: clean, DART and DAgger episodes), so the later rounds learn
 #      roads beyond the three fixed ones once the policy drives those well
-#   5. bundle the round whose best.pt drove best on the (shared) validation episodes
+#   5. bundle the round whose best.pt drives best on a wider validation set (5 styles, fixed + generated maps)
 # Every stage resumes (collect skips finished episodes, train/select skip what is done), so an
 # interrupted run is continued by running the same command again.
 # Usage: scripts/train_bundled_model.sh [RUN_DIR]
@@ -96,12 +96,20 @@ for round in $(seq 1 "$DAGGER_ROUNDS"); do
     train_round "$round" "$previous"
 done
 if [ "$BUNDLE" = 1 ]; then
-    # Every round is selected on the same validation episodes, so their best strict ACRs compare.
-    best=$(python -c 'import json, sys
-rounds = range(int(sys.argv[2]) + 1)
-acr = {r: json.load(open(f"{sys.argv[1]}/ckpt{r}/selection.json"))["best"]["acr_pct"] for r in rounds}
-print(max(rounds, key=lambda r: (acr[r], r)))' "$RUN" "$DAGGER_ROUNDS")
-    stamp "bundling round $best (best validation strict ACR)"
+    # Each round's best.pt was picked among its own snapshots on 18 validation episodes; the rounds are
+    # compared on a wider validation set (every style of the sweep, the fixed maps and generated ones),
+    # because one episode more or less is 5 points on 18 and the rounds differ by less.
+    mkdir -p "$RUN/final/snapshots"
+    for round in $(seq 0 "$DAGGER_ROUNDS"); do
+        cp "$RUN/ckpt$round/best.pt" "$RUN/final/snapshots/step_$(printf %06d "$round").pt"
+    done
+    stamp "final: the rounds' best.pt compared on the fixed and generated maps"
+    stage-sumo select "$RUN/final" --seeds "$SELECT_SEEDS" --styles=-1,-0.5,0,0.5,1 \
+        --scenario "left_turn,right_turn,straight,$MAPS" --workers "$WORKERS" --no-progress
+    best=$(python -c 'import json, re, sys
+report = json.load(open(sys.argv[1]))
+print(int(re.search(r"step_(\d+)[.]pt$", report["best"]["checkpoint"]).group(1)))' "$RUN/final/selection.json")
+    stamp "bundling round $best"
     python "$(dirname "$0")/bundle_model.py" "$RUN" "$RUN/ckpt$best" "$RUN/pairs$best"
 fi
 stamp "done"

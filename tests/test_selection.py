@@ -70,3 +70,22 @@ def test_pick_best_prefers_completion_then_the_worse_scenario_then_the_later_ste
     assert pick_best(rows)["step"] == 4
     assert strict_completion({"outcome": "collision", "route_completion": 0.4}) == pytest.approx(0.4)
     assert strict_completion({"outcome": "completed", "route_completion": 1.0}) == 1.0
+
+
+def test_generated_map_scenarios_are_scored_per_family(tmp_path):
+    """`--scenario straight:random` episodes name their own map; the per-scenario ACR must still count them
+    (it was NaN, and selection.json could not be written)."""
+    ckpt = tmp_path / "run"
+    _snapshot(ckpt / "snapshots" / "step_000100.pt", step=100, val_loss=0.5)
+    _snapshot(ckpt / "snapshots" / "step_000200.pt", step=200, val_loss=0.1, steer_bias=20.0)
+    config = SelectionConfig(scenarios=("straight", "straight:random"), styles=(0.0,), seeds_per_scenario=1,
+                             max_steps=60)
+    report = select_best(ckpt, config, progress=False)
+
+    by_step = {row["step"]: row for row in report["candidates"]}
+    assert by_step[200]["outcomes"] == {"off_road": 2}
+    for row in by_step.values():
+        assert set(row["by_scenario_pct"]) == {"straight", "straight_random"}
+        assert all(0.0 <= value <= 100.0 for value in row["by_scenario_pct"].values())
+    assert by_step[100]["by_scenario_pct"]["straight_random"] > by_step[200]["by_scenario_pct"]["straight_random"]
+    assert report["best"]["step"] == 100

@@ -119,8 +119,8 @@ def closed_loop_scores(candidates: list[Path], config: SelectionConfig, cache_di
         summaries = [results[job.key]["summary"] for job in jobs]
         values = np.array([completion(s) for s in summaries])
         by_scenario = {}
-        for ref in scenarios:
-            mine = [completion(s) for s in summaries if s["scenario"] == ref.name]
+        for ref in scenarios:  # by the job's scenario: a FAMILY:random episode's summary names its own map
+            mine = [value for job, value in zip(jobs, values) if job.scenario == ref.spec]
             by_scenario[ref.name] = float(np.mean(mine) * 100)
         rows.append({"checkpoint": str(path), "step": _step_of(path), "acr_pct": float(values.mean() * 100),
                      "min_episode_pct": float(values.min() * 100), "by_scenario_pct": by_scenario,
