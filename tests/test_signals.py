@@ -13,7 +13,7 @@ import pytest
 
 from core_helpers import RouteFollower
 from signal_fixtures import (EW_AMBER, EW_GREEN, NS_GREEN, PROGRAM, W2C_STOP_X, W2C_STRAIGHT_LINK, hold_phase,
-                             signal_scenario)
+                             signal_scenario, split_left_scenario)
 from stage_sumo.drivers.control import speed_control, track_path
 from stage_sumo.drivers.scripted import ScriptedDriver
 from stage_sumo.errors import UserError
@@ -75,6 +75,35 @@ def test_scripted_driver_stops_on_red_and_goes_on_green(cross, preset):
     crossed = next(st for st in states if ego_front_x(st) >= W2C_STOP_X)
     # Red lasts the held phase and the north-south amber after it (3 s); then it goes, promptly.
     assert red_s + 3.0 <= crossed.t <= red_s + 8.0
+    assert crossed.signal.crossed is not None and crossed.signal.crossed.state not in ("r", "u")
+
+
+def test_scripted_driver_stops_before_the_line_the_red_light_check_uses_where_the_reference_changes_lane(tmp_path):
+    """The left turn leaves from W2C's lane 1, the route's reference path runs along lane 0 and steps across at the
+    junction. The ego waits at the red on lane 1, its front short of that lane's stop line: no `red_light` (the
+    check measured the front on the reference path, which put it past the line while it stood before it), and
+    the distance to the stop line it observes is the distance its front still has to go."""
+    folder = split_left_scenario(tmp_path / "split")
+    with World(str(folder)) as world:
+        states = [world.reset(3)]
+        world.sumo.trafficlight.setPhase("C", 4)  # north-south green: the left turn from W2C_1 (link 8) is red
+        world.sumo.trafficlight.setPhaseDuration("C", 25.0)
+        driver = ScriptedDriver("normal")
+        driver.reset(world, 3)
+        assert world.roadmap.default_lane_path()[2] == "W2C_0" and "W2C_1" in driver._current.path.lane_ids
+        link = next(link for link in world.signals.links if link.from_lane == "W2C_1")
+        while not states[-1].done:
+            states.append(world.step(driver.act(world)))
+        report = world.safety.report()
+    stop_x = link.stop_x  # W2C runs east: the stop line is x = stop_x across lane 1
+    red = [st for st in states if st.signal.tls_id == "C" and st.signal.red]
+    assert states[-1].outcome == "completed" and report["red_lights"] == 0, (states[-1].outcome, report)
+    assert red and all(ego_front_x(st) < stop_x for st in red)
+    stopped = [st for st in red if st.ego.speed < 0.05]
+    assert stopped and all(stop_x - 1.5 < ego_front_x(st) < stop_x for st in stopped)  # it waits at the line
+    for st in stopped:
+        assert st.signal.distance_m == pytest.approx(stop_x - ego_front_x(st), abs=0.1)
+    crossed = next(st for st in states if ego_front_x(st) >= stop_x)
     assert crossed.signal.crossed is not None and crossed.signal.crossed.state not in ("r", "u")
 
 

@@ -135,6 +135,8 @@ class _PathData:
     profile_limit: np.ndarray
     gap_path: LanePath
     """`path` with the lanes that feed its first lane in front of it: the lane-change gaps are measured on it."""
+    stop_lines: dict[str, float] = field(default_factory=dict)
+    """Junction -> arc length on `path` of the world's stop line for the ego's link there (signalised only)."""
 
 
 class ScriptedDriver:
@@ -319,7 +321,7 @@ class ScriptedDriver:
         jm = next((j for j in self._current.junctions if j.junction not in self._committed and j.exit_s > self.s - half), None)
         if jm is None:
             return None
-        stop_front = jm.entry_s - cfg.stop_line_margin_m
+        stop_front = self._stop_line_s(world, jm) - cfg.stop_line_margin_m
         dist = stop_front - front
         look = cfg.decision_distance_m
         if jm.signal is not None:
@@ -364,6 +366,20 @@ class ScriptedDriver:
             return first_zone  # too late for the line, still short of the first conflict zone
         self._commit(world, jm, min_tta, forced=True)  # already in a zone: clearing it is the safe move
         return None
+
+    def _stop_line_s(self, world, jm: JunctionModel) -> float:
+        """Where on its path the ego's front must stop short of: the junction entry, or at a signal the
+        world's own stop line for its link (`sim.signals`: the one the red-light check judges), on the path."""
+        data = self._current
+        s = data.stop_lines.get(jm.junction)
+        if s is None:
+            s = jm.entry_s
+            signals = getattr(world, "signals", None)
+            link = signals.link(*jm.signal) if jm.signal is not None and signals is not None else None
+            if link is not None:
+                s = data.path.line.project(link.stop_x, link.stop_y, jm.entry_s - 20.0, jm.entry_s + 20.0).s
+            data.stop_lines[jm.junction] = s
+        return s
 
     def _stops_for_signal(self, signal: str, dist: float, v: float, p) -> bool:
         """Red: stop wherever the car still can; amber: only where a comfortable stop is possible."""

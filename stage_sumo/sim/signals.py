@@ -7,7 +7,12 @@ driver looks up the state of the links of its own lane path here.
 
 A signalised link is a SUMO connection with a `tl` (signal id) and a `linkIndex`
 into that signal's state string; its stop line is the end of the incoming lane
-(where SUMO's own vehicles stop). States are SUMO's link characters:
+(where SUMO's own vehicles stop), across the lane. Where a point stands relative
+to it has one home, `RouteSignals.to_stop_line`, measured along that lane itself:
+the red-light check, the observed distance and the scripted driver's stop target
+all use it. (Not the route's reference path: that keeps to the lowest lane that
+connects and steps sideways where the movement leaves from another lane, so a car
+waiting on the turning lane projected onto it past the line.) States are SUMO's link characters:
 `r` red, `u` red+amber, `y` amber, `G` green with priority, `g` green that must
 yield (permissive), `s` green arrow after a stop, `o`/`O` off (no signal: the
 junction's priority rules apply).
@@ -54,7 +59,8 @@ class SignalLink:
     route_index: int
     """Index in the route of the edge the link leaves."""
     stop_s: float
-    """Arc length of the stop line on the route reference path."""
+    """Arc length of the stop line on the route reference path (how far ahead it is while the ego is still on
+    an earlier edge; near it, `RouteSignals.to_stop_line` measures along the link's own lane)."""
     stop_x: float
     stop_y: float
     stop_heading: float
@@ -186,26 +192,46 @@ class RouteSignals:
             offsets[tls] = offset
         return offsets
 
-    def observe(self, t: float, ego: EgoState, front_s: float, lane: Lane | None, trafficlight) -> SignalStep:
+    def link(self, tls_id: str, link_index: int) -> SignalLink | None:
+        """The route's signalised link with this signal and index (None if the route has none)."""
+        return next((link for link in self.links if link.tls_id == tls_id and link.link_index == link_index), None)
+
+    def to_stop_line(self, link: SignalLink, x: float, y: float) -> float:
+        """Metres a point is short of the link's stop line (< 0: past it), along the lane the link leaves.
+
+        Beside the lane, the arc length to its end; past the end, the signed distance across the line
+        (along the lane's direction at its end). A point before the lane's start reads as the lane's length.
+        """
+        line = self.roadmap.lanes[link.from_lane].line
+        left = line.length - line.project(x, y).s
+        if left > 1e-6:
+            return float(left)
+        return float((link.stop_x - x) * math.cos(link.stop_heading) + (link.stop_y - y) * math.sin(link.stop_heading))
+
+    def observe(self, t: float, ego: EgoState, front_s: float, lane: Lane | None, trafficlight,
+                half_length_m: float) -> SignalStep:
         """Read the signals (after a SUMO step) and place the ego relative to its next one.
 
-        `front_s`: the ego's front on the route reference path; `lane`: the lane it is on.
+        `front_s`: the ego's front on the route reference path (the distance to a stop line on a later
+        edge); `lane`: the lane it is on; `half_length_m`: from its centre to its front.
         """
         self._read(t, trafficlight)
         if not self.links:
             return SignalStep()
         route = self.roadmap.route_edges
         if lane is not None and not lane.internal and lane.edge_id in route:
-            self._route_index = route.index(lane.edge_id)
+            self._route_index = max(self._route_index, route.index(lane.edge_id))
+        fx = ego.x + half_length_m * math.cos(ego.heading)
+        fy = ego.y + half_length_m * math.sin(ego.heading)
         crossed = None
         a = self._approach
-        if a is not None and front_s >= a.stop_s:
+        if a is not None and self._route_index >= a.route_index and self.to_stop_line(a, fx, fy) <= 0.0:
             # The front passed the stop line it was approaching: judge with the state it had then.
             state = self.state(a)
             since = self._changed_at[a.tls_id][a.link_index] if a.tls_id in self._changed_at else -math.inf
             crossed = SignalCrossing(a.tls_id, a.link_index, a.from_lane, state, float(t - since))
             self._route_index = max(self._route_index, a.route_index + 1)
-        nxt = self._next_link(lane, front_s)
+        nxt = self._next_link(lane)
         self._approach = nxt
         if nxt is None:
             return SignalStep(crossed=crossed)
@@ -214,8 +240,10 @@ class RouteSignals:
                       if link.route_index == nxt.route_index and link.tls_id == nxt.tls_id
                       and self.state(link) in STOP_STATES)
         stops = tuple({link.from_lane: link for link in stops}.values())  # one line per lane
+        on_approach = self._route_index >= nxt.route_index  # on the edge the link leaves, or in its junction
+        distance = self.to_stop_line(nxt, fx, fy) if on_approach else nxt.stop_s - front_s
         return SignalStep(tls_id=nxt.tls_id, link_index=nxt.link_index, state=state,
-                          distance_m=max(nxt.stop_s - front_s, 0.0), stop_lines=stops, crossed=crossed)
+                          distance_m=max(distance, 0.0), stop_lines=stops, crossed=crossed)
 
     def _read(self, t: float, trafficlight) -> None:
         for tls in self.tls_ids:
@@ -228,9 +256,12 @@ class RouteSignals:
                 self._changed_at[tls] = np.where(changed[: len(states)], t, self._changed_at[tls][: len(states)])
             self._states[tls] = states
 
-    def _next_link(self, lane: Lane | None, front_s: float) -> SignalLink | None:
-        """The first signalised link ahead: from the ego's lane if it has one, else the nearest lane's."""
-        ahead = [link for link in self.links if link.route_index >= self._route_index and link.stop_s > front_s - 1e-6]
+    def _next_link(self, lane: Lane | None) -> SignalLink | None:
+        """The first signalised link ahead: from the ego's lane if it has one, else the nearest lane's.
+
+        The links of the edges already left behind are passed: a crossing moves `_route_index` past its edge.
+        """
+        ahead = [link for link in self.links if link.route_index >= self._route_index]
         if not ahead:
             return None
         k = min(link.route_index for link in ahead)

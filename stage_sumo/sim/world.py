@@ -428,7 +428,7 @@ class World:
         signal = SignalStep()
         if outcome is None:
             front_s = self._s_last + self.params.length_m / 2
-            signal = self.signals.observe(t, ego, front_s, lane, self.sumo.trafficlight)
+            signal = self.signals.observe(t, ego, front_s, lane, self.sumo.trafficlight, self.params.length_m / 2)
         safety = SafetyStep() if outcome is not None else self.safety.measure(t, ego, lane, traffic, signal)
         event = None
         if outcome is None:
