@@ -145,3 +145,57 @@ def test_an_overtake_waits_for_the_follower_still_on_the_lane_before():
     assert state.outcome == "completed", state.outcome
     assert driver.lane_changes >= 2  # it still overtakes...
     assert report["conflicts"] == 0 and report["max_decel_caused"] < 4.5, report  # ...without forcing anyone to brake
+
+
+SIDEWALK_NODES = """<nodes>
+    <node id="A" x="0.0" y="0.0" type="dead_end"/>
+    <node id="B" x="600.0" y="0.0" type="dead_end"/>
+</nodes>
+"""
+SIDEWALK_EDGES = """<edges>
+    <edge id="A2B" from="A" to="B" priority="1" numLanes="3" speed="13.89">
+        <lane index="0" allow="pedestrian" width="2.0"/>
+    </edge>
+</edges>
+"""
+
+
+def test_overtakes_and_returns_on_a_road_whose_lane_0_is_a_sidewalk(tmp_path):
+    """Car lanes 1 and 2 beside a sidewalk lane 0 (as netconvert builds real streets): the lane beside the
+    ego is found among the car lanes, not by SUMO index. Taking `lanes[index + 1]` the driver, on lane 1
+    behind a slow car, saw no lane to its left (1 + 1 is not below two car lanes) and never overtook."""
+    (tmp_path / "road.nod.xml").write_text(SIDEWALK_NODES)
+    (tmp_path / "road.edg.xml").write_text(SIDEWALK_EDGES)
+    (tmp_path / "scenario.yaml").write_text("""name: sidewalk_road
+description: a straight road with a sidewalk lane 0 and two car lanes (tests)
+network:
+  sources: [road.nod.xml, road.edg.xml]
+episode_length_s: 70.0
+ego:
+  route: [A2B]
+  depart_pos_m: 40.0
+  depart_lane: 1
+  depart_speed_mps: [10.0, 10.0]
+  goal_pos_m: 560.0
+traffic:
+  warmup_s: 0.0
+  flows: []
+  slow_leaders: [{lane: 1, ahead_m: [40.0, 40.0], speed_factor: [0.35, 0.35]}]
+""")
+    driver = ScriptedDriver("aggressive")
+    with World(str(tmp_path)) as world:
+        state = world.reset(5)
+        rm = world.roadmap
+        one, two = rm.lanes["A2B_1"], rm.lanes["A2B_2"]
+        assert rm.neighbour_lane(one, +1) is two and rm.neighbour_lane(two, -1) is one
+        assert rm.neighbour_lane(one, -1) is None and rm.neighbour_lane(two, +1) is None  # the sidewalk is no lane
+        driver.reset(world, 5)
+        lanes = [state.lane_id]
+        while not state.done:
+            state = world.step(driver.act(world))
+            lanes.append(state.lane_id)
+    assert state.outcome == "completed", state.outcome
+    assert "A2B_0" not in lanes  # never onto the sidewalk
+    first_left = lanes.index("A2B_2")  # it overtook on the car lane beside it...
+    assert "A2B_1" in lanes[first_left:]  # ...and moved back
+    assert driver.lane_changes == 2

@@ -471,10 +471,11 @@ class ScriptedDriver:
         slow = (front is not None and pv.s[front] - self.s < cfg.slow_leader_range_m
                 and pv.along_speed[front] < cruise * (1.0 - sty.overtake_speed_gain))
         self._slow_follow_s = self._slow_follow_s + dt if slow else 0.0
-        if not self._overtaking and slow and lane.index + 1 < len(lanes) and self._slow_follow_s >= sty.overtake_patience_s:
-            self._try_change(world, lanes[lane.index + 1].id, near, overtaking=True)
-        elif self._overtaking and lane.index > 0:
-            right = lanes[lane.index - 1].id
+        left, right_lane = rm.neighbour_lane(lane, +1), rm.neighbour_lane(lane, -1)
+        if not self._overtaking and slow and left is not None and self._slow_follow_s >= sty.overtake_patience_s:
+            self._try_change(world, left.id, near, overtaking=True)
+        elif self._overtaking and right_lane is not None:
+            right = right_lane.id
             target = self._path_data(rm, route_lane_path(rm, right, self._turn_prefs), p.width_m)
             pv_t = vehicles_on_path(target.gap_path, traffic, p.width_m, near=near)
             s_t = target.gap_path.line.project(ego.x, ego.y).s

@@ -355,6 +355,17 @@ class RoadMap:
         """Car lanes of an edge, rightmost first (a sidewalk is not one of them)."""
         return self._edge_lanes.get(edge_id, [])
 
+    def neighbour_lane(self, lane: Lane, side: int) -> Lane | None:
+        """The car lane beside `lane` on its edge, to the left (side +1) or right (-1); None at the road's edge.
+
+        By position among the edge's car lanes, not by SUMO lane index: on a real network lane 0 is often a
+        sidewalk (or a bus lane), and the car lanes beside each other need not have adjacent indices."""
+        lanes = self.lanes_of_edge(lane.edge_id)
+        k = next((i for i, other in enumerate(lanes) if other is lane), None)
+        if k is None or not 0 <= k + side < len(lanes):
+            return None
+        return lanes[k + side]
+
     def road_borders(self, lane: Lane) -> tuple[float, float]:
         """Distances (m) from a normal lane's centre line to its road's left and right borders: the outer
         sides of the edge's leftmost and rightmost car lanes (a sidewalk beyond them is not road)."""

@@ -300,10 +300,9 @@ class SafetyMonitor:
             if side * lateral < 0.0:
                 stop = 0.0  # back to the centre of its own lane
             else:
-                lanes = self.roadmap.lanes_of_edge(lane.edge_id)
-                k = lane.index + side
-                if 0 <= k < len(lanes):
-                    stop = side * (lane.width + lanes[k].width) / 2
+                beside = self.roadmap.neighbour_lane(lane, side)
+                if beside is not None:
+                    stop = side * (lane.width + beside.width) / 2
         return EgoPath(line, proj.s, along, lateral, across, stop)
 
     # -- the hot paths: `safety_reference.ReferenceSafetyMonitor` swaps in the straightforward versions that
