@@ -4,6 +4,7 @@ turn and the straight, and the scenarios it writes run as they are with `collect
 from __future__ import annotations
 
 import json
+import xml.etree.ElementTree as ET
 import subprocess
 import sys
 from pathlib import Path
@@ -82,3 +83,47 @@ def test_bad_net_is_one_line_and_writes_nothing(tmp_path):
     lines = proc.stderr.strip().splitlines()
     assert proc.returncode == 2 and len(lines) == 1 and "broken.net.xml: not a network SUMO can load" in lines[0]
     assert not out.exists() and not [p for p in tmp_path.iterdir() if ".partial-" in p.name]
+
+
+def test_a_movement_whose_light_is_never_green_is_left_out_and_a_long_red_lengthens_the_episode(nets, tmp_path):
+    """The network's program made to hold W2C -> C2N red in every phase: no episode of that left turn could be
+    completed, so `discover` leaves it out (the other movements from W2C stay); the written scenarios last
+    `EPISODE_S` plus their longest wait for green. An additional file's program (the one SUMO runs) decides."""
+    from stage_sumo.scenarios.discover import EPISODE_S, episode_length_s
+    from stage_sumo.sim.netfiles import read_net
+
+    net_xml = nets["signal"].read_text()
+    net = read_net(nets["signal"], withPrograms=True)
+    conn = next(c for c in net.getEdge("W2C").getOutgoing()[net.getEdge("C2N")] if c.getFromLane().allows("passenger"))
+    index = int(conn.getTLLinkIndex())
+    root = ET.fromstring(net_xml)
+    logic = next(root.iter("tlLogic"))
+    phases = [(float(p.get("duration")), p.get("state")) for p in logic.iter("phase")]
+    assert any(state[index] in "Gg" for _, state in phases)  # netconvert's own program lets it go
+    for p in logic.iter("phase"):
+        p.set("state", p.get("state")[:index] + "r" + p.get("state")[index + 1:])
+    never = tmp_path / "never"
+    never.mkdir()
+    (never / "city.net.xml").write_bytes(ET.tostring(root))
+    kept = {(m.kind, m.from_edge, m.to_edge) for m in discover(network_files(never / "city.net.xml"))}
+    assert not any(m[1:] == ("W2C", "C2N") for m in kept)
+    assert ("right", "W2C", "C2S") in kept and ("straight", "W2C", "C2E") in kept
+
+    # The same network with the original program in an additional file (loaded last: SUMO runs it): back again.
+    tll = tmp_path / "never" / "own.tll.xml"
+    original = next(ET.fromstring(net_xml).iter("tlLogic"))
+    original.set("programID", "own")
+    tll.write_bytes(b"<additional>" + ET.tostring(original) + b"</additional>")
+    cfg = never / "city.sumocfg"
+    cfg.write_text('<configuration><input><net-file value="city.net.xml"/><additional-files value="own.tll.xml"/>'
+                   '</input></configuration>\n')
+    movements = discover(network_files(cfg))
+    left = next(m for m in movements if (m.from_edge, m.to_edge) == ("W2C", "C2N"))
+    # Its light is green in phase 0 only (netconvert's 4-phase program): red for all the other phases in a row.
+    green = [state[index] in "Gg" for _, state in phases]
+    assert green.count(True) == 1
+    assert left.longest_red_s == pytest.approx(sum(d for (d, _), g in zip(phases, green) if not g))
+    assert episode_length_s(left) >= EPISODE_S + left.longest_red_s
+    assert episode_length_s(left) < EPISODE_S + left.longest_red_s + 5.0
+    priority = discover(network_files(nets["priority"]))
+    assert all(episode_length_s(m) == EPISODE_S for m in priority)

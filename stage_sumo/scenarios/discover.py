@@ -6,7 +6,9 @@ A movement is one connection of a junction between two car lanes, read with sumo
   to oncoming traffic while its light is green);
 - `left_protected`: a signalised left turn that only ever gets a protected `G`;
 - `right`: a right turn; `straight`: straight on from a road with two or more car lanes;
-each `_signal` (at a traffic light) or `_priority` (not). They are ranked by kind (the unprotected left
+each `_signal` (at a traffic light) or `_priority` (not). A signalised movement whose light is never green
+in the program SUMO will run (the last one loaded for that signal: the network's, then the additional
+files' in order) is left out: no episode of it could be completed. They are ranked by kind (the unprotected left
 turns first: the hardest and most telling), then by how many streams cross the movement, then by how
 much room the approach leaves; the output takes the kinds in turn so each kind is represented.
 
@@ -14,7 +16,8 @@ Each written scenario drives the movement from an approach of at least `APPROACH
 the junction are added while the approach is shorter) to `EXIT_M` after it. Its background traffic is
 the network's own route files when it has some (a .sumocfg names them, or `--routes`), otherwise one
 flow per conflicting stream (every connection of the junction that crosses or merges with the ego's)
-plus one on the ego's own road. The network and its files are copied into DIR once; the scenario
+plus one on the ego's own road. Its episode lasts `EPISODE_S`, plus at a signal the longest the movement's
+light stays other than green in a cycle (an ego may arrive just as it turns red). The network and its files are copied into DIR once; the scenario
 folders refer to them (`../NAME.net.xml`), so DIR is self-contained. DIR is assembled under a temporary
 name and renamed when every scenario in it has loaded, so a failure leaves nothing behind.
 """
@@ -22,6 +25,7 @@ name and renamed when every scenario in it has loaded, so a failure leaves nothi
 from __future__ import annotations
 
 import json
+import math
 import os
 import re
 import shutil
@@ -35,6 +39,7 @@ import yaml
 from stage_sumo.errors import UserError
 from stage_sumo.sim.netfiles import read_net
 from stage_sumo.sim.roadmap import CAR_CLASS
+from stage_sumo.sim.signals import GREEN_STATES, OFF_STATES
 
 APPROACH_M = 100.0
 """The ego spawns at most this far before the junction (less only where the network ends sooner)."""
@@ -52,6 +57,10 @@ CONFLICTING_VEHICLES_PER_HOUR = 600.0
 OWN_ROAD_VEHICLES_PER_HOUR = 120.0
 KIND_ORDER = ("left_unprotected", "left_permissive", "right", "straight", "left_protected")
 """Rank of the movement kinds: earlier is more interesting for a driving style."""
+EPISODE_S = 60.0
+"""Episode length of a written scenario (the approach, the junction and the exit, with time to wait for a gap)..."""
+EPISODE_ROUND_S = 5.0
+"""...plus the movement's longest wait for green at a signal, rounded up to a multiple of this."""
 YIELDING_STATES = set("msw=")
 """SUMO link states without priority: minor (m), stop (s), all-way stop (w), equal (=)."""
 
@@ -72,6 +81,8 @@ class Movement:
     approach_m: float
     streams: list[list[str]] = field(default_factory=list)
     """Routes of the conflicting streams (incoming edge, outgoing edge)."""
+    longest_red_s: float = 0.0
+    """At a signal: the longest time in a cycle that the movement's light is not green (0 elsewhere)."""
 
     @property
     def label(self) -> str:
@@ -126,11 +137,11 @@ def network_files(path: Path, routes: list[Path] | None = None) -> NetworkFiles:
 def discover(files: NetworkFiles) -> list[Movement]:
     """Every candidate movement of the network, best first."""
     net = read_net(files.net_file, withPrograms=True)
-    permissive = _permissive_links(net)
+    programs = active_programs(net, files.additional_files)
     found: dict[tuple[str, str], Movement] = {}
     for node in sorted(net.getNodes(), key=lambda n: n.getID()):
         for conn in node.getConnections():
-            movement = _movement(net, node, conn, permissive)
+            movement = _movement(net, node, conn, programs)
             if movement is None:
                 continue
             key = (movement.from_edge, movement.to_edge)
@@ -155,22 +166,54 @@ def _interleave(ranked: list[Movement]) -> list[Movement]:
     return out
 
 
-def _permissive_links(net) -> dict[str, set[int]]:
-    """Traffic light id -> the link indices that get a permissive green `g` in some phase of some program."""
-    out: dict[str, set[int]] = {}
+def active_programs(net, additional_files: list[Path]) -> dict[str, list[tuple[float, str]]]:
+    """Traffic light id -> the phases (longest duration s, state) of the program SUMO runs for it.
+
+    SUMO activates the program it loads last: the network's own (its last one), replaced by a `tlLogic`
+    for the same signal in an additional file (the last such, files in the order given). An actuated
+    phase counts with its `maxDur` where that is longer than its `duration`."""
+    out: dict[str, list[tuple[float, str]]] = {}
     for tls in net.getTrafficLights():
-        links = out.setdefault(tls.getID(), set())
-        for program in tls.getPrograms().values():
-            for phase in program.getPhases():
-                links.update(i for i, c in enumerate(phase.state) if c == "g")
+        programs = list(tls.getPrograms().values())
+        if programs:
+            out[tls.getID()] = [(_longest(p.duration, p.maxDur), p.state) for p in programs[-1].getPhases()]
+    for path in additional_files:
+        try:
+            root = ET.parse(path).getroot()
+        except ET.ParseError as err:
+            raise UserError(f"{path}: not valid XML ({err})") from None
+        for logic in root.iter("tlLogic"):
+            phases = [(_longest(ph.get("duration"), ph.get("maxDur")), ph.get("state", "")) for ph in logic.iter("phase")]
+            if logic.get("id") and phases:
+                out[logic.get("id")] = phases
     return out
+
+
+def _longest(duration, max_duration) -> float:
+    values = [float(v) for v in (duration, max_duration) if v not in (None, "")]
+    return max([v for v in values if v >= 0], default=0.0)
+
+
+def _light(phases: list[tuple[float, str]], index: int) -> tuple[bool, bool, float]:
+    """(ever green, ever permissive `g`, longest run of not-green seconds, cyclic) of link `index`.
+
+    A light that is off (`o`/`O`) counts as green: the junction's priority rules let the movement go."""
+    green = [index < len(state) and state[index] in GREEN_STATES | OFF_STATES for _, state in phases]
+    permissive = any(index < len(state) and state[index] == "g" for _, state in phases)
+    if not any(green):
+        return False, permissive, float("inf")
+    longest = run = 0.0
+    for (duration, _), g in zip(phases * 2, green * 2):  # twice round: a red run across the cycle's end
+        run = 0.0 if g else run + duration
+        longest = max(longest, run)
+    return True, permissive, longest
 
 
 def _car(lane) -> bool:
     return lane.allows(CAR_CLASS)
 
 
-def _movement(net, node, conn, permissive: dict[str, set[int]]) -> Movement | None:
+def _movement(net, node, conn, programs: dict[str, list[tuple[float, str]]]) -> Movement | None:
     if not (_car(conn.getFromLane()) and _car(conn.getToLane())):
         return None
     from_edge, to_edge = conn.getFrom(), conn.getTo()
@@ -178,9 +221,14 @@ def _movement(net, node, conn, permissive: dict[str, set[int]]) -> Movement | No
         return None
     direction = conn.getDirection().lower()
     signalised = bool(conn.getTLSID())
+    permissive, longest_red = False, 0.0
+    if signalised:
+        green, permissive, longest_red = _light(programs.get(conn.getTLSID(), []), int(conn.getTLLinkIndex()))
+        if not green:
+            return None  # never green: no episode of it could be completed
     if direction == "l":
         if signalised:
-            kind = "left_permissive" if conn.getTLLinkIndex() in permissive.get(conn.getTLSID(), ()) else "left_protected"
+            kind = "left_permissive" if permissive else "left_protected"
         else:
             kind = "left_unprotected" if conn.getState() in YIELDING_STATES else None
             if kind is None:
@@ -209,7 +257,7 @@ def _movement(net, node, conn, permissive: dict[str, set[int]]) -> Movement | No
     return Movement(kind=kind, signalised=signalised, junction=node.getID(), from_edge=from_edge.getID(),
                     to_edge=to_edge.getID(), route=route, depart_lane=depart_lane, depart_pos_m=depart_pos,
                     goal_pos_m=goal, approach_m=round(min(approach, APPROACH_M), 1),
-                    streams=_conflicting_streams(node, conn))
+                    streams=_conflicting_streams(node, conn), longest_red_s=longest_red)
 
 
 def _extend(lane, backwards: bool) -> tuple[list, float, object]:
@@ -267,6 +315,12 @@ def _conflicting_streams(node, conn) -> list[list[str]]:
     return streams
 
 
+def episode_length_s(m: Movement) -> float:
+    """`EPISODE_S`, plus the movement's longest wait for green (rounded up to `EPISODE_ROUND_S`)."""
+    extra = math.ceil(m.longest_red_s / EPISODE_ROUND_S - 1e-9) * EPISODE_ROUND_S if m.longest_red_s > 0 else 0.0
+    return float(EPISODE_S + extra)
+
+
 def scenario_yaml(m: Movement, name: str, net_name: str, files: NetworkFiles, copied: dict[Path, str]) -> dict:
     network: dict = {"net_file": f"../{net_name}"}
     if files.additional_files:
@@ -286,7 +340,7 @@ def scenario_yaml(m: Movement, name: str, net_name: str, files: NetworkFiles, co
                         f"{m.junction} ({m.from_edge} -> {m.to_edge}), found by `stage-sumo scenarios discover` in "
                         f"{net_name}; {len(m.streams)} conflicting stream(s)"),
         "network": network,
-        "episode_length_s": 60.0,
+        "episode_length_s": episode_length_s(m),
         "ego": {"route": m.route, "depart_pos_m": m.depart_pos_m, "depart_lane": m.depart_lane,
                 "depart_speed_mps": [5.0, 8.0], "goal_pos_m": m.goal_pos_m},
         "traffic": traffic,
