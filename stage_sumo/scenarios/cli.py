@@ -29,8 +29,9 @@ examples:
   stage-sumo collect --driver normal --scenario maps/city/ --episodes 10 --out data/city/
 
 Movements: unprotected left turns (no priority, or a permissive green 'g'), protected left turns, right
-turns and straights from multi-lane roads, at signals and at priority junctions; ranked, the kinds in
-turn. Each folder drives one movement; DIR holds a copy of the network and its route files.
+turns and straights from multi-lane roads, at signals and at priority junctions (not those whose light
+is never green); ranked, the kinds in turn. Each folder drives one movement, for 60 s plus its longest
+wait for green; DIR holds a copy of the network and its route files.
 """
 
 
