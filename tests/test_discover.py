@@ -125,5 +125,15 @@ def test_a_movement_whose_light_is_never_green_is_left_out_and_a_long_red_length
     assert left.longest_red_s == pytest.approx(sum(d for (d, _), g in zip(phases, green) if not g))
     assert episode_length_s(left) >= EPISODE_S + left.longest_red_s
     assert episode_length_s(left) < EPISODE_S + left.longest_red_s + 5.0
+    # minDur/maxDur count only in an actuated program (SUMO's static programs ignore them).
+    for phase in original.iter("phase"):
+        phase.set("maxDur", str(float(phase.get("duration")) + 20.0))
+    tll.write_bytes(b"<additional>" + ET.tostring(original) + b"</additional>")
+    static = next(m for m in discover(network_files(cfg)) if (m.from_edge, m.to_edge) == ("W2C", "C2N"))
+    assert static.longest_red_s == pytest.approx(left.longest_red_s)
+    original.set("type", "actuated")
+    tll.write_bytes(b"<additional>" + ET.tostring(original) + b"</additional>")
+    actuated = next(m for m in discover(network_files(cfg)) if (m.from_edge, m.to_edge) == ("W2C", "C2N"))
+    assert actuated.longest_red_s == pytest.approx(left.longest_red_s + 20.0 * green.count(False))
     priority = discover(network_files(nets["priority"]))
     assert all(episode_length_s(m) == EPISODE_S for m in priority)

@@ -61,6 +61,8 @@ EPISODE_S = 60.0
 """Episode length of a written scenario (the approach, the junction and the exit, with time to wait for a gap)..."""
 EPISODE_ROUND_S = 5.0
 """...plus the movement's longest wait for green at a signal, rounded up to a multiple of this."""
+ADAPTIVE_TYPES = ("actuated", "delay_based")
+"""Signal program types whose phases may run up to their `maxDur` (SUMO's static programs keep `duration`)."""
 YIELDING_STATES = set("msw=")
 """SUMO link states without priority: minor (m), stop (s), all-way stop (w), equal (=)."""
 
@@ -170,20 +172,25 @@ def active_programs(net, additional_files: list[Path]) -> dict[str, list[tuple[f
     """Traffic light id -> the phases (longest duration s, state) of the program SUMO runs for it.
 
     SUMO activates the program it loads last: the network's own (its last one), replaced by a `tlLogic`
-    for the same signal in an additional file (the last such, files in the order given). An actuated
-    phase counts with its `maxDur` where that is longer than its `duration`."""
+    for the same signal in an additional file (the last such, files in the order given). A phase of an
+    actuated program counts with its `maxDur` where that is longer than its `duration` (a static program
+    ignores minDur/maxDur, as SUMO does)."""
     out: dict[str, list[tuple[float, str]]] = {}
     for tls in net.getTrafficLights():
         programs = list(tls.getPrograms().values())
         if programs:
-            out[tls.getID()] = [(_longest(p.duration, p.maxDur), p.state) for p in programs[-1].getPhases()]
+            adaptive = programs[-1].getType() in ADAPTIVE_TYPES
+            out[tls.getID()] = [(_longest(p.duration, p.maxDur if adaptive else None), p.state)
+                                for p in programs[-1].getPhases()]
     for path in additional_files:
         try:
             root = ET.parse(path).getroot()
         except ET.ParseError as err:
             raise UserError(f"{path}: not valid XML ({err})") from None
         for logic in root.iter("tlLogic"):
-            phases = [(_longest(ph.get("duration"), ph.get("maxDur")), ph.get("state", "")) for ph in logic.iter("phase")]
+            adaptive = logic.get("type", "static") in ADAPTIVE_TYPES
+            phases = [(_longest(ph.get("duration"), ph.get("maxDur") if adaptive else None), ph.get("state", ""))
+                      for ph in logic.iter("phase")]
             if logic.get("id") and phases:
                 out[logic.get("id")] = phases
     return out
