@@ -50,6 +50,13 @@ def main(run_dir: str, ckpt_dir: str | None = None, pairs_dir: str | None = None
     if selection.is_file():
         report = json.loads(selection.read_text())
         summary["closed_loop_selection"] = {k: report.get(k) for k in ("criterion", "seeds", "styles", "best")}
+    final = run / "final" / "selection.json"  # the rounds compared with one another (train_bundled_model.sh)
+    if final.is_file():
+        report = json.loads(final.read_text())
+        summary["rounds_compared"] = {k: report.get(k) for k in ("criterion", "seeds", "styles", "scenarios")}
+        summary["rounds_compared"]["candidates"] = [
+            {k: row[k] for k in ("checkpoint", "acr_pct", "by_scenario_pct", "outcomes", "episodes")}
+            for row in report["candidates"]]
     try:
         import pandas as pd
 
