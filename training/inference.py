@@ -24,6 +24,7 @@ import torch
 from training.checkpoint import checkpoint_config_values, load_checkpoint
 from training.configuration import StageConfig
 from training.errors import CheckpointError, TrainingError
+from training.inference_graph import InferenceGraph, graph_inputs
 from training.modeling import StagePolicyModel
 from training.processing import Normalizer
 
@@ -89,7 +90,10 @@ class Policy:
     """A trained policy: normalisation, calibration and network, on one device, in inference mode."""
 
     def __init__(self, model: StagePolicyModel, normalizer: Normalizer, style_calibration: Mapping,
-                 config: StageConfig, observation_spec: Mapping[str, Mapping], device: torch.device | str = "cpu"):
+                 config: StageConfig, observation_spec: Mapping[str, Mapping], device: torch.device | str = "cpu",
+                 fast: bool = True):
+        """`fast`: act through the traced InferenceGraph (bit-equal at batch 1, see inference_graph.py);
+        False keeps the eager model call, the reference it is tested against."""
         self.device = torch.device(device)
         self.model = model.to(self.device).eval()
         self.normalizer = normalizer.to(self.device)
@@ -97,6 +101,8 @@ class Policy:
         self.config = config
         self._spec = {name: dict(entry) for name, entry in observation_spec.items()}
         self._shapes = {name: tuple(entry["shape"]) for name, entry in self._spec.items()}
+        self._fast = bool(fast)
+        self._graph: InferenceGraph | None = None  # built on the first act: loading stays cheap
 
     @property
     def variant(self) -> str:
@@ -151,16 +157,24 @@ class Policy:
 
     @torch.inference_mode()
     def _run(self, batch: dict[str, np.ndarray], styles: np.ndarray) -> PolicyBatchOutput:
-        observation = self.normalizer.normalize_observation(
-            {name: torch.from_numpy(np.ascontiguousarray(value)).to(self.device) for name, value in batch.items()})
+        inputs = {name: torch.from_numpy(np.ascontiguousarray(value)).to(self.device) for name, value in batch.items()}
         style_value = style_class = None
         if self.config.uses_style_value:
             style_value = torch.from_numpy(self.raw_style_value(styles).astype(np.float32)).to(self.device)
         if self.config.uses_discrete_style:
             style_class = torch.from_numpy(self.style_class(styles)).to(self.device)
-        output = self.model(observation, style_value=style_value, style_class=style_class)
-        trajectory = self.normalizer.denormalize_trajectory(output.trajectory).cpu().numpy().astype(np.float32)
-        controls = self.normalizer.denormalize_controls(output.controls).cpu().numpy().astype(np.float32)
+        if self._fast:
+            if self._graph is None:
+                self._graph = InferenceGraph(self.model, self.normalizer, tuple(self._shapes))
+            style = style_value if style_value is not None else style_class
+            trajectory, controls = self._graph(graph_inputs(inputs, tuple(self._shapes), style))
+        else:
+            output = self.model(self.normalizer.normalize_observation(inputs), style_value=style_value,
+                                style_class=style_class)
+            trajectory = self.normalizer.denormalize_trajectory(output.trajectory)
+            controls = self.normalizer.denormalize_controls(output.controls)
+        trajectory = trajectory.cpu().numpy().astype(np.float32)
+        controls = controls.cpu().numpy().astype(np.float32)
         controls[:, 0] = np.clip(controls[:, 0], -1.0, 1.0)  # standardised outputs are unbounded
         controls[:, 1:] = np.clip(controls[:, 1:], 0.0, 1.0)
         return PolicyBatchOutput(trajectory, controls[:, 0], controls[:, 1], controls[:, 2])
@@ -209,8 +223,8 @@ class Policy:
         return value if value.dtype == dtype else value.astype(dtype)
 
 
-def load_policy(path: str | Path, device: str | torch.device = "cpu") -> Policy:
-    """A checkpoint (best.pt / last.pt) -> a ready Policy; needs no dataset."""
+def load_policy(path: str | Path, device: str | torch.device = "cpu", fast: bool = True) -> Policy:
+    """A checkpoint (best.pt / last.pt) -> a ready Policy; needs no dataset (`fast`: see Policy)."""
     payload = load_checkpoint(path)
     try:
         config = StageConfig.from_dict(checkpoint_config_values(payload), source=f"{path} (config)")
@@ -222,4 +236,4 @@ def load_policy(path: str | Path, device: str | torch.device = "cpu") -> Policy:
         reason = str(err).strip().splitlines()[0] if str(err).strip() else type(err).__name__
         raise CheckpointError(f"{path}: incompatible checkpoint ({reason[:200]})") from None
     normalizer = Normalizer.from_state_dict(payload["normalization"])
-    return Policy(model, normalizer, payload["style_calibration"], config, payload["observation_spec"], device)
+    return Policy(model, normalizer, payload["style_calibration"], config, payload["observation_spec"], device, fast)

@@ -288,16 +288,8 @@ class StagePolicyModel(nn.Module):
         if self.modality_projection is not None:
             if action is not None:
                 posterior = self.modality_encoder(observation, action)
-            token_parts = []
-            if self.config.uses_style_value:
-                value = posterior.style_value if action is not None else style_value
-                if value is None:
-                    raise ValueError("inference needs style_value for this variant")
-                token_parts.append(value.reshape(batch, 1).to(image.dtype))
-            if self.config.uses_discrete_style:
-                if style_class is None:
-                    raise ValueError("cvae-discrete needs style_class (0 conservative, 1 normal, 2 aggressive)")
-                token_parts.append(F.one_hot(style_class.long(), NUM_STYLE_CLASSES).to(image.dtype))
+            value = posterior.style_value if action is not None else style_value
+            z = None
             if self.config.uses_latent:
                 if action is None:
                     z = image.new_zeros(batch, self.config.latent_dim)  # the prior's mean: the most trained mode
@@ -305,18 +297,35 @@ class StagePolicyModel(nn.Module):
                     z = posterior.latent_mean
                 else:
                     z = posterior.latent_mean + torch.exp(0.5 * posterior.latent_logvar) * latent_noise
-                token_parts.append(z)
-            tokens.append(self.modality_projection(torch.cat(token_parts, dim=1)).unsqueeze(1))
+            tokens.append(self.modality_token(batch, image.dtype, value, style_class, z))
 
-        decoded = self.decode(tokens)
+        trajectory, controls = self.heads(self.decode(tokens))
+        return ModelOutput(trajectory, controls, posterior.style_value, posterior.style_logits,
+                           posterior.latent_mean, posterior.latent_logvar)
+
+    def modality_token(self, batch: int, dtype: torch.dtype, style_value: torch.Tensor | None,
+                       style_class: torch.Tensor | None, z: torch.Tensor | None) -> torch.Tensor:
+        """The modality token [B, 1, hidden] from the parts the variant uses (style value, class, z)."""
+        token_parts = []
+        if self.config.uses_style_value:
+            if style_value is None:
+                raise ValueError("inference needs style_value for this variant")
+            token_parts.append(style_value.reshape(batch, 1).to(dtype))
+        if self.config.uses_discrete_style:
+            if style_class is None:
+                raise ValueError("cvae-discrete needs style_class (0 conservative, 1 normal, 2 aggressive)")
+            token_parts.append(F.one_hot(style_class.long(), NUM_STYLE_CLASSES).to(dtype))
+        if self.config.uses_latent:
+            token_parts.append(z)
+        return self.modality_projection(torch.cat(token_parts, dim=1)).unsqueeze(1)
+
+    def heads(self, decoded: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """Decoder output -> (trajectory [B, T, 2] normalised, controls [B, 3] as ModelOutput.controls)."""
         trajectory = self.trajectory_head(decoded[:, : self.chunk_size])
         raw_controls = self.control_head(decoded[:, self.chunk_size])
         if self.config.standardises_controls:  # standardised units; the Normalizer maps them back
-            controls = raw_controls
-        else:
-            controls = squash_controls(raw_controls)
-        return ModelOutput(trajectory, controls, posterior.style_value, posterior.style_logits,
-                           posterior.latent_mean, posterior.latent_logvar)
+            return trajectory, raw_controls
+        return trajectory, squash_controls(raw_controls)
 
     def decode(self, tokens: list[torch.Tensor]) -> torch.Tensor:
         """Token list -> the decoder output [B, chunk_size + 1, hidden] (trajectory queries, then the control query)."""
