@@ -2,8 +2,9 @@
 
 env: steps/s with full observations on each scenario, against bare libsumo stepping the same
     traffic (same seed, same flows, same warm-up) in the same run; vehicle counts for both.
-policy: the bundled (or given) model's step at batch 1, median and p90, with 1 thread and with
-    torch's default, on an idle machine and with one core kept busy by another process; and the
+policy: the bundled (or given) model's step at batch 1, median and p90 (wall) and the median CPU time,
+    with 1 thread and with torch's default, on an idle machine and with one core kept busy by another
+    process; the default (traced graph) and the eager model call interleaved in the same run; and the
     per-sample cost of `act_batch` at larger batches.
 eval: closed-loop evaluation episodes per minute (the policy at fixed styles) with 1 and K workers.
 safety: the safety measures' cost per step (`SafetyMonitor.measure`) on a recorded scripted episode, the
@@ -162,21 +163,31 @@ def _sample_observation(policy) -> dict:
 
 def time_policy(policy, observation: dict, calls: int, batch: int = 1) -> list[float]:
     """Milliseconds per call of act (batch 1) or act_batch."""
+    return time_policies({"policy": policy}, observation, calls, batch)["policy"][0]
+
+
+def time_policies(policies: dict, observation: dict, calls: int, batch: int = 1) -> dict[str, tuple[list, list]]:
+    """Wall and CPU (this thread's) milliseconds per call for each policy, interleaved call by call (the
+    order alternating) so that all see the same machine load: {name: (wall_ms, cpu_ms)}."""
     batched = {k: np.repeat(v[None], batch, axis=0) for k, v in observation.items()}
     styles = np.linspace(-1, 1, batch)
 
-    def once(i):
+    def once(policy, i):
         if batch == 1:
             policy.act(observation, float(np.sin(i)))
         else:
             policy.act_batch(batched, styles)
-    for i in range(min(20, calls)):  # warm-up: allocator, kernels
-        once(i)
-    times = []
+    for i in range(min(20, calls)):  # warm-up: allocator, kernels, the traced graph's first runs
+        for policy in policies.values():
+            once(policy, i)
+    times = {name: ([], []) for name in policies}
+    order = list(policies.items())
     for i in range(calls):
-        t0 = time.perf_counter()
-        once(i)
-        times.append((time.perf_counter() - t0) * 1e3)
+        for name, policy in order if i % 2 == 0 else order[::-1]:
+            c0, t0 = time.thread_time(), time.perf_counter()
+            once(policy, i)
+            times[name][0].append((time.perf_counter() - t0) * 1e3)
+            times[name][1].append((time.thread_time() - c0) * 1e3)
     return times
 
 
@@ -187,20 +198,25 @@ def run_policy(args) -> None:
 
     default_threads = torch.get_num_threads()
     policy = load_policy_or_fail(args.checkpoint)
+    # The eager model call (the path before the traced graph, training/inference_graph.py), timed beside it.
+    policies = {"fast": policy, "eager": load_policy_or_fail(args.checkpoint, fast=False)}
     observation = _sample_observation(policy)
-    print(f"policy: {args.checkpoint or 'bundled model'}, act() at batch 1, {args.calls} timed steps, "
-          f"{os.cpu_count()} CPU cores")
-    print(f"{'threads':>8} {'machine':<10} {'median ms':>10} {'p90 ms':>8} {'p99 ms':>8}")
+    print(f"policy: {args.checkpoint or 'bundled model'}, act() at batch 1, {args.calls} timed steps per path, "
+          f"fast (traced graph, the default) and eager interleaved, {os.cpu_count()} CPU cores, load average "
+          f"{os.getloadavg()[0]:.1f}")
+    print(f"{'threads':>8} {'machine':<12} {'path':<6} {'median ms':>10} {'p90 ms':>8} {'p99 ms':>8} {'cpu ms':>7}")
     # torch's default is one thread per core (OMP_NUM_THREADS may have lowered it in this shell).
     for threads in sorted({1, os.cpu_count() or 1}):
         for load in ("idle", "1 core busy"):
             torch.set_num_threads(threads)
             with busy_core() if load != "idle" else contextlib.nullcontext():
-                t = time_policy(policy, observation, args.calls)
-            print(f"{threads:>8} {load:<10} {statistics.median(t):>10.2f} {np.percentile(t, 90):>8.2f} "
-                  f"{np.percentile(t, 99):>8.2f}", flush=True)
+                times = time_policies(policies, observation, args.calls)
+            for name, (wall, cpu) in times.items():
+                print(f"{threads:>8} {load:<12} {name:<6} {statistics.median(wall):>10.2f} "
+                      f"{np.percentile(wall, 90):>8.2f} {np.percentile(wall, 99):>8.2f} {statistics.median(cpu):>7.2f}",
+                      flush=True)
     torch.set_num_threads(1)
-    print("act_batch, 1 thread, idle: per call and per sample")
+    print("act_batch (fast), 1 thread, idle: per call and per sample")
     for batch in (1, 2, 4, 8, 16):
         t = time_policy(policy, observation, max(5, args.calls // 5), batch)
         med = statistics.median(t)

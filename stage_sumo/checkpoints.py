@@ -21,8 +21,10 @@ FIRST_EVAL_SEED = 100_000
 0-999,999): evaluation checks its seeds against the checkpoint's episode ids (`check_unseen`)."""
 
 
-def load_policy_or_fail(checkpoint: str | Path | None):
-    """The checkpoint (or the bundled model) as a Policy, with a one-line error if it cannot be used."""
+def load_policy_or_fail(checkpoint: str | Path | None, fast: bool = True):
+    """The checkpoint (or the bundled model) as a Policy, with a one-line error if it cannot be used.
+
+    `fast=False`: the eager model call instead of the traced graph (the same actions; `bench` times both)."""
     path = Path(checkpoint) if checkpoint else BUNDLED_MODEL
     if not checkpoint and not path.is_file():
         raise UserError(f"no bundled model at {path}: pass --checkpoint CKPT (see scripts/train_bundled_model.sh)")
@@ -30,7 +32,7 @@ def load_policy_or_fail(checkpoint: str | Path | None):
     from training.errors import TrainingError
 
     try:
-        return load_policy(path)  # missing, directory, truncated, foreign: one line each (training.checkpoint)
+        return load_policy(path, fast=fast)  # missing, directory, truncated, foreign: one line each (training.checkpoint)
     except TrainingError as err:
         raise UserError(str(err).strip().splitlines()[0]) from None
 

@@ -165,11 +165,11 @@ def test_bench_policy_part_reports_median_and_p90_idle_and_busy():
     proc = _cli("bench", "--part", "policy", "--calls", "5")
     assert proc.returncode == 0, proc.stderr
     rows = [l.split() for l in proc.stdout.splitlines() if l.split() and l.split()[0].isdigit()]
-    settings = {(r[0], r[1]) for r in rows}  # (threads, "idle" | "1" of "1 core busy")
-    assert {("1", "idle"), ("1", "1")} <= settings
+    settings = {(r[0], r[1], r[-5]) for r in rows}  # (threads, "idle" | "1" of "1 core busy", path)
+    assert {("1", "idle", "fast"), ("1", "1", "fast"), ("1", "idle", "eager"), ("1", "1", "eager")} <= settings
     for r in rows:
-        median, p90 = float(r[-3]), float(r[-2])
-        assert 0 < median <= p90
+        median, p90, cpu = float(r[-4]), float(r[-3]), float(r[-1])
+        assert 0 < median <= p90 and 0 < cpu
 
 
 def test_bench_safety_part_times_fast_and_reference_measures():
