@@ -141,8 +141,11 @@ def run_env(args) -> None:
 # --- policy -------------------------------------------------------------------------------------
 @contextlib.contextmanager
 def busy_core():
-    """Another process spinning on one core for as long as the block runs."""
-    proc = subprocess.Popen([sys.executable, "-c", "while True: pass"])
+    """Another process spinning on one core for as long as the block runs.
+
+    It also stops when this process dies without leaving the block (killed by a signal or a timeout):
+    it spins only while its parent is the process that started it."""
+    proc = subprocess.Popen([sys.executable, "-c", f"import os\nwhile os.getppid() == {os.getpid()}: pass"])
     try:
         time.sleep(0.3)
         yield
