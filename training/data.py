@@ -273,7 +273,7 @@ def load_pairs(path: str | Path, dataset: EpisodeDataset, include_ties: bool = F
         side = "a" if a[row] < 0 else "b"
         raise DatasetError(
             f"{path}: {int(absent.sum())} pairs refer to samples not in {dataset.data_dir} (first: row {row}, "
-            f"{side}_episode_id={frame[f'{side}_episode_id'].iloc[row]!r} {side}_step={frame[f'{side}_step'].iloc[row]!r}); "
+            f"{side}_episode_id={frame[f'{side}_episode_id'].iloc[row]!r} {side}_step={int(frame[f'{side}_step'].iloc[row])}); "
             "score the same data directory you train on")
     keep = label != TIE_LABEL if not include_ties else np.ones(len(label), dtype=bool)
     if not (label != TIE_LABEL).any():
