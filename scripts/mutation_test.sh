@@ -25,7 +25,7 @@ case "$module" in
   scoring/score.py)                   tests=(tests/test_scoring_score.py tests/test_scoring_rule.py) ;;
   training/losses.py)                 tests=(tests/test_training_losses.py tests/test_training_model.py) ;;
   stage_sumo/collect/store.py)        tests=(tests/test_collect_store.py -k "not kill") ;;
-  training/data.py)                   tests=(tests/test_training_data.py tests/test_training_model.py) ;;
+  training/data.py)                   tests=(tests/test_training_data.py) ;;  # the model tests train: minutes per mutant
   stage_sumo/drivers/policy.py)       tests=(tests/test_drive_policy.py) ;;
   stage_sumo/sim/world.py)            tests=(tests/test_core_world.py tests/test_core_junctions.py) ;;
   stage_sumo/observations/builder.py) tests=(tests/test_core_observations.py) ;;

@@ -182,8 +182,10 @@ def test_atomic_write_leaves_the_old_file_when_the_writer_fails(tmp_path):
 # -- the manifest a reader relies on ---------------------------------------------------------------------
 
 def test_a_new_dataset_has_the_documented_manifest(store):
-    on_disk = json.loads((store.out / "manifest.json").read_text(encoding="utf-8"))
+    text = (store.out / "manifest.json").read_text(encoding="utf-8")
+    on_disk = json.loads(text)
     assert on_disk == store.manifest()
+    assert text.endswith("}\n") and '\n "format": "stage-sumo-episodes",\n' in text  # indented for people, one key a line
     assert on_disk["format"] == "stage-sumo-episodes" and on_disk["format_version"] == 2
     assert on_disk["project_version"] == __version__
     assert on_disk["step_length_s"] == 0.1 and on_disk["future_steps"] == 10
@@ -228,6 +230,12 @@ def test_the_manifest_summarises_its_episodes_sorted(store):
     assert manifest["counts"] == {"episodes": 7, "steps": 21,
                                   "outcomes": {"collision": 1, "completed": 5, "off_road": 1}}
     assert list(manifest["counts"]["outcomes"]) == ["collision", "completed", "off_road"]
+
+
+def test_a_store_creates_its_directory_and_parents(tmp_path):
+    out = tmp_path / "runs" / "2026" / "data"
+    DatasetStore(out, observation_spec(), 0.1).close()
+    assert read_manifest(out / "manifest.json")["episodes"] == [] and (out / "episodes").is_dir()
 
 
 def test_added_entries_are_stamped_with_their_files_size_and_checksum(store):
@@ -398,6 +406,17 @@ def test_store_notes_listed_episodes_whose_file_is_gone(tmp_path):
     again.close()
 
 
+def test_a_listed_entry_without_a_file_is_noted_as_missing(tmp_path):
+    out = tmp_path / "data"
+    DatasetStore(out, observation_spec(), 0.1).close()
+    manifest = json.loads((out / "manifest.json").read_text())
+    manifest["episodes"] = [{k: v for k, v in _entry().items() if k != "file"}]
+    (out / "manifest.json").write_text(json.dumps(manifest))
+    again = DatasetStore(out, observation_spec(), 0.1)
+    assert again.entries == {} and len(again.notes) == 1 and "its file is missing" in again.notes[0]
+    again.close()
+
+
 @pytest.mark.parametrize("damage", ["same size", "shorter"])
 def test_a_file_damaged_after_it_was_written_is_moved_aside_and_noted(tmp_path, damage):
     out = tmp_path / "data"
@@ -477,6 +496,16 @@ def test_store_refuses_a_manifest_without_observation_spec(tmp_path):
     with pytest.raises(UserError, match="other observation shapes"):
         DatasetStore(out, observation_spec(), 0.1)
     assert not (out / ".collect.lock").exists()  # released on the way out
+
+
+def test_store_refuses_a_manifest_whose_spec_entry_has_no_shape(tmp_path):
+    out = tmp_path / "data"
+    DatasetStore(out, observation_spec(), 0.1).close()
+    manifest = json.loads((out / "manifest.json").read_text())
+    del manifest["observation_spec"]["lidar"]["shape"]
+    (out / "manifest.json").write_text(json.dumps(manifest))
+    with pytest.raises(UserError, match="other observation shapes"):
+        DatasetStore(out, observation_spec(), 0.1)
 
 
 @pytest.mark.parametrize("bad_entry", [{"file": "episodes/x.parquet"}, "straight__normal__s000123"])
@@ -621,15 +650,21 @@ def test_a_second_store_on_an_open_dataset_is_refused_until_the_first_closes(tmp
     out = tmp_path / "data"
     first = DatasetStore(out, observation_spec(), 0.1)
     assert (out / ".collect.lock").is_file()
+    fds = len(os.listdir("/proc/self/fd")) if os.path.isdir("/proc/self/fd") else None
     for _ in range(2):  # a refused attempt does not release the holder's lock
         with pytest.raises(UserError) as err:
             DatasetStore(out, observation_spec(), 0.1)
+        if fds is not None:
+            assert len(os.listdir("/proc/self/fd")) == fds  # nor keeps a handle open
         assert _one_line_error(err) == (f"--out {out}: another `stage-sumo collect` is writing to it; "
                                         "wait for it or use another --out")
     assert (out / ".collect.lock").is_file()
     first.close()
     assert not (out / ".collect.lock").exists()
     first.close()  # closing twice is harmless
+    blocked = DatasetStore(out, observation_spec(), 0.1)
+    (out / ".collect.lock").unlink()  # someone cleaned up by hand: closing still works
+    blocked.close()
     second = DatasetStore(out, observation_spec(), 0.1)
     assert (out / ".collect.lock").is_file()
     second.close()
@@ -673,3 +708,17 @@ def test_a_lock_taken_on_a_lock_file_that_was_since_removed_is_taken_again(tmp_p
     with pytest.raises(UserError, match="another `stage-sumo collect`"):
         DatasetStore(out, observation_spec(), 0.1)
     store.close()
+
+
+def test_without_fcntl_a_store_still_opens_unprotected(tmp_path, monkeypatch):
+    """Not POSIX (no fcntl): no lock, as documented, but the dataset still opens, writes and closes."""
+    monkeypatch.setitem(sys.modules, "fcntl", None)  # `import fcntl` now raises ImportError
+    out = tmp_path / "data"
+    first = DatasetStore(out, observation_spec(), 0.1)
+    assert (out / ".collect.lock").is_file() and not first._lock.closed
+    second = DatasetStore(out, observation_spec(), 0.1)  # unprotected: not refused
+    _recorded(second, _entry())
+    second.close()
+    first.close()
+    assert not (out / ".collect.lock").exists()
+    assert [e["episode_id"] for e in read_manifest(out / "manifest.json")["episodes"]] == [EPISODE_ID]
