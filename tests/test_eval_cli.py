@@ -259,6 +259,37 @@ def test_prepare_output_checks(tmp_path):
     pipeline.prepare_output(empty, overwrite=False, fresh=False)  # an empty directory is fine
 
 
+def test_train_baselines_reads_the_dataset_once_and_trains_as_a_lone_run(tmp_path, monkeypatch):
+    """Every variant trains on one in-memory copy of the episodes, and gets the weights a lone
+    `stage-sumo train` of that variant gets (the shared copy is not changed by a run)."""
+    import torch
+
+    import training.data
+    import training.train
+    from stage_sumo.evaluation.baselines import train_baselines
+    from training.checkpoint import load_checkpoint
+    from training.configuration import StageConfig
+    from training.synthetic import write_synthetic_data
+    from training.train import train
+
+    data = write_synthetic_data(tmp_path / "synthetic", episodes=6, steps=40)
+    reads = []
+    real = training.data.load_episode_dataset
+    for module in (training.data, training.train):  # wherever it is called from
+        monkeypatch.setattr(module, "load_episode_dataset", lambda d: reads.append(d) or real(d))
+    train_baselines(str(data.data_dir), str(data.pairs_path), str(tmp_path / "baselines"), "tiny", max_steps=2,
+                    variants=["stage", "bc", "cvae-discrete"], progress=False)
+    assert len(reads) == 1
+    monkeypatch.undo()
+    config = StageConfig.from_dict({**StageConfig.preset("tiny").to_dict(), "variant": "cvae-discrete",
+                                    "max_steps": 2})
+    train(data.data_dir, data.pairs_path, tmp_path / "alone", config, progress=False)
+    shared = load_checkpoint(tmp_path / "baselines" / "cvae-discrete" / "last.pt")["model_state"]
+    alone = load_checkpoint(tmp_path / "alone" / "last.pt")["model_state"]
+    assert shared.keys() == alone.keys()
+    assert all(torch.equal(shared[k], alone[k]) for k in shared)
+
+
 def test_train_baselines_trains_skips_and_resumes(tmp_path, capsys):
     from training.checkpoint import load_checkpoint
     from training.synthetic import write_synthetic_data

@@ -332,13 +332,16 @@ def default_scores_path(pairs_path: str | Path | None) -> Path | None:
 
 def train(data_dir: str | Path, pairs_path: str | Path | None, out_dir: str | Path, config: StageConfig, *,
           resume: bool = False, overwrite: bool = False, progress: bool = True,
-          scores_path: str | Path | None = None, init_from: str | Path | None = None) -> TrainResult:
+          scores_path: str | Path | None = None, init_from: str | Path | None = None,
+          dataset: EpisodeDataset | None = None) -> TrainResult:
     """Train (or, with resume, continue) a policy; write metrics.jsonl, best.pt and last.pt into out_dir.
 
     `scores_path` (cvae-discrete only; default: scores.parquet beside `pairs_path`) is checked
     before any data is read, so a missing one is a one-line error, not a failure after loading.
     `init_from`: start from another run's weights and normalisation (a fresh optimiser and step 0),
     e.g. a DAgger round on the aggregated dataset, whose changed split `resume` would refuse.
+    `dataset`: `load_episode_dataset(data_dir)` already in memory (read-only here), so several runs on
+    the same data (`stage-sumo eval --train-baselines`) read it once: reading is minutes on a large dataset.
     """
     if config.variant not in OFFLINE_VARIANTS:
         raise ConfigError(f"variant {config.variant!r} learns online in the simulator: train it with "
@@ -361,7 +364,7 @@ def train(data_dir: str | Path, pairs_path: str | Path | None, out_dir: str | Pa
     group = setup_process_group(config)
     try:
         return _train(Path(data_dir), Path(pairs_path) if pairs_path else None, scores_path, out_dir, config, saved,
-                      group, progress, initial, init_from)
+                      group, progress, initial, init_from, dataset)
     finally:
         if group.world_size > 1 and dist.is_initialized():
             dist.destroy_process_group()
@@ -379,9 +382,11 @@ class TrainingData:
 
 
 def _load_training_data(data_dir: Path, pairs_path: Path | None, scores_path: Path | None, config: StageConfig,
-                        saved: dict | None) -> TrainingData:
-    """Read and check the data; a resumed run must find the validation episodes its checkpoint names."""
-    dataset = load_episode_dataset(data_dir)
+                        saved: dict | None, dataset: EpisodeDataset | None = None) -> TrainingData:
+    """Read and check the data (the episodes unless given, read from data_dir); a resumed run must find
+    the validation episodes its checkpoint names."""
+    if dataset is None:
+        dataset = load_episode_dataset(data_dir)
     if dataset.chunk_size != config.chunk_size:
         raise ConfigError(f"field 'chunk_size' is {config.chunk_size} but {data_dir / 'manifest.json'} has "
                           f"{dataset.chunk_size} future steps in target_spec")
@@ -404,12 +409,12 @@ def _load_training_data(data_dir: Path, pairs_path: Path | None, scores_path: Pa
 
 def _train(data_dir: Path, pairs_path: Path | None, scores_path: Path | None, out_dir: Path, config: StageConfig,
            saved: dict | None, group: ProcessGroup, progress: bool, initial: dict | None = None,
-           init_from: str | Path | None = None) -> TrainResult:
+           init_from: str | Path | None = None, preloaded: EpisodeDataset | None = None) -> TrainResult:
     torch.manual_seed(config.seed)
     device = group.device
 
     # --- data: episodes, pairs, split, per-sample style classes, normalisation (training split only)
-    data = _load_training_data(data_dir, pairs_path, scores_path, config, saved)
+    data = _load_training_data(data_dir, pairs_path, scores_path, config, saved, preloaded)
     dataset, pairs, split, style_class = data.dataset, data.pairs, data.split, data.style_class
     train_arrays = dataset.gather(split.train_samples)
     normalizer = Normalizer.fit(train_arrays["observation"], dataset.observation_spec, train_arrays["trajectory"],

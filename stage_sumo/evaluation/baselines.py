@@ -82,6 +82,7 @@ def _train_gail(data_dir: str, out: Path, config_spec: str | None, seed: int | N
 def train_baselines(data_dir: str, pairs: str, out_dir: str, config_spec: str | None = None,
                     max_steps: int | None = None, seed: int | None = None, variants: list[str] | None = None,
                     overwrite: bool = False, progress: bool = True, gail_env_steps: int | None = None) -> dict:
+    from training.data import load_episode_dataset
     from training.errors import TrainingError
     from training.train import LAST_CHECKPOINT, train
 
@@ -99,6 +100,7 @@ def train_baselines(data_dir: str, pairs: str, out_dir: str, config_spec: str | 
     manifest.update({"data_dir": str(Path(data_dir).resolve()), "pairs": str(Path(pairs).resolve()),
                      "config": config_spec or "cpu"})
     manifest.setdefault("variants", {})
+    dataset = None  # read on the first variant that trains, then shared: every variant sees the same episodes
     try:
         for variant in sorted(variants, key=lambda v: v in ONLINE_VARIANTS):  # gail after bc, its warm start
             if variant in ONLINE_VARIANTS:
@@ -114,8 +116,10 @@ def train_baselines(data_dir: str, pairs: str, out_dir: str, config_spec: str | 
             else:
                 action = "resuming from step %d" % step if step is not None else "training"
                 print(f"{variant}: {action} to step {config.max_steps} ({target})", flush=True)
+                if dataset is None:
+                    dataset = load_episode_dataset(data_dir)
                 train(data_dir, pairs, target, config, resume=step is not None, overwrite=overwrite,
-                      progress=progress)
+                      progress=progress, dataset=dataset)
             manifest["variants"][variant] = {"dir": variant, "config": config.to_dict()}
             write_json_atomic(manifest_path, manifest)
     except TrainingError as err:
