@@ -67,3 +67,31 @@ def test_each_rank_trains_on_its_share_of_the_global_batch(dataset, synthetic_da
                          world_size=world_size)
     assert again.plan(3).samples.tolist() == plans[0].samples.tolist()
     assert again.plan(4).samples.tolist() != plans[0].samples.tolist()
+
+
+def test_an_episode_shorter_than_a_rule_window_takes_the_median_score_a_longer_one_is_an_error(
+        dataset, synthetic_data, tmp_path):
+    """A 1-step episode (a conflict at the first step ends it) has no rule window, so no score: the
+    median (the 'normal' class) stands in. An unscored episode that does have a window is still the
+    error that the scores belong to another data directory."""
+    from scoring.rules import default_rules_path
+    from training.data import load_sample_scores
+    from training.errors import DatasetError
+
+    full = load_sample_scores(synthetic_data.scores_path, dataset)
+    frame = pd.read_parquet(synthetic_data.scores_path)
+    dropped = dataset.episode_ids[0]
+    scores = tmp_path / "scores.parquet"
+    frame[frame["episode_id"] != dropped].to_parquet(scores)
+    with pytest.raises(DatasetError, match=f"episode '{dropped}' has no scores"):
+        load_sample_scores(scores, dataset)  # default rule window: 10 steps, the episode has 40 or more
+
+    longest = int(np.diff(dataset.episode_offsets).max())
+    rules = default_rules_path().read_text().replace("window_steps: 10", f"window_steps: {longest + 1}")
+    (tmp_path / "rules.yaml").write_text(rules)  # as `stage-sumo score` writes it beside the scores
+    filled = load_sample_scores(scores, dataset)
+    mine = slice(int(dataset.episode_offsets[0]), int(dataset.episode_offsets[1]))
+    others = np.ones(dataset.num_samples, bool)
+    others[mine] = False
+    assert np.array_equal(filled[others], full[others])
+    assert np.all(filled[mine] == np.median(full[others]))

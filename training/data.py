@@ -285,7 +285,10 @@ def load_sample_scores(path: str | Path, dataset: EpisodeDataset) -> np.ndarray:
     """scores.parquet (read by `scoring.read_scores`) -> [N] aggressiveness score per sample.
 
     Steps the scorer left out (e.g. the last steps, without a full rule window) take the
-    nearest scored step of their episode; an episode with no score at all is an error.
+    nearest scored step of their episode. An episode shorter than one rule window (a conflict at
+    the first step ends one after a single step) has no score at all: the median score stands in
+    (the middle, "normal" class: no evidence either way). Any longer episode without a score is an
+    error: the scores are of another data directory.
     """
     from scoring import read_scores
 
@@ -301,11 +304,25 @@ def load_sample_scores(path: str | Path, dataset: EpisodeDataset) -> np.ndarray:
     per_sample[index[ok]] = score[ok]
     series = pd.Series(per_sample)
     episode = dataset.sample_episode()
-    filled = series.groupby(episode).transform(lambda s: s.ffill().bfill()).to_numpy()
+    filled = series.groupby(episode).transform(lambda s: s.ffill().bfill()).to_numpy().copy()
     if np.isnan(filled).any():
-        first = dataset.episode_ids[int(episode[np.flatnonzero(np.isnan(filled))[0]])]
-        raise DatasetError(f"{path}: episode {first!r} has no scores; score the same data directory you train on")
+        lengths = np.diff(dataset.episode_offsets)
+        window = _rule_window(path)
+        unscored = episode[np.flatnonzero(np.isnan(filled))]
+        long_enough = [int(e) for e in unscored if lengths[e] >= window]
+        if long_enough:
+            first = dataset.episode_ids[long_enough[0]]
+            raise DatasetError(f"{path}: episode {first!r} has no scores; score the same data directory you train on")
+        filled[np.isnan(filled)] = float(np.nanmedian(filled))
     return filled
+
+
+def _rule_window(scores_path: Path) -> int:
+    """Steps of one rule window: from the rules.yaml `stage-sumo score` wrote beside the scores, else the default."""
+    from scoring.rules import Rules
+
+    rules = scores_path.parent / "rules.yaml"
+    return int((Rules.from_yaml(rules) if rules.is_file() else Rules()).window_steps)
 
 
 def style_class_thresholds(scores: np.ndarray) -> tuple[float, float]:
