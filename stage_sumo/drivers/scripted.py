@@ -135,6 +135,8 @@ class _PathData:
     profile_limit: np.ndarray
     gap_path: LanePath
     """`path` with the lanes that feed its first lane in front of it: the lane-change gaps are measured on it."""
+    stop_lines: dict[str, float] = field(default_factory=dict)
+    """Junction -> arc length on `path` of the world's stop line for the ego's link there (signalised only)."""
 
 
 class ScriptedDriver:
@@ -319,7 +321,7 @@ class ScriptedDriver:
         jm = next((j for j in self._current.junctions if j.junction not in self._committed and j.exit_s > self.s - half), None)
         if jm is None:
             return None
-        stop_front = jm.entry_s - cfg.stop_line_margin_m
+        stop_front = self._stop_line_s(world, jm) - cfg.stop_line_margin_m
         dist = stop_front - front
         look = cfg.decision_distance_m
         if jm.signal is not None:
@@ -364,6 +366,20 @@ class ScriptedDriver:
             return first_zone  # too late for the line, still short of the first conflict zone
         self._commit(world, jm, min_tta, forced=True)  # already in a zone: clearing it is the safe move
         return None
+
+    def _stop_line_s(self, world, jm: JunctionModel) -> float:
+        """Where on its path the ego's front must stop short of: the junction entry, or at a signal the
+        world's own stop line for its link (`sim.signals`: the one the red-light check judges), on the path."""
+        data = self._current
+        s = data.stop_lines.get(jm.junction)
+        if s is None:
+            s = jm.entry_s
+            signals = getattr(world, "signals", None)
+            link = signals.link(*jm.signal) if jm.signal is not None and signals is not None else None
+            if link is not None:
+                s = data.path.line.project(link.stop_x, link.stop_y, jm.entry_s - 20.0, jm.entry_s + 20.0).s
+            data.stop_lines[jm.junction] = s
+        return s
 
     def _stops_for_signal(self, signal: str, dist: float, v: float, p) -> bool:
         """Red: stop wherever the car still can; amber: only where a comfortable stop is possible."""
@@ -455,10 +471,11 @@ class ScriptedDriver:
         slow = (front is not None and pv.s[front] - self.s < cfg.slow_leader_range_m
                 and pv.along_speed[front] < cruise * (1.0 - sty.overtake_speed_gain))
         self._slow_follow_s = self._slow_follow_s + dt if slow else 0.0
-        if not self._overtaking and slow and lane.index + 1 < len(lanes) and self._slow_follow_s >= sty.overtake_patience_s:
-            self._try_change(world, lanes[lane.index + 1].id, near, overtaking=True)
-        elif self._overtaking and lane.index > 0:
-            right = lanes[lane.index - 1].id
+        left, right_lane = rm.neighbour_lane(lane, +1), rm.neighbour_lane(lane, -1)
+        if not self._overtaking and slow and left is not None and self._slow_follow_s >= sty.overtake_patience_s:
+            self._try_change(world, left.id, near, overtaking=True)
+        elif self._overtaking and right_lane is not None:
+            right = right_lane.id
             target = self._path_data(rm, route_lane_path(rm, right, self._turn_prefs), p.width_m)
             pv_t = vehicles_on_path(target.gap_path, traffic, p.width_m, near=near)
             s_t = target.gap_path.line.project(ego.x, ego.y).s
