@@ -381,6 +381,11 @@ def test_sample_scores_fill_unscored_steps_from_their_own_episode(small, tmp_pat
                                                        ("other", 0, 9.0), (e2, 7, 9.0)])
     assert load_sample_scores(path, small).tolist() == [0.25, 0.25, 0.25, 0.25, 0.5, 0.75, 0.75]
     missing = _write_scores(tmp_path / "missing.parquet", [(e2, 1, 0.25), (e0, 9, 0.5)])
+    # e0 is shorter than the default 10-step rule window, which would make it a scoreless episode (median
+    # stands in); with a 1-step window beside the scores every episode has one, so no scores is an error.
+    from scoring.rules import default_rules_path
+
+    (tmp_path / "rules.yaml").write_text(default_rules_path().read_text().replace("window_steps: 10", "window_steps: 1"))
     with pytest.raises(DatasetError) as err:
         load_sample_scores(missing, small)
     assert _error(err) == f"{missing}: episode '{e0}' has no scores; score the same data directory you train on"
@@ -504,3 +509,31 @@ def test_a_sampler_refuses_an_empty_split_or_too_small_a_batch(five):
         BatchSampler(five, np.arange(3), None, 2, 0, 2, seed=0, world_size=3)
     assert _error(err) == "batch_size 2 is smaller than the number of processes 3"
     BatchSampler(five, np.arange(3), None, 3, 0, 2, seed=0, world_size=3)  # one sample each is enough
+
+
+def test_an_episode_shorter_than_a_rule_window_takes_the_median_score_a_longer_one_is_an_error(
+        dataset, synthetic_data, tmp_path):
+    """A 1-step episode (a conflict at the first step ends it) has no rule window, so no score: the
+    median (the 'normal' class) stands in. An unscored episode that does have a window is still the
+    error that the scores belong to another data directory."""
+    from scoring.rules import default_rules_path
+    from training.data import load_sample_scores
+    from training.errors import DatasetError
+
+    full = load_sample_scores(synthetic_data.scores_path, dataset)
+    frame = pd.read_parquet(synthetic_data.scores_path)
+    dropped = dataset.episode_ids[0]
+    scores = tmp_path / "scores.parquet"
+    frame[frame["episode_id"] != dropped].to_parquet(scores)
+    with pytest.raises(DatasetError, match=f"episode '{dropped}' has no scores"):
+        load_sample_scores(scores, dataset)  # default rule window: 10 steps, the episode has 40 or more
+
+    longest = int(np.diff(dataset.episode_offsets).max())
+    rules = default_rules_path().read_text().replace("window_steps: 10", f"window_steps: {longest + 1}")
+    (tmp_path / "rules.yaml").write_text(rules)  # as `stage-sumo score` writes it beside the scores
+    filled = load_sample_scores(scores, dataset)
+    mine = slice(int(dataset.episode_offsets[0]), int(dataset.episode_offsets[1]))
+    others = np.ones(dataset.num_samples, bool)
+    others[mine] = False
+    assert np.array_equal(filled[others], full[others])
+    assert np.all(filled[mine] == np.median(full[others]))
