@@ -20,7 +20,8 @@ from pathlib import Path
 from stage_sumo.collect.episode import CollectJob, record_episode
 from stage_sumo.collect.format import episode_seed
 from stage_sumo.collect.summary import format_summary, summary_rows
-from stage_sumo.collect.store import DatasetStore, episode_file_bytes, existing_observation_spec, write_episode_bytes
+from stage_sumo.collect.store import (DatasetStore, episode_file_bytes, existing_observation_spec,
+                                      same_observation_shapes, write_episode_bytes)
 from stage_sumo.drivers.human import HumanStop
 from stage_sumo.drivers.factory import HUMAN_DRIVERS, POLICY_DRIVER, DriverSpec, make_driver
 from stage_sumo.drivers.recovery import ActionNoiseConfig, TakeoverConfig
@@ -216,16 +217,12 @@ def with_dataset_observations(config: CollectConfig, stream=sys.stderr) -> Colle
     if config.overwrite:
         return config
     existing = existing_observation_spec(config.out)
-    if existing is None or _shapes_of(existing) == _shapes_of(observation_spec(config.observation)):
+    if existing is None or same_observation_shapes(existing, observation_spec(config.observation)):
         return config
     observation = observation_config_for(existing, owner=f"the dataset in {config.out}")
     print(f"stage-sumo collect: {config.out} was started with an earlier observation spec; "
           "recording these episodes with it", file=stream)
     return replace(config, observation=observation)
-
-
-def _shapes_of(spec: dict) -> dict:
-    return {name: list(entry["shape"]) for name, entry in spec.items()}
 
 
 def collect(config: CollectConfig, driver=None, stream=sys.stderr) -> CollectResult:

@@ -182,7 +182,7 @@ class DatasetStore:
         if manifest.get("step_length_s") != self.step_length_s:
             raise UserError(f"{where}: collected with step_length_s={manifest.get('step_length_s')}, "
                             f"now {self.step_length_s}; use another --out or --overwrite")
-        if _shapes(manifest.get("observation_spec", {})) != _shapes(self.observation_spec):
+        if not same_observation_shapes(manifest.get("observation_spec", {}), self.observation_spec):
             raise UserError(f"{where}: collected with other observation shapes; use another --out or --overwrite")
         self.observation_spec_version = manifest.get("observation_spec_version", self.observation_spec_version)
         for entry in manifest["episodes"]:
@@ -310,6 +310,11 @@ def _lock_directory(out: Path):
         except FileNotFoundError:
             pass
         handle.close()  # the previous holder removed the file between our open and our lock
+
+
+def same_observation_shapes(a: dict, b: dict) -> bool:
+    """Two observation specs store the same columns with the same shapes (what makes episodes readable together)."""
+    return _shapes(a) == _shapes(b)
 
 
 def _shapes(spec: dict) -> dict:
