@@ -30,6 +30,7 @@ from stage_sumo.observations import ObservationBuilder
 from stage_sumo.sim.ego import Action
 from stage_sumo.sim.scenario import load_scenario
 from stage_sumo.sim.world import World
+from training.data import expert_consistent_valid
 
 SEED = 4242
 STEPS_S = 6.0
@@ -134,6 +135,11 @@ def test_shadow_expert_labels_the_policys_states_and_takes_over_on_drift(world):
     # where the policy drove, what moved the car is not the label; during takeovers it is
     assert np.abs(_executed(rows[by_policy]) - _labels(rows[by_policy])).max() > 1e-3
     np.testing.assert_array_equal(_executed(rows[~by_policy]), _labels(rows[~by_policy]))
+    # the trainer's trajectory target ends at the policy's first own step: a policy row has none
+    valid = expert_consistent_valid(rows["target_valid"].to_numpy(), rows["executed_action"].to_numpy())
+    assert (valid[by_policy.to_numpy()] == 0).all()
+    takeover_rows = np.flatnonzero(~by_policy.to_numpy())
+    assert valid[takeover_rows].max() > 0 and (valid <= rows["target_valid"].to_numpy()).all()
     # the label is the expert's action in the states the policy reached
     shadow = ScriptedDriver("normal", aggressiveness=expected_a)
     np.testing.assert_array_equal(_replayed_labels(world, rows, shadow), _labels(rows))

@@ -174,6 +174,22 @@ def test_the_dataset_holds_every_sample_of_every_non_empty_episode_in_manifest_o
     assert small.data_dir.name == "data"
 
 
+def test_a_dagger_rows_trajectory_target_ends_where_the_policys_own_action_moved_the_car(tmp_path):
+    # executed: label label policy policy label label label perturbed; target_valid 3 everywhere but the end
+    executed = ["label", "label", "policy", "policy", "label", "label", "label", "perturbed"]
+    columns = _columns(8, valid=[3, 3, 3, 3, 3, 3, 1, 0])
+    columns["executed_action"] = pa.array(executed, pa.string())
+    root = _write_data(tmp_path / "data", [("straight__policy__s000000", columns),
+                                           ("straight__mixed__s000001", _columns(4, valid=[3, 2, 1, 0]))])
+    data = load_episode_dataset(root)
+    # point k of row t needs the actions t .. t+k-1 to be the label's (or DART's perturbed label)
+    assert data.trajectory_valid[:8].tolist() == [2, 1, 0, 0, 3, 3, 1, 0]
+    # a file from before recovery data (no executed_action column) keeps its target_valid
+    assert data.trajectory_valid[8:].tolist() == [3, 2, 1, 0]
+    # the control labels (the shadow expert's) stay targets on every row
+    assert data.controls.shape == (12, 3) and np.isfinite(data.controls).all()
+
+
 def test_a_spec_entry_without_dtype_reads_float32(tmp_path):
     spec = {"ego": {"column": "obs_ego", "shape": [2]}}
     dataset = load_episode_dataset(_write_data(tmp_path, [("a__m__s000001", _columns(2)), ("a__m__s000002", _columns(2))],

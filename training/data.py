@@ -6,7 +6,8 @@ pyarrow column projection; the whole dataset is held in memory (the BEV as uint8
 
 Per sample (one episode row, step t) the trainer uses:
   observation  every feature of the manifest's `observation_spec`, shaped from it;
-  trajectory   `target_traj` [T, 2] (ego frame at t, metres) and `target_valid`;
+  trajectory   `target_traj` [T, 2] (ego frame at t, metres) and `target_valid`, cut where a trained
+               policy's own action moved the car (`expert_consistent_valid`);
   controls     steer, throttle, brake at t (the imitation target);
   control window  steer, throttle, brake at t .. t+T-1 (the last row repeated past the end),
                an extra action input of the modality encoder: the aggressiveness rule scores
@@ -34,6 +35,9 @@ EPISODES_FORMAT = "stage-sumo-episodes"
 """For messages; the manifest's format and version are checked by `scoring.load_manifest`."""
 CONTROL_COLUMNS = ("steer", "throttle", "brake")
 TIE_LABEL = 0.5
+EXECUTED_ACTION_COLUMN = "executed_action"
+POLICY_EXECUTED = "policy"
+"""`executed_action` of a DAgger row: the policy's action moved the car, the label is the shadow expert's."""
 
 
 @dataclass
@@ -122,6 +126,25 @@ def control_window(controls: np.ndarray, steps: int) -> np.ndarray:
     return controls[np.minimum(np.arange(rows)[:, None] + np.arange(steps)[None, :], rows - 1)]
 
 
+def expert_consistent_valid(valid: np.ndarray, executed_action: np.ndarray) -> np.ndarray:
+    """`target_valid` of one episode, cut to the future points that the labelled driver's own actions produced.
+
+    Future point k of row t is where the car was after the actions executed at t .. t+k-1. In a DAgger
+    episode most of those were the policy's (`executed_action` = `policy`), so the recorded trajectory is
+    where the *policy* went, not where the expert labelling the row would have gone: training the
+    trajectory head on it teaches the policy its own mistakes (at the straight's slow leader: keep closing
+    while the expert label brakes). Point k stays a target only while actions t .. t+k-1 were the label
+    or the label plus DART noise (`label`, `perturbed`), so a row the policy executed has no trajectory
+    target and a takeover row keeps the points up to the policy's next step. Its control labels are kept.
+    """
+    valid = np.asarray(valid, dtype=np.int64)
+    by_label = np.asarray(executed_action) != POLICY_EXECUTED
+    run = np.zeros(len(by_label) + 1, dtype=np.int64)  # run[t]: label-executed steps from t on, in a row
+    for t in range(len(by_label) - 1, -1, -1):
+        run[t] = run[t + 1] + 1 if by_label[t] else 0
+    return np.minimum(valid, run[:-1])
+
+
 def _fixed_list_to_numpy(column: pa.ChunkedArray, rows: int, shape: tuple[int, ...], dtype: str,
                          file: Path, name: str) -> np.ndarray:
     array = column.combine_chunks()
@@ -179,7 +202,9 @@ def load_episode_dataset(data_dir: str | Path) -> EpisodeDataset:
         if not file.is_file():
             raise DatasetError(f"{file}: listed in the manifest but missing")
         _require_columns(file, columns, f"dataset format {EPISODES_FORMAT}")
-        table = _read_columns(file, columns)
+        # Files from before recovery data have no executed_action column: they executed their labels.
+        recovery = EXECUTED_ACTION_COLUMN in pq.read_schema(file).names
+        table = _read_columns(file, columns + [EXECUTED_ACTION_COLUMN] * recovery)
         rows = table.num_rows
         if rows == 0:
             continue  # an empty episode contributes nothing; the split checks that enough remain
@@ -198,7 +223,10 @@ def load_episode_dataset(data_dir: str | Path) -> EpisodeDataset:
         if not np.isfinite(trajectory).all():
             raise DatasetError(f"{file}: column {target['column']!r} has NaN or infinite values")
         trajectories.append(trajectory)
-        valids.append(np.clip(table.column("target_valid").to_numpy().astype(np.int64), 0, steps_ahead))
+        valid = np.clip(table.column("target_valid").to_numpy().astype(np.int64), 0, steps_ahead)
+        if recovery:
+            valid = expert_consistent_valid(valid, table.column(EXECUTED_ACTION_COLUMN).to_numpy(zero_copy_only=False))
+        valids.append(valid)
         control = np.stack([table.column(c).to_numpy().astype(np.float32) for c in CONTROL_COLUMNS], axis=1)
         if not np.isfinite(control).all():
             raise DatasetError(f"{file}: columns steer/throttle/brake have NaN or infinite values")
