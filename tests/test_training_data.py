@@ -184,6 +184,7 @@ def test_a_dagger_rows_trajectory_target_ends_where_the_policys_own_action_moved
     data = load_episode_dataset(root)
     # point k of row t needs the actions t .. t+k-1 to be the label's (or DART's perturbed label)
     assert data.trajectory_valid[:8].tolist() == [2, 1, 0, 0, 3, 3, 1, 0]
+    assert data.trajectory_valid.dtype == np.int64  # counts, used as indices and in sums of real points
     # a file from before recovery data (no executed_action column) keeps its target_valid
     assert data.trajectory_valid[8:].tolist() == [3, 2, 1, 0]
     # the control labels (the shadow expert's) stay targets on every row
