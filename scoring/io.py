@@ -190,7 +190,7 @@ def validate_pairs(df: pd.DataFrame, source: str) -> pd.DataFrame:
     if bad.any():
         row = int(np.argmax(bad))
         raise ScoringError(
-            f"{source}: column 'label' has {labels[row]!r} at row {row}; use 1 (a more aggressive), "
+            f"{source}: column 'label' has {labels[row].item()!r} at row {row}; use 1 (a more aggressive), "
             f"0 (b more aggressive) or 0.5 (tie)"
         )
     out["label"] = labels
@@ -211,7 +211,7 @@ def _integral_column(values: pd.Series, col: str, source: str) -> np.ndarray:
     bad = ~np.isfinite(arr) | (arr < 0) | (arr != np.round(arr))
     if bad.any():
         row = int(np.argmax(bad))
-        raise ScoringError(f"{source}: column {col!r} has {arr[row]!r} at row {row}; steps are integers >= 0")
+        raise ScoringError(f"{source}: column {col!r} has {arr[row].item()!r} at row {row}; steps are integers >= 0")
     return arr.astype(np.int64)
 
 

@@ -241,10 +241,10 @@ def test_rule_pairs_round_trip_and_human_csv_reads_the_same(scores, tmp_path):
     "csv, words",
     [
         ("a_episode_id,a_step,b_episode_id,label\ne1,0,e2,1\n", "missing column 'b_step'"),
-        ("a_episode_id,a_step,b_episode_id,b_step,label\ne1,0,e2,1,2\n", "column 'label'"),
+        ("a_episode_id,a_step,b_episode_id,b_step,label\ne1,0,e2,1,2\n", "column 'label' has 2.0 at row 0; use 1"),
         ("a_episode_id,a_step,b_episode_id,b_step,label\ne1,0,e2,1,yes\n", "column 'label'"),
         ("a_episode_id,a_step,b_episode_id,b_step,label\ne1,0,e2,1,\n", "column 'label'"),
-        ("a_episode_id,a_step,b_episode_id,b_step,label\ne1,-1,e2,1,1\n", "column 'a_step'"),
+        ("a_episode_id,a_step,b_episode_id,b_step,label\ne1,-1,e2,1,1\n", "column 'a_step' has -1.0 at row 0; steps are"),
         ("a_episode_id,a_step,b_episode_id,b_step,label\ne1,0.5,e2,1,1\n", "column 'a_step'"),
         ("a_episode_id,a_step,b_episode_id,b_step,label\n,0,e2,1,1\n", "column 'a_episode_id'"),
         ("a_episode_id,a_step,b_episode_id,b_step,label\ne1,3,e1,3,1\n", "itself"),
