@@ -11,10 +11,12 @@ import pytest
 
 from drive_fixtures import RecordingPolicy
 from stage_sumo.checkpoints import load_policy_or_fail
-from stage_sumo.drivers.policy import PolicyDriver
+from stage_sumo.drivers.policy import PolicyDriver, check_style
+from stage_sumo.errors import UserError
 from stage_sumo.observations import observation_config_for
 from stage_sumo.observations import ObservationBuilder
 from stage_sumo.sim.world import World
+from training.inference import PolicyOutput
 
 
 @pytest.fixture(scope="module")
@@ -80,3 +82,91 @@ def test_execute_trajectory_tracks_the_plan_instead_of_applying_the_controls(pol
             if world.state.done:
                 break
     assert differs >= 5
+
+
+class PlannedPolicy:
+    """The real policy's observation spec, but a plan and controls the test chooses (the driver is under test)."""
+
+    def __init__(self, policy, trajectory, steer=0.0, throttle=0.0, brake=0.0):
+        self.observation_spec = policy.observation_spec
+        self.output = PolicyOutput(np.asarray(trajectory, np.float32), steer, throttle, brake)
+
+    def act(self, observation, style=0.0):
+        return self.output
+
+
+def _plan(speed_mps: float, lateral_m_per_step2: float = 0.0, decel_mps2: float = 0.0) -> np.ndarray:
+    """A 1 s plan in the ego frame at 0.1 s steps: forward at `speed_mps` (slowing by `decel_mps2`), curving
+    sideways by lateral_m_per_step2 * k**2 at step k (+ = left)."""
+    k = np.arange(1, 11, dtype=np.float64)
+    t = 0.1 * k
+    x = speed_mps * t - 0.5 * decel_mps2 * t ** 2
+    return np.stack([x, lateral_m_per_step2 * k ** 2], axis=1)
+
+
+def _tracked(policy, scenario: str, trajectory, **controls):
+    with World(scenario) as world:
+        world.reset(seed=3)
+        driver = PolicyDriver(PlannedPolicy(policy, trajectory, **controls), execute="trajectory")
+        driver.reset(world, 3)
+        return driver.act(world), world.ego.speed
+
+
+@pytest.mark.parametrize("scenario", ["straight", "right_turn"])  # ego heading 0 and pi/2: the plan is in the ego frame
+def test_tracking_a_plan_speeds_up_slows_down_and_steers_the_way_it_leads(policy, scenario):
+    ahead, v0 = _tracked(policy, scenario, _plan(16.0))
+    assert ahead.throttle > 0.2 and ahead.brake == 0.0 and abs(ahead.steer) < 0.02, ahead
+    slower, _ = _tracked(policy, scenario, _plan(1.0))
+    assert slower.brake > 0.1 and slower.throttle == 0.0, (slower, v0)
+    # a plan that goes nowhere (within 0.5 m in 1 s) means stop: brake, and no steering from two close points
+    stop, _ = _tracked(policy, scenario, np.tile([[0.02, 0.0]], (10, 1)))
+    assert stop.brake > 0.2 and stop.throttle == 0.0 and stop.steer == 0.0, stop
+    # the same start speed, a plan that decelerates: less throttle (its acceleration target is negative)
+    braking, _ = _tracked(policy, scenario, _plan(v0, decel_mps2=4.0))
+    steady, _ = _tracked(policy, scenario, _plan(v0))
+    assert (braking.throttle, -braking.brake) < (steady.throttle, -steady.brake), (braking, steady)
+    left, _ = _tracked(policy, scenario, _plan(v0, 0.02))
+    sharper, _ = _tracked(policy, scenario, _plan(v0, 0.05))
+    right, _ = _tracked(policy, scenario, _plan(v0, -0.02))
+    assert 0.02 < left.steer < sharper.steer and right.steer < -0.02, (left, sharper, right)
+    assert right.steer == pytest.approx(-left.steer, abs=0.02)
+
+
+def test_controls_mode_applies_the_policys_controls_clipped_to_their_ranges(policy):
+    with World("straight") as world:
+        world.reset(seed=3)
+        for given, applied in [((3.0, 2.0, -1.0), (1.0, 1.0, 0.0)), ((-3.0, -0.5, 4.0), (-1.0, 0.0, 1.0)),
+                               ((0.25, 0.5, 0.125), (0.25, 0.5, 0.125))]:
+            driver = PolicyDriver(PlannedPolicy(policy, _plan(8.0), *given))
+            driver.reset(world, 3)
+            action = driver.act(world)
+            assert (action.steer, action.throttle, action.brake) == applied
+            assert len(driver.step_times_s) == 1 and 0.0 < driver.step_times_s[0] < 5.0
+
+
+def test_reset_forgets_the_last_plan(policy):
+    driver = PolicyDriver(policy, show_extremes=True)
+    with World("straight") as world:
+        world.reset(seed=3)
+        driver.reset(world, 3)
+        driver.act(world)
+        assert driver.last_trajectory is not None and set(driver.extreme_trajectories) == {-1.0, 1.0}
+        driver.reset(world, 4)
+        assert driver.last_trajectory is None and driver.extreme_trajectories == {}
+
+
+@pytest.mark.parametrize("value, message", [
+    (1.5, "style must be in [-1, 1], got 1.5"), (-1.01, "style must be in [-1, 1], got -1.01"),
+    (float("nan"), "style must be in [-1, 1], got nan"), ("fast", "style must be a number in [-1, 1], got 'fast'"),
+])
+def test_a_style_outside_the_knob_is_refused_by_name(value, message):
+    with pytest.raises(UserError) as err:
+        check_style(value)
+    assert str(err.value) == message
+    assert check_style(1.0) == 1.0 and check_style(-1.0) == -1.0 and check_style("0.25") == 0.25
+
+
+def test_an_unknown_execute_mode_is_refused_by_name(policy):
+    with pytest.raises(UserError) as err:
+        PolicyDriver(policy, execute="plan")
+    assert str(err.value) == "--execute must be one of controls, trajectory, got 'plan'"
