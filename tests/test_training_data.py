@@ -79,7 +79,7 @@ import pyarrow as pa  # noqa: E402
 import pyarrow.parquet as pq  # noqa: E402
 
 from training.data import (  # noqa: E402
-    PreferencePairs, control_window, load_sample_scores, read_episode_samples, split_dataset,
+    PreferencePairs, control_window, correction_sample_weights, load_sample_scores, read_episode_samples, split_dataset,
     style_class_thresholds, style_classes,
 )
 from training.errors import DatasetError  # noqa: E402
@@ -179,6 +179,14 @@ def test_a_dagger_rows_trajectory_target_ends_where_the_policys_own_action_moved
     executed = ["label", "label", "policy", "policy", "label", "label", "label", "perturbed"]
     columns = _columns(8, valid=[3, 3, 3, 3, 3, 3, 1, 0])
     columns["executed_action"] = pa.array(executed, pa.string())
+    # what moved the car: the label itself except on the policy's two rows (and DART's noise on the last)
+    labels = np.stack([columns[c].to_numpy() for c in ("steer", "throttle", "brake")], axis=1)
+    moved = labels.copy()
+    moved[2] += [0.0, 0.5, -0.25]
+    moved[3] += [0.1, 0.0, 0.0]
+    moved[7] += [0.0, 0.0, 0.9]
+    for k, name in enumerate(("executed_steer", "executed_throttle", "executed_brake")):
+        columns[name] = pa.array(moved[:, k].astype(np.float32))
     root = _write_data(tmp_path / "data", [("straight__policy__s000000", columns),
                                            ("straight__mixed__s000001", _columns(4, valid=[3, 2, 1, 0]))])
     data = load_episode_dataset(root)
@@ -189,6 +197,36 @@ def test_a_dagger_rows_trajectory_target_ends_where_the_policys_own_action_moved
     assert data.trajectory_valid[8:].tolist() == [3, 2, 1, 0]
     # the control labels (the shadow expert's) stay targets on every row
     assert data.controls.shape == (12, 3) and np.isfinite(data.controls).all()
+    # how wrong the policy was by its expert, on the policy's rows only (not DART's perturbed one)
+    np.testing.assert_allclose(data.label_disagreement, [0, 0, 0.5, 0.1, 0, 0, 0, 0, 0, 0, 0, 0], atol=1e-6)
+    assert data.label_disagreement.dtype == np.float32
+
+
+def test_dagger_corrections_are_drawn_as_often_as_their_weight_says(tmp_path):
+    rows = 40
+    columns = _columns(rows, valid=np.zeros(rows))
+    executed = ["policy"] * rows
+    moved = np.stack([columns[c].to_numpy() for c in ("steer", "throttle", "brake")], axis=1).copy()
+    moved[:4, 2] += 0.5  # rows 0-3: the expert braked 0.5 harder than the policy did (corrections)
+    moved[4:8, 2] += 0.2  # rows 4-7: a smaller disagreement, under the 0.3 threshold
+    columns["executed_action"] = pa.array(executed, pa.string())
+    for k, name in enumerate(("executed_steer", "executed_throttle", "executed_brake")):
+        columns[name] = pa.array(moved[:, k].astype(np.float32))
+    data = load_episode_dataset(_write_data(tmp_path / "data", [("straight__policy__s000000", columns)]))
+    samples = np.arange(rows)
+    weights = correction_sample_weights(data, samples, weight=9.0, threshold=0.3)
+    assert weights.tolist() == [9.0] * 4 + [1.0] * 36
+    assert correction_sample_weights(data, samples, weight=1.0, threshold=0.3) is None  # uniform: as before
+    assert correction_sample_weights(data, samples[4:], weight=9.0, threshold=0.3) is None  # no correction there
+    draws = lambda w: np.concatenate([BatchSampler(data, samples, None, 64, 0, 2, seed=3, sample_weights=w).plan(step)
+                                      .samples for step in range(200)])
+    weighted, uniform = draws(weights), draws(None)
+    # 4 corrections of weight 9 among 36 rows of weight 1: half the draws (36 / 72), against 4 / 40 uniformly
+    assert 0.45 < np.isin(weighted, samples[:4]).mean() < 0.55 and 0.07 < np.isin(uniform, samples[:4]).mean() < 0.13
+    assert set(np.unique(weighted)) == set(samples)  # every row is still drawn
+    np.testing.assert_array_equal(draws(weights), weighted)  # a pure function of (seed, step)
+    with pytest.raises(DatasetError):
+        BatchSampler(data, samples, None, 64, 0, 2, seed=3, sample_weights=np.zeros(rows))
 
 
 def test_a_spec_entry_without_dtype_reads_float32(tmp_path):
@@ -369,8 +407,7 @@ def test_pairs_that_cannot_be_used_are_one_line_errors(small, tmp_path):
     bad_label = _write_pairs(tmp_path / "bad.parquet", [(e2, 0, e0, 1, 2.0)])
     with pytest.raises(DatasetError) as err:
         load_pairs(bad_label, small)
-    text = _error(err)  # scoring's message, first line (scoring shows the value as numpy repr: np.float64(2.0))
-    assert text.startswith(f"{bad_label}: column 'label' has ") and "2.0) at row 0; use 1" in text
+    assert _error(err).startswith(f"{bad_label}: column 'label' has 2.0 at row 0; use 1")  # scoring's first line
 
 
 def test_loaded_pairs_have_the_documented_dtypes(small, tmp_path):

@@ -9,6 +9,7 @@ YAML file may start from one with `preset: NAME` and override any field.
 from __future__ import annotations
 
 import dataclasses
+import math
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -64,6 +65,12 @@ class StageConfig:
     pair_fraction: share of the batch that is the two samples of preference pairs; the
         rest are extra random samples for the imitation loss. Variants without a learnt
         style draw random samples only.
+    correction_weight, correction_threshold: the random samples draw a DAgger *correction*
+        (a row a trained policy drove whose expert label differs from what the policy did by more
+        than correction_threshold in any control, `EpisodeDataset.label_disagreement`)
+        correction_weight times as often as any other row. These are the states where the policy
+        was wrong, e.g. the expert brakes 1.0 where the policy kept 0.2; 1 (the default) draws
+        every row alike, as before.
     learning_rate, weight_decay: AdamW (paper: 5e-5, 1e-4).
     warmup_steps: linear learning-rate warm-up, then constant (constant as the reference;
         a schedule that does not depend on max_steps lets `--resume --max-steps` extend a run
@@ -123,6 +130,8 @@ class StageConfig:
 
     batch_size: int = 64
     pair_fraction: float = 0.5
+    correction_weight: float = 1.0
+    correction_threshold: float = 0.3
     learning_rate: float = 5e-4
     weight_decay: float = 1e-4
     warmup_steps: int = 200
@@ -172,6 +181,11 @@ class StageConfig:
                "image_channels", f"must be a non-empty list of positive integers, got {list(self.image_channels)!r}")
         _check(0.0 <= self.dropout < 1.0, "dropout", f"must be in [0, 1), got {self.dropout!r}")
         _check(0.0 < self.pair_fraction <= 1.0, "pair_fraction", f"must be in (0, 1], got {self.pair_fraction!r}")
+        _check(isinstance(self.correction_weight, (int, float)) and math.isfinite(self.correction_weight)
+               and self.correction_weight >= 1.0, "correction_weight",
+               f"must be a number >= 1, got {self.correction_weight!r}")
+        _check(isinstance(self.correction_threshold, (int, float)) and 0.0 <= self.correction_threshold < 2.0,
+               "correction_threshold", f"must be in [0, 2), got {self.correction_threshold!r}")
         _check(0.0 < self.val_fraction < 1.0, "val_fraction", f"must be in (0, 1), got {self.val_fraction!r}")
         for name in ("pref_weight", "kl_weight", "weight_decay", "grad_clip_norm"):
             value = getattr(self, name)

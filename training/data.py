@@ -36,6 +36,7 @@ EPISODES_FORMAT = "stage-sumo-episodes"
 CONTROL_COLUMNS = ("steer", "throttle", "brake")
 TIE_LABEL = 0.5
 EXECUTED_ACTION_COLUMN = "executed_action"
+EXECUTED_CONTROL_COLUMNS = ("executed_steer", "executed_throttle", "executed_brake")
 POLICY_EXECUTED = "policy"
 """`executed_action` of a DAgger row: the policy's action moved the car, the label is the shadow expert's."""
 
@@ -54,6 +55,9 @@ class EpisodeDataset:
     control_window: np.ndarray  # [N, T, 3] float32
     episode_ids: list[str]
     episode_offsets: np.ndarray  # [E + 1]
+    label_disagreement: np.ndarray | None = None
+    """[N] float32: on rows a trained policy executed (DAgger), the largest |label - executed| over the three
+    controls, i.e. how wrong the policy was there by its shadow expert; 0 on every other row. None: all 0."""
 
     @property
     def num_samples(self) -> int:
@@ -195,6 +199,7 @@ def load_episode_dataset(data_dir: str | Path) -> EpisodeDataset:
     columns = ["step", *CONTROL_COLUMNS, target["column"], "target_valid"] + [e["column"] for e in spec.values()]
     parts: dict[str, list[np.ndarray]] = {name: [] for name in spec}
     trajectories, valids, controls, windows, episode_ids, lengths = [], [], [], [], [], []
+    disagreements: list[np.ndarray] = []
     for entry in manifest["episodes"]:
         if not isinstance(entry, dict) or "episode_id" not in entry or "file" not in entry:
             raise DatasetError(f"{data_dir / 'manifest.json'}: every episode needs 'episode_id' and 'file'")
@@ -204,7 +209,7 @@ def load_episode_dataset(data_dir: str | Path) -> EpisodeDataset:
         _require_columns(file, columns, f"dataset format {EPISODES_FORMAT}")
         # Files from before recovery data have no executed_action column: they executed their labels.
         recovery = EXECUTED_ACTION_COLUMN in pq.read_schema(file).names
-        table = _read_columns(file, columns + [EXECUTED_ACTION_COLUMN] * recovery)
+        table = _read_columns(file, columns + ([EXECUTED_ACTION_COLUMN, *EXECUTED_CONTROL_COLUMNS] if recovery else []))
         rows = table.num_rows
         if rows == 0:
             continue  # an empty episode contributes nothing; the split checks that enough remain
@@ -224,9 +229,16 @@ def load_episode_dataset(data_dir: str | Path) -> EpisodeDataset:
             raise DatasetError(f"{file}: column {target['column']!r} has NaN or infinite values")
         trajectories.append(trajectory)
         valid = np.clip(table.column("target_valid").to_numpy().astype(np.int64), 0, steps_ahead)
+        disagreement = np.zeros(rows, np.float32)
         if recovery:
-            valid = expert_consistent_valid(valid, table.column(EXECUTED_ACTION_COLUMN).to_numpy(zero_copy_only=False))
+            executed_action = table.column(EXECUTED_ACTION_COLUMN).to_numpy(zero_copy_only=False)
+            valid = expert_consistent_valid(valid, executed_action)
+            executed = np.stack([table.column(c).to_numpy().astype(np.float32) for c in EXECUTED_CONTROL_COLUMNS], axis=1)
+            labels = np.stack([table.column(c).to_numpy().astype(np.float32) for c in CONTROL_COLUMNS], axis=1)
+            disagreement = np.where(np.asarray(executed_action) == POLICY_EXECUTED,
+                                    np.abs(labels - executed).max(axis=1), 0.0).astype(np.float32)
         valids.append(valid)
+        disagreements.append(disagreement)
         control = np.stack([table.column(c).to_numpy().astype(np.float32) for c in CONTROL_COLUMNS], axis=1)
         if not np.isfinite(control).all():
             raise DatasetError(f"{file}: columns steer/throttle/brake have NaN or infinite values")
@@ -249,6 +261,7 @@ def load_episode_dataset(data_dir: str | Path) -> EpisodeDataset:
         control_window=np.concatenate(windows),
         episode_ids=episode_ids,
         episode_offsets=np.concatenate([[0], np.cumsum(lengths)]).astype(np.int64),
+        label_disagreement=np.concatenate(disagreements),
     )
 
 
@@ -427,7 +440,9 @@ class BatchSampler:
 
     def __init__(self, dataset: EpisodeDataset, samples: np.ndarray, pairs: PreferencePairs | None,
                  batch_size: int, pairs_per_batch: int, latent_dim: int, seed: int,
-                 rank: int = 0, world_size: int = 1):
+                 rank: int = 0, world_size: int = 1, sample_weights: np.ndarray | None = None):
+        """`sample_weights` ([len(samples)], > 0): the random samples are drawn in proportion to them
+        (`correction_sample_weights`); None draws them uniformly (the exact draws of a run without weights)."""
         if len(samples) == 0:
             raise DatasetError(f"{dataset.data_dir}: the training split is empty")
         if batch_size < world_size:
@@ -441,13 +456,23 @@ class BatchSampler:
         self.seed = seed
         self.rank = rank
         self.world_size = world_size
+        self._cumulative = None
+        if sample_weights is not None:
+            weights = np.asarray(sample_weights, dtype=np.float64)
+            if weights.shape != (len(samples),) or not (np.isfinite(weights).all() and (weights > 0).all()):
+                raise DatasetError("sample_weights must be one finite weight > 0 per training sample")
+            self._cumulative = np.cumsum(weights) / weights.sum()
 
     def plan(self, step: int) -> BatchPlan:
         rng = np.random.default_rng([self.seed, step, 11])
         pair_rows = np.zeros(0, dtype=np.int64)
         if self.pairs is not None:
             pair_rows = rng.integers(0, len(self.pairs), size=self.pairs_per_batch)
-        random_samples = self.samples[rng.integers(0, len(self.samples), size=self.random_per_batch)]
+        if self._cumulative is None:
+            random_samples = self.samples[rng.integers(0, len(self.samples), size=self.random_per_batch)]
+        else:
+            drawn = np.searchsorted(self._cumulative, rng.random(self.random_per_batch), side="right")
+            random_samples = self.samples[np.minimum(drawn, len(self.samples) - 1)]
         noise_rng = np.random.default_rng([self.seed, step, 13])
         noise_a = noise_rng.standard_normal((self.pairs_per_batch, self.latent_dim), dtype=np.float32)
         noise_b = noise_rng.standard_normal((self.pairs_per_batch, self.latent_dim), dtype=np.float32)
@@ -467,6 +492,18 @@ class BatchSampler:
             global_pairs=len(pair_rows),
             global_trajectory_points=int(self.dataset.trajectory_valid[global_all].sum()),
         )
+
+
+def correction_sample_weights(dataset: EpisodeDataset, samples: np.ndarray, weight: float,
+                              threshold: float) -> np.ndarray | None:
+    """The `BatchSampler` weights of `StageConfig.correction_weight`: `weight` on the DAgger corrections among
+    `samples` (label_disagreement > threshold), 1 elsewhere; None when nothing is weighted (uniform draws)."""
+    if weight == 1.0 or dataset.label_disagreement is None:
+        return None
+    corrections = dataset.label_disagreement[samples] > threshold
+    if not corrections.any():
+        return None
+    return np.where(corrections, float(weight), 1.0)
 
 
 def read_episode_samples(path: str | Path, observation_spec: Mapping[str, Mapping],

@@ -32,6 +32,7 @@ from training.data import (
     DatasetSplit,
     EpisodeDataset,
     PreferencePairs,
+    correction_sample_weights,
     load_episode_dataset,
     load_pairs,
     load_sample_scores,
@@ -443,7 +444,10 @@ def _train(data_dir: Path, pairs_path: Path | None, scores_path: Path | None, ou
             model, device_ids=[device.index] if device.type == "cuda" else None)
     sampler = BatchSampler(dataset, split.train_samples, split.train_pairs, config.batch_size,
                            config.pairs_per_batch(pairs is not None), config.latent_dim, config.seed,
-                           group.rank, group.world_size)
+                           group.rank, group.world_size,
+                           sample_weights=correction_sample_weights(dataset, split.train_samples,
+                                                                    config.correction_weight,
+                                                                    config.correction_threshold))
 
     metrics_path = out_dir / METRICS_FILE
     if group.is_main:
