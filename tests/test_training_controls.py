@@ -95,9 +95,11 @@ def test_init_from_starts_from_the_checkpoints_weights_and_normalisation(synthet
     first = tmp_path / "round0"
     train(synthetic_data.data_dir, synthetic_data.pairs_path, first, tiny_config(max_steps=10), progress=False)
     warm = tmp_path / "round1"
-    # a vanishing learning rate: the warm-started run must still hold the weights it started from
-    train(synthetic_data.data_dir, synthetic_data.pairs_path, warm, tiny_config(max_steps=10, learning_rate=1e-12),
-          progress=False, init_from=first / "last.pt")
+    # a vanishing learning rate: the warm-started run must still hold the weights it started from; what it
+    # draws (correction_weight) may differ from the first run, the network may not
+    train(synthetic_data.data_dir, synthetic_data.pairs_path, warm,
+          tiny_config(max_steps=10, learning_rate=1e-12, correction_weight=2.0), progress=False,
+          init_from=first / "last.pt")
     a, b = load_checkpoint(first / "last.pt"), load_checkpoint(warm / "last.pt")
     for name, tensor in a["model_state"].items():
         torch.testing.assert_close(tensor, b["model_state"][name], rtol=0, atol=1e-8)
