@@ -28,7 +28,10 @@ case "$module" in
   training/data.py)                   tests=(tests/test_training_data.py) ;;  # the model tests train: minutes per mutant
   stage_sumo/drivers/policy.py)       tests=(tests/test_drive_policy.py) ;;
   stage_sumo/sim/world.py)            tests=(tests/test_core_world.py tests/test_core_junctions.py) ;;
-  stage_sumo/observations/builder.py) tests=(tests/test_core_observations.py tests/test_observation_equivalence.py) ;;  # the equivalence test checks every array against the reference builder
+  # builder: the equivalence test checks every array against the reference builder; its default-size left-turn and
+  # straight cases suffice for a mutant (~5 s instead of ~45 s for all four networks and both sizes)
+  stage_sumo/observations/builder.py) tests=(tests/test_core_observations.py tests/test_observation_equivalence.py
+                                             -k "not other and not signal_cross and not (right_turn and default)") ;;
   *) echo "mutation_test.sh: no test list for '$module' (add one to this script)" >&2; exit 2 ;;
 esac
 [[ -f "$repo/$module" ]] || { echo "mutation_test.sh: $module does not exist" >&2; exit 2; }
