@@ -7,19 +7,24 @@
 #      train -> select. From round MAP_ROUND on, the data also grows on generated maps (a fresh map
 #      of each family per episode seed: clean, DART and DAgger episodes), so the later rounds learn
 #      roads beyond the three fixed ones once the policy drives those well
-#   5. bundle the round whose best.pt drives best on a wider validation set (5 styles, fixed + generated maps)
+#   5. compare the rounds' best.pt on a wider validation set (5 styles, fixed + generated maps); then a
+#      corrections round: the last round's data again, warm-started from the best round so far, with
+#      DAgger corrections (rows where the policy was wrong by its expert) drawn CORRECTION_WEIGHT times
+#      as often (StageConfig.correction_weight); compared with the others, and the best round is bundled
 # Every stage resumes (collect skips finished episodes, train/select skip what is done), so an
 # interrupted run is continued by running the same command again.
 # Usage: scripts/train_bundled_model.sh [RUN_DIR]
 # env: EPISODES (clean, per scenario), NOISY_EPISODES, DAGGER_EPISODES, DAGGER_ROUNDS, PAIRS,
 #      MAX_STEPS, DAGGER_STEPS, SELECT_SEEDS, SELECT_CANDIDATES, WORKERS, BUNDLE (0: stop before bundling),
-#      MAP_ROUND, MAP_EPISODES, MAP_NOISY_EPISODES, MAP_DAGGER_EPISODES (per family)
+#      MAP_ROUND, MAP_EPISODES, MAP_NOISY_EPISODES, MAP_DAGGER_EPISODES (per family),
+#      CORRECTION_WEIGHT (1: no corrections round), CORRECTION_THRESHOLD
+# The bundled model (DAGGER_ROUNDS=4) is the corrections round, round 5 (its run named the folder ckpt5c).
 set -euo pipefail
 RUN=${1:-runs/bundled}
 EPISODES=${EPISODES:-60}
 NOISY_EPISODES=${NOISY_EPISODES:-40}
 DAGGER_EPISODES=${DAGGER_EPISODES:-30}
-DAGGER_ROUNDS=${DAGGER_ROUNDS:-3}
+DAGGER_ROUNDS=${DAGGER_ROUNDS:-4}
 MAP_ROUND=${MAP_ROUND:-3}
 MAP_EPISODES=${MAP_EPISODES:-20}
 MAP_NOISY_EPISODES=${MAP_NOISY_EPISODES:-10}
@@ -31,6 +36,8 @@ DAGGER_STEPS=${DAGGER_STEPS:-3000}
 SELECT_SEEDS=${SELECT_SEEDS:-2}
 SELECT_CANDIDATES=${SELECT_CANDIDATES:-4}
 BUNDLE=${BUNDLE:-1}
+CORRECTION_WEIGHT=${CORRECTION_WEIGHT:-3}
+CORRECTION_THRESHOLD=${CORRECTION_THRESHOLD:-0.3}
 WORKERS=${WORKERS:-2}
 export OMP_NUM_THREADS=${OMP_NUM_THREADS:-1} MKL_NUM_THREADS=${MKL_NUM_THREADS:-1}
 mkdir -p "$RUN"
@@ -48,8 +55,8 @@ stamp "collect DART recovery data"
 stage-sumo collect --driver mixed --scenario all --episodes "$NOISY_EPISODES" --seed 1 --out "$RUN/data" \
     --noise 0.1 --noise-steer 0.06 --noise-correlation-s 0.5 --workers "$WORKERS" --no-progress
 
-train_round() {  # $1 = round, $2 = init checkpoint or ""
-    local round=$1 init=$2 steps=$MAX_STEPS
+train_round() {  # $1 = round, $2 = init checkpoint or "", $3 = config (default: the cpu preset)
+    local round=$1 init=$2 config=${3:-cpu} steps=$MAX_STEPS
     local ckpt="$RUN/ckpt$round"
     if [ -f "$ckpt/selection.json" ]; then  # trained and selected in an earlier run; later rounds added data
         stamp "round $round: done before ($ckpt/selection.json), skipped"
@@ -65,7 +72,7 @@ train_round() {  # $1 = round, $2 = init checkpoint or ""
         stage-sumo train "$RUN/data" --pairs "$RUN/pairs$round/pairs.parquet" --out "$ckpt" --resume \
             --max-steps "$steps" --no-progress
     else
-        stage-sumo train "$RUN/data" --pairs "$RUN/pairs$round/pairs.parquet" --out "$ckpt" --config cpu --seed 0 \
+        stage-sumo train "$RUN/data" --pairs "$RUN/pairs$round/pairs.parquet" --out "$ckpt" --config "$config" --seed 0 \
             --max-steps "$steps" ${init:+--init-from "$init"} --no-progress
     fi
     stamp "round $round: closed-loop selection"
@@ -95,21 +102,34 @@ for round in $(seq 1 "$DAGGER_ROUNDS"); do
     fi
     train_round "$round" "$previous"
 done
-if [ "$BUNDLE" = 1 ]; then
+compare_rounds() {  # $1 = last round; sets BEST, the round whose best.pt drives best
     # Each round's best.pt was picked among its own snapshots on 18 validation episodes; the rounds are
     # compared on a wider validation set (every style of the sweep, the fixed maps and generated ones),
-    # because one episode more or less is 5 points on 18 and the rounds differ by less.
+    # because one episode more or less is 5 points on 18 and the rounds differ by less. Earlier rounds'
+    # episodes come from the selection cache.
     mkdir -p "$RUN/final/snapshots"
-    for round in $(seq 0 "$DAGGER_ROUNDS"); do
+    for round in $(seq 0 "$1"); do
         cp "$RUN/ckpt$round/best.pt" "$RUN/final/snapshots/step_$(printf %06d "$round").pt"
     done
-    stamp "final: the rounds' best.pt compared on the fixed and generated maps"
+    stamp "final: rounds 0-$1 compared on the fixed and generated maps"
     stage-sumo select "$RUN/final" --seeds "$SELECT_SEEDS" --styles=-1,-0.5,0,0.5,1 \
         --scenario "left_turn,right_turn,straight,$MAPS" --workers "$WORKERS" --no-progress
-    best=$(python -c 'import json, re, sys
+    BEST=$(python -c 'import json, re, sys
 report = json.load(open(sys.argv[1]))
 print(int(re.search(r"step_(\d+)[.]pt$", report["best"]["checkpoint"]).group(1)))' "$RUN/final/selection.json")
-    stamp "bundling round $best"
-    python "$(dirname "$0")/bundle_model.py" "$RUN" "$RUN/ckpt$best" "$RUN/pairs$best"
+}
+
+if [ "$BUNDLE" = 1 ]; then
+    compare_rounds "$DAGGER_ROUNDS"
+    if [ "$CORRECTION_WEIGHT" != 1 ]; then
+        corrections=$((DAGGER_ROUNDS + 1))
+        printf 'preset: cpu\ncorrection_weight: %s\ncorrection_threshold: %s\n' "$CORRECTION_WEIGHT" \
+            "$CORRECTION_THRESHOLD" > "$RUN/corrections.yaml"
+        stamp "round $corrections: corrections x$CORRECTION_WEIGHT, warm start from round $BEST"
+        train_round "$corrections" "$RUN/ckpt$BEST/best.pt" "$RUN/corrections.yaml"
+        compare_rounds "$corrections"
+    fi
+    stamp "bundling round $BEST"
+    python "$(dirname "$0")/bundle_model.py" "$RUN" "$RUN/ckpt$BEST" "$RUN/pairs$BEST"
 fi
 stamp "done"
