@@ -226,7 +226,7 @@ def test_bundled_model_records_its_training_episodes():
 
     seen = methods.training_episodes(BUNDLED_MODEL)
     summary = json.loads(BUNDLED_MODEL.with_suffix(".json").read_text())
-    assert len(seen) == summary["data"]["counts"]["episodes"] == 690  # every episode it was trained/validated on
+    assert len(seen) == summary["data"]["counts"]["episodes"] == 810  # every episode it was trained/validated on
     first = plan_jobs(CollectConfig(driver="mixed", scenarios=("straight",), episodes=1, seed=0, out=BUNDLED_MODEL))[0]
     assert ("straight", first.seed) in seen  # the first episode of scripts/train_bundled_model.sh
     bundled = methods.resolve_methods(None, None, None)
