@@ -142,11 +142,11 @@ def expert_consistent_valid(valid: np.ndarray, executed_action: np.ndarray) -> n
     target and a takeover row keeps the points up to the policy's next step. Its control labels are kept.
     """
     valid = np.asarray(valid, dtype=np.int64)
-    by_label = np.asarray(executed_action) != POLICY_EXECUTED
-    run = np.zeros(len(by_label) + 1, dtype=np.int64)  # run[t]: label-executed steps from t on, in a row
-    for t in range(len(by_label) - 1, -1, -1):
-        run[t] = run[t + 1] + 1 if by_label[t] else 0
-    return np.minimum(valid, run[:-1])
+    steps = np.arange(len(valid))
+    # the first policy-executed step at or after t (the episode's length if none): run[t] = that - t
+    policy_steps = np.where(np.asarray(executed_action) == POLICY_EXECUTED, steps, len(valid))
+    next_policy = np.minimum.accumulate(policy_steps[::-1])[::-1]
+    return np.minimum(valid, next_policy - steps)
 
 
 def _fixed_list_to_numpy(column: pa.ChunkedArray, rows: int, shape: tuple[int, ...], dtype: str,
@@ -165,8 +165,9 @@ def _fixed_list_to_numpy(column: pa.ChunkedArray, rows: int, shape: tuple[int, .
     return flat.astype(dtype, copy=False).reshape((rows, *shape))
 
 
-def _require_columns(path: Path, columns, format_hint: str) -> None:
-    """A readable Parquet file that holds every named column, or a DatasetError naming file and column."""
+def _require_columns(path: Path, columns, format_hint: str) -> set[str]:
+    """A readable Parquet file that holds every named column, or a DatasetError naming file and column.
+    Returns every column name of the file (the optional ones are read when present)."""
     try:
         names = set(pq.read_schema(path).names)
     except (pa.ArrowException, OSError) as err:
@@ -174,6 +175,7 @@ def _require_columns(path: Path, columns, format_hint: str) -> None:
     missing = [c for c in columns if c not in names]
     if missing:
         raise DatasetError(f"{path}: column {missing[0]!r} is missing ({format_hint})")
+    return names
 
 
 RECOLLECT_HINT = "run the same `stage-sumo collect` again: it re-records episode files that fail their checksum"
@@ -206,9 +208,9 @@ def load_episode_dataset(data_dir: str | Path) -> EpisodeDataset:
         file = data_dir / entry["file"]
         if not file.is_file():
             raise DatasetError(f"{file}: listed in the manifest but missing")
-        _require_columns(file, columns, f"dataset format {EPISODES_FORMAT}")
+        names = _require_columns(file, columns, f"dataset format {EPISODES_FORMAT}")
         # Files from before recovery data have no executed_action column: they executed their labels.
-        recovery = EXECUTED_ACTION_COLUMN in pq.read_schema(file).names
+        recovery = EXECUTED_ACTION_COLUMN in names
         table = _read_columns(file, columns + ([EXECUTED_ACTION_COLUMN, *EXECUTED_CONTROL_COLUMNS] if recovery else []))
         rows = table.num_rows
         if rows == 0:
