@@ -270,3 +270,68 @@ def test_the_bundled_model_loads_into_the_network_its_config_describes():
     action = {"trajectory": first.trajectory.astype(np.float64),
               "controls": np.stack([first.steer, first.throttle, first.brake], axis=-1)}
     assert np.all(np.isfinite(policy.encode_style(observation, action)))
+
+
+def _random_observation(spec, batch, generator):
+    return {name: (torch.randint(0, 2, (batch, *entry["shape"]), generator=generator).float()
+                   if entry["dtype"] == "uint8" else torch.randn(batch, *entry["shape"], generator=generator))
+            for name, entry in spec.items()}
+
+
+@pytest.mark.parametrize("signals", [False, True])
+def test_hide_ego_motion_removes_exactly_the_ego_motion_from_what_the_policy_sees(signals):
+    """The copycat fix: the ego's accel, yaw rate and past cannot move the policy's output; its speed,
+    its current history entry, the other vehicles' past and the modality encoder's inputs still can."""
+    from stage_sumo.observations.spec import ObservationConfig, observation_spec
+
+    spec = observation_spec(ObservationConfig(traffic_signals=signals))
+    names = [name.strip() for name in spec["ego"]["description"].split(":", 1)[1].split(",")]
+    accel, yaw, speed = (names.index(name) for name in ("accel_mps2", "yaw_rate_radps", "speed_mps"))
+    generator = torch.Generator().manual_seed(0)
+    base = _random_observation(spec, 4, generator)
+
+    def changed(observation, edit):
+        edited = {k: v.clone() for k, v in observation.items()}
+        edit(edited)
+        return edited
+
+    edits = {
+        "accel": lambda o: o["ego"].__setitem__((slice(None), accel), 5.0),
+        "yaw rate": lambda o: o["ego"].__setitem__((slice(None), yaw), -5.0),
+        "ego past": lambda o: o["history"].__setitem__((slice(None), 0, slice(0, -1)), 4.0),
+        "speed": lambda o: o["ego"].__setitem__((slice(None), speed), 5.0),
+        "ego now": lambda o: o["history"].__setitem__((slice(None), 0, -1), 4.0),
+        "vehicle past": lambda o: o["history"].__setitem__((slice(None), 1, slice(0, -1)), 4.0),
+    }
+    hidden = {"accel", "yaw rate", "ego past"}
+    for hide in (False, True):
+        config = tiny_config(variant="bc", hide_ego_motion=hide)
+        torch.manual_seed(0)
+        model = StagePolicyModel(config, spec).eval()
+        with torch.no_grad():
+            reference = model(base)
+            for what, edit in edits.items():
+                output = model(changed(base, edit))
+                same = torch.equal(output.controls, reference.controls) and \
+                    torch.equal(output.trajectory, reference.trajectory)
+                assert same == (hide and what in hidden), (hide, what)
+    # the style encoder (training mode only) still reads the ego's accel
+    config = tiny_config(variant="stage", hide_ego_motion=True)
+    model = StagePolicyModel(config, spec).eval()
+    action = {"trajectory": torch.randn(4, config.chunk_size, 2, generator=generator),
+              "controls": torch.randn(4, config.chunk_size, 3, generator=generator)}
+    with torch.no_grad():
+        style = model(base, action=action).style_value
+        assert not torch.equal(model(changed(base, edits["accel"]), action=action).style_value, style)
+
+
+def test_hide_ego_motion_refuses_a_spec_that_does_not_name_the_ego_motion(dataset):
+    with pytest.raises(ValueError, match="accel_mps2"):
+        StagePolicyModel(tiny_config(hide_ego_motion=True), dataset.observation_spec)
+
+
+def test_hide_ego_motion_is_validated_and_round_trips_through_the_config():
+    config = StageConfig.from_dict({**load_config("cpu").to_dict(), "hide_ego_motion": True}, source="test")
+    assert StageConfig.from_dict(config.to_dict(), source="round trip").hide_ego_motion is True
+    with pytest.raises(ConfigError, match="hide_ego_motion"):
+        StageConfig.from_dict({**config.to_dict(), "hide_ego_motion": "yes"}, source="test")

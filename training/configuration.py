@@ -51,6 +51,15 @@ class StageConfig:
     chunk_size: future trajectory points predicted (paper: 10 = 1 s); must equal the
         dataset's `target_spec` length. It is also the length of the control window
         (steer/throttle/brake at t..t+chunk_size-1) the modality encoder reads.
+    hide_ego_motion: the policy's observation tokens do not see the ego's own motion: the ego
+        vector's accel_mps2 and yaw_rate_radps and the ego's past in the history (its "now" stays).
+        They reveal the previous action, and a policy that reads them copies it instead of reacting
+        (the copycat / inertia problem of imitation from histories: Codevilla et al. 2019, Wen et al.
+        2020; ChauffeurNet drops the past motion out for the same reason). Measured on the round-5
+        model: on a right-turn approach where the expert brakes, zeroing the accel input alone turns
+        its brake 0.57 into throttle 0.14, i.e. it brakes because it is already braking. Applied in
+        training and at inference (the checkpoint's config); the style encoder still reads them.
+        Free for `--init-from` (same weights, other inputs).
 
     Loss (L = L_mae + pref_weight * L_pref + kl_weight * L_kl)
     ----
@@ -123,6 +132,7 @@ class StageConfig:
     modality_hidden_dim: int = 256
     modality_layers: int = 2
     chunk_size: int = 10
+    hide_ego_motion: bool = False
 
     pref_weight: float = 1.0
     kl_weight: float = 10.0
@@ -200,6 +210,8 @@ class StageConfig:
                f"must be auto, cpu, cuda or cuda:N, got {self.device!r}")
         _check(isinstance(self.include_tie_pairs, bool), "include_tie_pairs",
                f"must be true or false, got {self.include_tie_pairs!r}")
+        _check(isinstance(self.hide_ego_motion, bool), "hide_ego_motion",
+               f"must be true or false, got {self.hide_ego_motion!r}")
 
     # --- what the variant has: derived from `variant`, not fields (never in to_dict or a checkpoint's config)
     @property

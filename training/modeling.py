@@ -185,6 +185,36 @@ class ModalityEncoder(nn.Module):
         return ModalityPosterior(style_value, style_logits, mean, logvar)
 
 
+EGO_MOTION_FEATURES = ("accel_mps2", "yaw_rate_radps")
+"""Elements of the ego vector that `StageConfig.hide_ego_motion` hides (named in its spec description)."""
+
+
+def ego_motion_masks(observation_spec: Mapping[str, Mapping]) -> dict[str, torch.Tensor]:
+    """feature -> bool mask (its shape) of the elements that carry the ego's own motion: the ego vector's
+    `EGO_MOTION_FEATURES` and, in the history [entities, time, fields], entity 0 (the ego) at every
+    time but the last. Read from the spec's descriptions, so a spec that orders them otherwise is
+    masked right, and one that lacks them is an error rather than a silent no-op."""
+    masks = {}
+    ego = observation_spec.get("ego")
+    names = [] if ego is None else [n.strip() for n in str(ego.get("description", "")).split(":", 1)[-1].split(",")]
+    missing = [f for f in EGO_MOTION_FEATURES if f not in names]
+    if missing or len(names) != _numel(ego["shape"]):
+        raise ValueError(f"hide_ego_motion: the observation spec's ego vector does not list {', '.join(missing or EGO_MOTION_FEATURES)}"
+                         f" in its description ({ego and ego.get('description')!r})")
+    mask = torch.zeros(_numel(ego["shape"]), dtype=torch.bool)
+    mask[[names.index(f) for f in EGO_MOTION_FEATURES]] = True
+    masks["ego"] = mask.reshape(tuple(ego["shape"]))
+    history = observation_spec.get("history")
+    if history is not None:
+        shape = tuple(int(s) for s in history["shape"])
+        if len(shape) != 3 or "0 ego" not in str(history.get("description", "")):
+            raise ValueError(f"hide_ego_motion: the history is not [entities (0 = ego), time, fields]: {history!r}")
+        mask = torch.zeros(shape, dtype=torch.bool)
+        mask[0, :-1, :] = True
+        masks["history"] = mask
+    return masks
+
+
 class StagePolicyModel(nn.Module):
     """The policy: observation (+ style, z) -> future trajectory and current controls."""
 
@@ -236,6 +266,11 @@ class StagePolicyModel(nn.Module):
             self.modality_projection = nn.Linear(token_in, hidden)
             num_tokens += 1
         self.num_tokens = num_tokens
+        # hide_ego_motion: elements of the normalised inputs set to 0 (the training mean) before the
+        # encoders; buffers so they follow .to(device), not persistent so checkpoints are unchanged.
+        self.motion_masked = tuple(ego_motion_masks(observation_spec)) if config.hide_ego_motion else ()
+        for name in self.motion_masked:
+            self.register_buffer(f"motion_mask_{name}", ego_motion_masks(observation_spec)[name], persistent=False)
         self.token_position = nn.Parameter(torch.randn(num_tokens, hidden) * 0.02)
 
         encoder_layer = nn.TransformerEncoderLayer(hidden, config.num_heads, config.feedforward_dim, config.dropout,
@@ -257,6 +292,8 @@ class StagePolicyModel(nn.Module):
         tokens = [feature_map.flatten(2).transpose(1, 2)]
         for name, projection in self.vector_projections.items():
             values = observation[name]
+            if name in self.motion_masked:
+                values = values.masked_fill(getattr(self, f"motion_mask_{name}"), 0.0)
             if name in self.entity_features:
                 entities = projection(values.reshape(batch, values.shape[1], -1))
                 tokens.append(entities + self.entity_embeddings[name])

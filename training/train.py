@@ -300,7 +300,7 @@ def _check_initial(initial: dict, config: StageConfig, observation_spec: dict, p
     saved = StageConfig.from_dict(checkpoint_config_values(initial), source=str(path))
     free = set(RESUMABLE_FIELDS) | {"learning_rate", "warmup_steps", "seed", "eval_max_samples", "eval_max_pairs",
                                     "calibration_max_samples", "val_fraction", "pref_weight", "kl_weight", "dropout",
-                                    "correction_weight", "correction_threshold"}
+                                    "correction_weight", "correction_threshold", "hide_ego_motion"}
     for field in dataclasses.fields(StageConfig):
         if field.name not in free and getattr(saved, field.name) != getattr(config, field.name):
             raise ConfigError(f"{path}: field {field.name!r} is {getattr(saved, field.name)!r} in the checkpoint but "
