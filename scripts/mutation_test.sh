@@ -12,7 +12,9 @@
 # function in the test process, so CLI-subprocess tests would not count anyway), then prints
 # the killed-mutant score. Mutants named in scripts/mutation_equivalent.txt (equivalent ones,
 # each with its reason) are left out of the score.
-# Environment: MUTATION_WORKERS (default 2), MUTATION_KEEP=1 keeps the scratch folder.
+# Environment: MUTATION_WORKERS (default 2), MUTATION_KEEP=1 keeps the scratch folder,
+# MUTATION_SAMPLE=N runs a seeded uniform sample of N mutants (MUTATION_SEED, default 0) and prints the
+# score with its 95 % interval: for sim/world.py, whose ~900 mutants each take ~20-50 s of real SUMO.
 set -euo pipefail
 
 module=${1:?usage: scripts/mutation_test.sh MODULE [PYTEST_ARGS...]}
@@ -57,6 +59,26 @@ cd "$work"
 unset PYTHONPATH
 export SDL_VIDEODRIVER=dummy SDL_AUDIODRIVER=dummy OMP_NUM_THREADS=1 MKL_NUM_THREADS=1
 echo "mutation_test.sh: $module against ${tests[*]} (scratch: $work)"
+if [[ -n "${MUTATION_SAMPLE:-}" ]]; then
+    # Generate every mutant and the test map, run none: mutmut stops with "nothing matches" for a name
+    # that matches no mutant, after generating them all; then sample, and run those.
+    if mutmut run --max-children "${MUTATION_WORKERS:-2}" "__none__" > "$work/mutmut-run.log" 2>&1 \
+        || ! grep -q "nothing matches" "$work/mutmut-run.log"; then
+        tail -30 "$work/mutmut-run.log"; exit 1
+    fi
+    mutmut results --all true > "$work/mutmut-all.txt"
+    python "$repo/scripts/mutation_score.py" --sample "$MUTATION_SAMPLE" "${MUTATION_SEED:-0}" "$work/mutmut-all.txt" \
+        > "$work/sample.txt"
+    mapfile -t sample < "$work/sample.txt"
+    echo "mutation_test.sh: running ${#sample[@]} sampled mutants of $(wc -l < "$work/mutmut-all.txt")"
+    mutmut run --max-children "${MUTATION_WORKERS:-2}" "${sample[@]}" >> "$work/mutmut-run.log" 2>&1 \
+        || { tail -30 "$work/mutmut-run.log"; exit 1; }
+    mutmut results --all true > "$work/mutmut-all.txt"
+    python "$repo/scripts/mutation_score.py" --sampled "$work/sample.txt" "$work/mutmut-all.txt" \
+        "$repo/scripts/mutation_equivalent.txt"
+    echo "inspect a survivor: (cd $work && mutmut show NAME)   [with MUTATION_KEEP=1]"
+    exit 0
+fi
 mutmut run --max-children "${MUTATION_WORKERS:-2}" > "$work/mutmut-run.log" 2>&1 || { tail -30 "$work/mutmut-run.log"; exit 1; }
 mutmut export-cicd-stats > /dev/null
 mutmut results > "$work/mutmut-results.txt"
