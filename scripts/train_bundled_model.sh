@@ -10,14 +10,17 @@
 #   5. compare the rounds' best.pt on a wider validation set (5 styles, fixed + generated maps); then a
 #      corrections round: the last round's data again, warm-started from the best round so far, with
 #      DAgger corrections (rows where the policy was wrong by its expert) drawn CORRECTION_WEIGHT times
-#      as often (StageConfig.correction_weight); compared with the others, and the best round is bundled
+#      as often (StageConfig.correction_weight); compared with the others
+#   6. hidden-motion rounds (StageConfig.hide_ego_motion, the copycat fix): the best round so far retrained
+#      on the same data with the ego's own motion hidden from the policy, then HIDDEN_MOTION_ROUNDS - 1
+#      DAgger rounds of that policy; compared with the others, and the best round is bundled
 # Every stage resumes (collect skips finished episodes, train/select skip what is done), so an
 # interrupted run is continued by running the same command again.
 # Usage: scripts/train_bundled_model.sh [RUN_DIR]
 # env: EPISODES (clean, per scenario), NOISY_EPISODES, DAGGER_EPISODES, DAGGER_ROUNDS, PAIRS,
 #      MAX_STEPS, DAGGER_STEPS, SELECT_SEEDS, SELECT_CANDIDATES, WORKERS, BUNDLE (0: stop before bundling),
 #      MAP_ROUND, MAP_EPISODES, MAP_NOISY_EPISODES, MAP_DAGGER_EPISODES (per family),
-#      CORRECTION_WEIGHT (1: no corrections round), CORRECTION_THRESHOLD
+#      CORRECTION_WEIGHT (1: no corrections round), CORRECTION_THRESHOLD, HIDDEN_MOTION_ROUNDS (0: none)
 # The bundled model (DAGGER_ROUNDS=4) is the corrections round, round 5 (its run named the folder ckpt5c).
 set -euo pipefail
 RUN=${1:-runs/bundled}
@@ -38,6 +41,7 @@ SELECT_CANDIDATES=${SELECT_CANDIDATES:-4}
 BUNDLE=${BUNDLE:-1}
 CORRECTION_WEIGHT=${CORRECTION_WEIGHT:-3}
 CORRECTION_THRESHOLD=${CORRECTION_THRESHOLD:-0.3}
+HIDDEN_MOTION_ROUNDS=${HIDDEN_MOTION_ROUNDS:-2}
 WORKERS=${WORKERS:-2}
 export OMP_NUM_THREADS=${OMP_NUM_THREADS:-1} MKL_NUM_THREADS=${MKL_NUM_THREADS:-1}
 mkdir -p "$RUN"
@@ -80,9 +84,8 @@ train_round() {  # $1 = round, $2 = init checkpoint or "", $3 = config (default:
         --workers "$WORKERS" --no-progress
 }
 
-train_round 0 ""
-for round in $(seq 1 "$DAGGER_ROUNDS"); do
-    previous="$RUN/ckpt$((round - 1))/best.pt"
+dagger_collect() {  # $1 = round, $2 = the policy that drives (the previous round's best.pt)
+    local round=$1 previous=$2
     stamp "round $round: DAgger collect (policy drives, shadow expert labels)"
     stage-sumo collect --driver policy --checkpoint "$previous" --expert mixed --scenario all \
         --episodes "$DAGGER_EPISODES" --seed $((1 + round)) --out "$RUN/data" --workers "$WORKERS" --no-progress
@@ -100,6 +103,12 @@ for round in $(seq 1 "$DAGGER_ROUNDS"); do
             --episodes "$MAP_DAGGER_EPISODES" --seed $((21 + round)) --out "$RUN/data" --workers "$WORKERS" \
             --no-progress
     fi
+}
+
+train_round 0 ""
+for round in $(seq 1 "$DAGGER_ROUNDS"); do
+    previous="$RUN/ckpt$((round - 1))/best.pt"
+    dagger_collect "$round" "$previous"
     train_round "$round" "$previous"
 done
 compare_rounds() {  # $1 = last round; sets BEST, the round whose best.pt drives best
@@ -121,13 +130,31 @@ print(int(re.search(r"step_(\d+)[.]pt$", report["best"]["checkpoint"]).group(1))
 
 if [ "$BUNDLE" = 1 ]; then
     compare_rounds "$DAGGER_ROUNDS"
+    last=$DAGGER_ROUNDS
     if [ "$CORRECTION_WEIGHT" != 1 ]; then
-        corrections=$((DAGGER_ROUNDS + 1))
+        last=$((last + 1))
         printf 'preset: cpu\ncorrection_weight: %s\ncorrection_threshold: %s\n' "$CORRECTION_WEIGHT" \
             "$CORRECTION_THRESHOLD" > "$RUN/corrections.yaml"
-        stamp "round $corrections: corrections x$CORRECTION_WEIGHT, warm start from round $BEST"
-        train_round "$corrections" "$RUN/ckpt$BEST/best.pt" "$RUN/corrections.yaml"
-        compare_rounds "$corrections"
+        stamp "round $last: corrections x$CORRECTION_WEIGHT, warm start from round $BEST"
+        train_round "$last" "$RUN/ckpt$BEST/best.pt" "$RUN/corrections.yaml"
+        compare_rounds "$last"
+    fi
+    if [ "$HIDDEN_MOTION_ROUNDS" -gt 0 ]; then
+        # The copycat fix (StageConfig.hide_ego_motion): the first round retrains the best so far on the
+        # same data with the ego's own motion hidden; each later one is a DAgger round of that policy.
+        # --config is given every time: a warm start with another config would turn the hiding off.
+        printf 'preset: cpu\ncorrection_weight: %s\ncorrection_threshold: %s\nhide_ego_motion: true\n' \
+            "$CORRECTION_WEIGHT" "$CORRECTION_THRESHOLD" > "$RUN/hidden_motion.yaml"
+        first=$((last + 1))
+        last=$((last + HIDDEN_MOTION_ROUNDS))
+        stamp "round $first: the ego's own motion hidden, warm start from round $BEST"
+        train_round "$first" "$RUN/ckpt$BEST/best.pt" "$RUN/hidden_motion.yaml"
+        for round in $(seq $((first + 1)) "$last"); do
+            previous="$RUN/ckpt$((round - 1))/best.pt"
+            dagger_collect "$round" "$previous"
+            train_round "$round" "$previous" "$RUN/hidden_motion.yaml"
+        done
+        compare_rounds "$last"
     fi
     stamp "bundling round $BEST"
     python "$(dirname "$0")/bundle_model.py" "$RUN" "$RUN/ckpt$BEST" "$RUN/pairs$BEST"
