@@ -29,7 +29,20 @@ case "$module" in
   stage_sumo/collect/store.py)        tests=(tests/test_collect_store.py -k "not kill") ;;
   training/data.py)                   tests=(tests/test_training_data.py) ;;  # the model tests train: minutes per mutant
   stage_sumo/drivers/policy.py)       tests=(tests/test_drive_policy.py) ;;
-  stage_sumo/sim/world.py)            tests=(tests/test_core_world.py tests/test_core_junctions.py) ;;
+  # world: its own tests, plus the signal, safety and as-they-come network tests that reach its red-light, wrong-way
+  # and conflict endings, signal offsets and route/additional files
+  stage_sumo/sim/world.py)            tests=(tests/test_core_world.py tests/test_core_junctions.py
+                                             tests/test_signals.py::test_driving_through_red_ends_in_red_light_with_the_signal_and_time
+                                             tests/test_signals.py::test_red_light_threshold_and_record_only_come_from_the_scenario_yaml
+                                             tests/test_signals.py::test_signal_phase_offset_is_drawn_per_seed_and_the_same_for_the_same_seed
+                                             tests/test_signals.py::test_observations_show_the_signal_state_and_the_distance_to_its_stop_line
+                                             tests/test_safety.py::test_cutting_in_front_of_a_priority_car_is_a_conflict_without_a_collision
+                                             tests/test_safety.py::test_steering_into_the_opposite_carriageway_is_wrong_way
+                                             tests/test_safety.py::test_strict_completion_stops_at_the_conflict_lenient_does_not
+                                             tests/test_networks_as_they_come.py::test_net_file_runs_as_it_is_with_its_signal_programs_lane_widths_and_types
+                                             tests/test_networks_as_they_come.py::test_route_file_traffic_scales_with_the_drawn_density
+                                             tests/test_networks_as_they_come.py::test_sumo_refusing_a_network_as_it_comes_names_every_file_it_was_given
+                                             tests/test_signals.py::test_world_config_overrides_whether_a_red_light_ends_the_episode) ;;
   # builder: the equivalence test checks every array against the reference builder; its default-size left-turn and
   # straight cases suffice for a mutant (~5 s instead of ~45 s for all four networks and both sizes)
   stage_sumo/observations/builder.py) tests=(tests/test_core_observations.py tests/test_observation_equivalence.py

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import math
 
+import numpy as np
 import pytest
 
 from core_helpers import RouteFollower, empty_world
@@ -163,6 +164,8 @@ def test_leaving_the_road_ends_the_episode_off_road():
             if state.done:
                 break
         assert state.outcome == "off_road"
+        assert state.lane_id == "" and state.lane_index == -1  # no lane: no edges to measure either
+        assert state.dist_left_edge == 0.0 and state.dist_right_edge == 0.0
 
 
 def test_sumo_losing_the_ego_ends_the_episode_instead_of_crashing():
@@ -171,6 +174,7 @@ def test_sumo_losing_the_ego_ends_the_episode_instead_of_crashing():
         world.sumo.vehicle.remove("ego")
         state = world.step(Action(0.0, 0.3, 0.0))
         assert state.outcome == "sumo_error"
+        assert len(state.traffic) == 0 and type(state.signal).__name__ == "SignalStep" and state.signal.tls_id is None
         world.reset(seed=2)  # the world is usable again
         assert world.step(Action(0.0, 0.3, 0.0)).outcome is None
 
@@ -238,3 +242,273 @@ def test_history_and_time_limit_follow_the_world_not_fixed_numbers():
         history = builder.build(world)["history"]
         assert history.shape[1] == 25
         assert (history[0, :, 3] > 0).all()  # the ego's speed is known at every one of the 25 past steps
+
+
+# -- the world's own bookkeeping (each test below was written against a mutant that survived) ----------------
+def test_step_before_reset_or_after_the_end_says_what_to_do():
+    with World("straight") as world:
+        with pytest.raises(RuntimeError, match=r"^call reset\(seed\) before step\(\)$"):
+            world.step(Action(0.0, 0.0, 0.0))
+        world.reset(seed=1)
+        world.sumo.vehicle.remove("ego")
+        assert world.step(Action(0.0, 0.3, 0.0)).outcome == "sumo_error"
+        with pytest.raises(RuntimeError, match=r"the episode is over \(sumo_error\); call reset\(seed\)"):
+            world.step(Action(0.0, 0.3, 0.0))
+
+
+def test_the_ego_has_the_size_its_scenario_gives_it():
+    import dataclasses
+
+    from stage_sumo.sim.scenario import load_scenario
+
+    scenario = load_scenario("straight")
+    scenario = dataclasses.replace(scenario, ego=dataclasses.replace(scenario.ego, length_m=5.1, width_m=2.05))
+    world = World(scenario)
+    assert (world.params.length_m, world.params.width_m) == (5.1, 2.05)
+
+
+def test_an_empty_traffic_snapshot_has_every_field_empty():
+    from stage_sumo.sim.world import TrafficSnapshot
+
+    empty = TrafficSnapshot.empty()
+    assert len(empty) == 0 and empty.index == {}
+    for name in ("x", "y", "heading", "speed", "length", "width", "accel"):
+        assert getattr(empty, name).shape == (0,), name
+    assert empty.lane_ids == [] and len(empty.subset(np.zeros(0, dtype=bool))) == 0
+
+
+def _snapshot(rows):
+    from stage_sumo.sim.world import TrafficSnapshot
+
+    rows = list(rows)
+    col = lambda k: np.array([r[k] for r in rows], dtype=float)  # noqa: E731
+    return TrafficSnapshot(ids=[r[0] for r in rows], x=col(1), y=col(2), heading=col(3), speed=np.zeros(len(rows)),
+                           length=np.full(len(rows), 4.0), width=np.full(len(rows), 1.8))
+
+
+@pytest.mark.parametrize("heading", [0.0, 2.2, -2.6])
+def test_gap_is_the_nearest_vehicle_ahead_within_range_at_any_heading(heading):
+    from stage_sumo.sim.ego import EgoState
+
+    world = World("straight")
+    world.ego = EgoState(x=100.0, y=50.0, heading=heading, speed=5.0)
+    ahead = lambda d, side=0.0: (100.0 + d * math.cos(heading) - side * math.sin(heading),  # noqa: E731
+                                 50.0 + d * math.sin(heading) + side * math.cos(heading))
+    behind = ahead(-12.0)
+    beside_ahead = ahead(30.0, side=20.0)  # ahead of the ego's front line, off to the side: still "ahead"
+    traffic = _snapshot([("behind", *behind, heading), ("far", *ahead(45.0), heading),
+                         ("beside", *beside_ahead, heading)])
+    gap, collided = world._gap_and_collision(traffic)
+    assert gap == pytest.approx(math.hypot(30.0, 20.0)) and collided is None
+    if heading == 0.0:  # exactly at the range limit still counts (exact in binary at heading 0)
+        at_limit = _snapshot([("at", *ahead(world.config.gap_range_m), heading)])
+        assert world._gap_and_collision(at_limit)[0] == world.config.gap_range_m
+    beyond = _snapshot([("beyond", *ahead(world.config.gap_range_m + 0.5), heading), ("behind", *behind, heading)])
+    assert world._gap_and_collision(beyond) == (math.inf, None)
+
+
+def _vehicle_behind(behind, heading, ego_length, across=0.0, speed=10.0, turn_deg=0.0, centre=(100.0, 20.0)):
+    """(id, front x, front y, SUMO angle, speed) of a vehicle whose front is `behind` m behind the ego's rear."""
+    c, s = math.cos(heading), math.sin(heading)
+    back = behind + ego_length / 2
+    return ("v", centre[0] - back * c - across * s, centre[1] - back * s + across * c,
+            90.0 - math.degrees(heading) + turn_deg, speed)
+
+
+def test_spawn_blockers_are_the_overlapping_and_the_fast_close_followers():
+    from stage_sumo.sim.world import SPAWN_CLEAR_M, SPAWN_FOLLOWER_CHECK_M, SPAWN_MIN_GAP_M, spawn_blockers
+
+    def blocks(vehicle, heading, ego_length=4.5):
+        return spawn_blockers(100.0, 20.0, heading, 8.0, ego_length, [vehicle]) == ["v"]
+
+    for heading in (0.0, 1.0, -2.5):
+        at = lambda behind, **kw: _vehicle_behind(behind, heading, 4.5, **kw)  # noqa: E731
+        cases = {  # the ego appears at 8 m/s
+            "on the spot": (at(-SPAWN_CLEAR_M / 2, speed=0.0), True),
+            "oncoming, on the spot": (at(-4.0, across=3.0, turn_deg=180.0, speed=0.0), True),
+            "fast, close behind": (at(25.0, speed=20.0), True),
+            "slow, close behind": (at(25.0, speed=5.0), False),
+            "fast, behind in the next lane": (at(25.0, across=3.2, speed=20.0), False),
+            "fast, behind, driving the other way": (at(25.0, turn_deg=180.0, speed=20.0), False),
+            "fast, behind, 30.5 degrees off": (at(25.0, turn_deg=30.5, speed=20.0), False),
+            "fast, far behind": (at(SPAWN_FOLLOWER_CHECK_M + 1.0, speed=30.0), False),
+            # closing at 8 m/s needs 8^2 / (2 room) m/s^2 to keep the minimum gap: 2 m/s^2 at room = 16 m
+            "closing 8 m/s, room 15.9 m": (at(SPAWN_MIN_GAP_M + 15.9, speed=16.0), True),
+            "closing 8 m/s, room 16.1 m": (at(SPAWN_MIN_GAP_M + 16.1, speed=16.0), False),
+        }
+        for name, (vehicle, expected) in cases.items():
+            assert blocks(vehicle, heading) == expected, (heading, name)
+    # exactly at the check distance is outside it (heading 0: the distances are exact in binary)
+    assert not blocks(_vehicle_behind(SPAWN_FOLLOWER_CHECK_M, 0.0, 4.5, speed=30.0), 0.0)
+    # a long ego (a bus, 16 m): a follower within the minimum gap goes even when slower; exactly at it, too
+    for behind in (SPAWN_MIN_GAP_M - 1.0, SPAWN_MIN_GAP_M):
+        vehicle = _vehicle_behind(behind, 0.0, 16.0, speed=0.0)
+        assert math.hypot(vehicle[1] - 100.0, vehicle[2] - 20.0) >= SPAWN_CLEAR_M  # not the overlap rule
+        assert blocks(vehicle, 0.0, ego_length=16.0), behind
+    order = [("a", 100.0, 20.0, 90.0, 0.0), ("b", 300.0, 20.0, 90.0, 0.0), ("c", 101.0, 21.0, 0.0, 0.0)]
+    assert spawn_blockers(100.0, 20.0, 0.0, 8.0, 4.5, order) == ["a", "c"]
+
+
+def test_warm_up_runs_the_traffic_for_exactly_its_seconds():
+    import dataclasses
+
+    from stage_sumo.sim.scenario import load_scenario
+
+    scenario = load_scenario("straight")
+    for warmup in (1.0, 0.0):
+        timed = dataclasses.replace(scenario, traffic=dataclasses.replace(scenario.traffic, warmup_s=warmup))
+        with World(timed) as world:
+            world.reset(seed=3)
+            # warm-up, then one step that inserts the ego and one that places it
+            assert world.sumo.simulation.getTime() == pytest.approx(timed.traffic.begin_s + warmup + 0.2)
+
+
+def test_sumo_holds_the_ego_at_its_exact_lateral_position():
+    """keepRoute=3: SUMO keeps the ego where the bicycle model is, off the lane centre too (keepRoute=1 would
+    snap it to the centre, and foes would react to a car that is not there)."""
+    with empty_world("straight") as world:
+        world.reset(seed=2)
+        state = _drive(world, Action(0.2, 0.3, 0.0), 10)[-1]  # drifting across into the left lane
+        assert abs(state.lane_offset) > 1.0, state.lane_offset  # the set-up: well off any lane centre
+        fx, fy = world.sumo.vehicle.getPosition("ego")  # the front bumper
+        half = world.params.length_m / 2
+        assert math.hypot(fx - (world.ego.x + half * math.cos(world.ego.heading)),
+                          fy - (world.ego.y + half * math.sin(world.ego.heading))) < 0.05
+        assert world.sumo.vehicle.getLaneID("ego") == state.lane_id == "A2B_1" and state.lane_index == 1
+
+
+def test_each_state_reports_time_lane_edges_and_the_lane_speed_limit():
+    with empty_world("left_turn") as world:
+        state = world.reset(seed=4)
+        follower = RouteFollower(world, target_speed=6.0)
+        internal = 0
+        while not state.done:
+            state = world.step(follower.action())
+            assert state.t == pytest.approx(state.step * world.config.step_length_s)
+            assert type(state.safety).__name__ == "SafetyStep" and type(state.signal).__name__ == "SignalStep"
+            match = world.roadmap.match_lane(state.ego.x, state.ego.y, state.ego.heading)
+            assert state.speed_limit == match.lane.speed_limit
+            if match.lane.internal:  # inside the junction: the edges are the lane's own
+                internal += 1
+                assert state.dist_left_edge == pytest.approx(max(match.lane.width / 2 - match.lateral, 0.0))
+                assert state.dist_right_edge == pytest.approx(max(match.lane.width / 2 + match.lateral, 0.0))
+        assert state.outcome == "completed" and internal > 5
+    with empty_world("straight") as world:  # a 60 km/h road: not the 50 km/h a lost lane falls back to
+        world.reset(seed=1)
+        state = world.step(Action(0.0, 0.2, 0.0))
+        assert state.speed_limit == pytest.approx(16.67)
+
+
+def test_driving_onto_an_edge_off_the_route_ends_the_episode_off_route():
+    with empty_world("left_turn") as world:
+        state = world.reset(seed=1)
+        while not state.done:  # straight on through the junction where the route turns left
+            throttle = 0.4 if state.ego.speed < 8.0 else 0.0
+            steer = -0.8 * state.heading_error - 0.3 * state.lane_offset if not state.lane_id.startswith(":") else 0.0
+            state = world.step(Action(float(np.clip(steer, -1, 1)), throttle, 0.0))
+        assert state.outcome == "off_route", state.outcome
+        assert not state.lane_id.startswith(":") and state.lane_id.split("_")[0] not in world.roadmap.route_edges
+
+
+def test_sumo_refusing_to_start_or_reload_is_a_user_error_naming_the_scenario_and_files():
+    from stage_sumo.sim.world import WorldConfig
+
+    bad = WorldConfig(sumo_extra_args=("--no-such-option", "1"))
+    for started_before in (False, True):  # libsumo.start, then libsumo.load of a world already running
+        world = World("straight")
+        if started_before:
+            world.reset(seed=1)
+        world.config = bad
+        with pytest.raises(UserError) as caught:
+            world.reset(seed=2)
+        message = str(caught.value)
+        assert message.startswith(f"SUMO could not load scenario 'straight' ({world.net_file}): Could not parse")
+        assert "\n" not in message
+        world.close()
+    with World("straight") as world:  # and SUMO works again afterwards
+        assert world.reset(seed=1).outcome is None
+
+
+def test_first_line_of_an_error_or_its_type_when_it_says_nothing():
+    from stage_sumo.sim.world import _first_line
+
+    assert _first_line(RuntimeError("  SUMO said this\nand more\n")) == "SUMO said this"
+    assert _first_line(KeyError()) == "KeyError" and _first_line(ValueError("   ")) == "ValueError"
+
+
+def test_spawn_blockers_at_their_exact_boundaries():
+    from stage_sumo.sim.world import SPAWN_CLEAR_M, SPAWN_MIN_GAP_M, spawn_blockers
+
+    # exactly SPAWN_CLEAR_M ahead of the spawn point is clear of it (the rule is "closer than")
+    assert spawn_blockers(100.0, 20.0, 0.0, 8.0, 4.5, [("v", 100.0 + SPAWN_CLEAR_M, 20.0, 90.0, 0.0)]) == []
+    # a 24 m ego: a follower whose front is 0.5 m behind its rear is outside the clear radius, inside the gap
+    vehicle = _vehicle_behind(0.5, 0.0, 24.0, speed=0.0)
+    assert math.hypot(vehicle[1] - 100.0, vehicle[2] - 20.0) >= SPAWN_CLEAR_M
+    assert spawn_blockers(100.0, 20.0, 0.0, 8.0, 24.0, [vehicle]) == ["v"]
+    # closing 4 m/s with room 4 m needs exactly 2 m/s^2: allowed ("more than" the limit goes), exact in binary
+    vehicle = _vehicle_behind(SPAWN_MIN_GAP_M + 4.0, 0.0, 16.0, speed=12.0)
+    assert spawn_blockers(100.0, 20.0, 0.0, 8.0, 16.0, [vehicle]) == []
+
+
+def test_traffic_snapshots_carry_sumo_lanes_and_subset_by_mask_or_index():
+    with World("straight") as world:
+        world.reset(seed=3)
+        state = world.step(Action(0.0, 0.3, 0.0))
+        traffic = state.traffic
+        assert len(traffic) >= 2
+        assert traffic.lane_ids == [world.sumo.vehicle.getLaneID(v) for v in traffic.ids] and all(traffic.lane_ids)
+    mask = np.zeros(len(traffic), dtype=bool)
+    mask[[0, len(traffic) - 1]] = True
+    for index in (mask, np.array([0, len(traffic) - 1])):
+        part = traffic.subset(index)
+        assert part.ids == [traffic.ids[0], traffic.ids[-1]]
+        assert part.lane_ids == [traffic.lane_ids[0], traffic.lane_ids[-1]]
+        assert part.x.tolist() == [traffic.x[0], traffic.x[-1]] and part.accel.shape == (2,)
+
+
+def test_reset_places_the_slow_leaders_on_their_lanes_ahead_of_the_ego():
+    from stage_sumo.sim.traffic import plan_traffic
+
+    with World("straight") as world:
+        scenario = world.scenario
+        plan = plan_traffic(scenario, 7)
+        assert plan.leaders, "the straight plans slow leaders"
+        state = world.reset(seed=7)
+        assert state.action == Action() and list(world.history) == [state]
+        veh = world.sumo.vehicle
+        ego_pos = veh.getLanePosition("ego")  # front bumpers, lane positions from the same edge start
+        for leader in plan.leaders:
+            assert veh.getLaneIndex(leader.id) == leader.lane
+            ahead = leader.pos_m - scenario.ego.length_m / 2
+            assert veh.getLanePosition(leader.id) - ego_pos == pytest.approx(ahead, abs=3.0)
+
+
+def test_planned_vehicles_depart_when_and_as_fast_as_the_plan_says():
+    import dataclasses
+
+    from stage_sumo.sim.scenario import load_scenario
+    from stage_sumo.sim.traffic import plan_traffic
+    from stage_sumo.sim.world import WorldConfig
+
+    scenario = load_scenario("left_turn")
+    flows = tuple(dataclasses.replace(f, depart_speed_mps=6.0) if f.id == "ego_road" else f
+                  for f in scenario.traffic.flows)
+    scenario = dataclasses.replace(scenario, traffic=dataclasses.replace(scenario.traffic, warmup_s=0.0, flows=flows))
+    planned = {pv.id: pv for pv in plan_traffic(scenario, 7).vehicles if pv.depart_s < 19.0}
+    departed = {}
+    with World(scenario, config=WorldConfig(conflict_ends_episode=False)) as world:
+        world.reset(seed=7)
+        veh = world.sumo.vehicle
+        for _ in range(200):  # the ego waits at its spawn point
+            if world.step(Action(0.0, 0.0, 1.0)).done:
+                break
+            for vid in veh.getIDList():
+                if vid in planned and vid not in departed:
+                    departed[vid] = (veh.getDeparture(vid), veh.getSpeed(vid))
+    assert len(departed) >= 5 and any(v.startswith("ego_road") for v in departed)
+    for vid, (time_s, speed) in departed.items():
+        assert time_s >= scenario.traffic.begin_s + planned[vid].depart_s - 1e-6, vid  # not before its time
+        if vid.startswith("ego_road"):  # its flow's departure speed, never faster (a slower driver: slower)
+            assert speed <= 6.0 * min(planned[vid].speed_factor, 1.0) + 0.4, (vid, speed)
+    others = [speed for vid, (_, speed) in departed.items() if not vid.startswith("ego_road")]
+    assert np.median(others) > 8.0  # the others depart at the lane's safe speed, not from a stop

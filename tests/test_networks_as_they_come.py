@@ -104,6 +104,17 @@ def test_plain_sources_may_bring_a_signal_program(tmp_path, cache):
         assert built[(tl_id, "0")][0] == first.replace("g", "r")
 
 
+def test_sumo_refusing_a_network_as_it_comes_names_every_file_it_was_given(city, cache):
+    from stage_sumo.sim.world import WorldConfig
+
+    scenario = load_scenario(city)
+    with pytest.raises(UserError) as caught:
+        World(scenario, config=WorldConfig(sumo_extra_args=("--no-such-option", "1"))).reset(1)
+    files = ", ".join(str(f) for f in (city / "city.net.xml", *scenario.additional_files, *scenario.route_files))
+    assert str(caught.value).startswith(f"SUMO could not load scenario '{scenario.name}' ({files}): ")
+    assert scenario.additional_files and scenario.route_files
+
+
 def test_only_car_lanes_are_road(city, cache):
     with World(load_scenario(city)) as world:
         rm = world.roadmap

@@ -148,6 +148,19 @@ def test_driving_through_red_ends_in_red_light_with_the_signal_and_time(cross):
     assert report["safety_events"][0]["kind"] == "red_light"
 
 
+def test_world_config_overrides_whether_a_red_light_ends_the_episode(cross, tmp_path):
+    """The evaluation's lenient run records red lights without ending on them (WorldConfig), whatever the yaml says."""
+    from stage_sumo.sim.world import WorldConfig
+
+    with World(cross, config=WorldConfig(red_light_ends_episode=False)) as world:
+        states = drive(world, ConstantThrottle(), seed=2, phase=NS_GREEN, phase_s=40.0)
+        assert states[-1].outcome == "completed" and world.safety.report()["red_lights"] == 1
+    recorded = signal_scenario(tmp_path / "recorded", extra="safety: {red_light_ends_episode: false}\n")
+    with World(str(recorded), config=WorldConfig(red_light_ends_episode=True)) as world:
+        states = drive(world, ConstantThrottle(), seed=2, phase=NS_GREEN, phase_s=40.0)
+        assert states[-1].outcome == "red_light"
+
+
 def test_red_light_threshold_and_record_only_come_from_the_scenario_yaml(tmp_path):
     folder = signal_scenario(tmp_path / "graceful", extra="safety: {red_light_grace_s: 60.0}\n")
     with World(str(folder)) as world:

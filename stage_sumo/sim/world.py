@@ -166,6 +166,36 @@ class WorldState:
         return None
 
 
+def spawn_blockers(x: float, y: float, heading: float, speed: float, ego_length_m: float,
+                   vehicles: list[tuple[str, float, float, float, float]]) -> list[str]:
+    """The vehicles an ego appearing at centre (x, y), `heading` (rad) and `speed` would hit or force to brake
+    hard, in the order given. `vehicles`: (id, front x, front y, SUMO angle in degrees, speed) each.
+
+    Overlapping the spawn point (`SPAWN_CLEAR_M`) would be an unavoidable collision; a vehicle close behind
+    in the ego's lane (within 30 degrees of its heading, < 2 m across, up to `SPAWN_FOLLOWER_CHECK_M`
+    behind its rear) that is faster than the ego would have to brake harder than comfortable to keep
+    `SPAWN_MIN_GAP_M` (a conflict that no driver of the ego could avoid); closer than that gap it goes
+    whatever its speed.
+    """
+    cos_h, sin_h = math.cos(heading), math.sin(heading)
+    blockers = []
+    for vid, px, py, angle, vehicle_speed in vehicles:
+        dx, dy = px - x, py - y
+        if math.hypot(dx, dy) < SPAWN_CLEAR_M:
+            blockers.append(vid)
+            continue
+        behind = -(dx * cos_h + dy * sin_h) - ego_length_m / 2
+        across = abs(-dx * sin_h + dy * cos_h)
+        same_way = math.cos(math.radians(90.0 - angle) - heading) > math.cos(math.radians(30.0))
+        if not (same_way and across < 2.0 and 0.0 < behind < SPAWN_FOLLOWER_CHECK_M):
+            continue
+        closing = vehicle_speed - speed
+        room = behind - SPAWN_MIN_GAP_M
+        if room <= 0.0 or (closing > 0.0 and closing * closing / (2.0 * room) > SPAWN_FOLLOWER_DECEL_MPS2):
+            blockers.append(vid)
+    return blockers
+
+
 def _first_line(err: Exception) -> str:
     text = str(err).strip()
     return text.splitlines()[0] if text else type(err).__name__
@@ -212,7 +242,7 @@ class World:
         """Each signal's phase offset (s) drawn for this episode (empty: none, or `signals.random_offset` off)."""
 
     # -- life cycle -----------------------------------------------------------
-    def _sumo_args(self, seed: int, density: float = 1.0) -> list[str]:
+    def _sumo_args(self, seed: int, density: float) -> list[str]:
         # The scenario's own additional files first: vehicle types they define are then known to ours and to
         # the route files. Route-file traffic is scaled by the episode's density draw, as the flows are.
         additional = [*self.scenario.additional_files, additional_file(self.scenario)]
@@ -230,7 +260,7 @@ class World:
             *self.config.sumo_extra_args,
         ]
 
-    def _start(self, seed: int, density: float = 1.0) -> None:
+    def _start(self, seed: int, density: float) -> None:
         args = self._sumo_args(seed, density)
         if self.gui:
             args += ["--start", "true", "--quit-on-end", "true", "--delay", "100"]
@@ -321,28 +351,12 @@ class World:
         return self.state
 
     def _remove_blockers(self, x: float, y: float, heading: float, speed: float) -> None:
-        """Remove the background vehicles that the ego's appearance would hit or force to brake hard.
-
-        Overlapping the spawn point would be an unavoidable collision; a vehicle close behind in
-        the ego's lane that is faster than the ego would have to brake harder than comfortable
-        (a conflict that no driver of the ego could avoid).
-        """
+        """Remove the background vehicles that the ego's appearance would hit or force to brake hard
+        (`spawn_blockers`)."""
         veh = self.sumo.vehicle
-        for vid in veh.getIDList():
-            px, py = veh.getPosition(vid)  # front bumper
-            dx, dy = px - x, py - y
-            if math.hypot(dx, dy) < SPAWN_CLEAR_M:
-                veh.remove(vid)
-                continue
-            behind = -(dx * math.cos(heading) + dy * math.sin(heading)) - self.params.length_m / 2
-            across = abs(-dx * math.sin(heading) + dy * math.cos(heading))
-            same_way = math.cos(math.radians(90.0 - veh.getAngle(vid)) - heading) > math.cos(math.radians(30.0))
-            if not (same_way and across < 2.0 and 0.0 < behind < SPAWN_FOLLOWER_CHECK_M):
-                continue
-            closing = veh.getSpeed(vid) - speed
-            room = behind - SPAWN_MIN_GAP_M
-            if room <= 0.0 or (closing > 0.0 and closing * closing / (2.0 * room) > SPAWN_FOLLOWER_DECEL_MPS2):
-                veh.remove(vid)
+        vehicles = [(vid, *veh.getPosition(vid), veh.getAngle(vid), veh.getSpeed(vid)) for vid in veh.getIDList()]
+        for vid in spawn_blockers(x, y, heading, speed, self.params.length_m, vehicles):
+            veh.remove(vid)
 
     def _place_ego_and_step(self, first: bool = False) -> bool:
         """Write the ego pose into SUMO and advance the traffic one step; False if SUMO lost the ego."""
