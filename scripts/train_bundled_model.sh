@@ -22,6 +22,8 @@
 #      MAP_ROUND, MAP_EPISODES, MAP_NOISY_EPISODES, MAP_DAGGER_EPISODES (per family),
 #      CORRECTION_WEIGHT (1: no corrections round), CORRECTION_THRESHOLD, HIDDEN_MOTION_ROUNDS (0: none)
 # The bundled model (DAGGER_ROUNDS=4) is the corrections round, round 5 (its run named the folder ckpt5c).
+# HIDDEN_MOTION_ROUNDS=2 adds rounds 6-7 (folders ckpt6m, ckpt7m in that run): compared, not better (88.9 / 82.2 %
+# vs 89.6 % on the validation episodes; docs/results/issue11/README.md), so the default leaves them out.
 set -euo pipefail
 RUN=${1:-runs/bundled}
 EPISODES=${EPISODES:-60}
@@ -41,7 +43,7 @@ SELECT_CANDIDATES=${SELECT_CANDIDATES:-4}
 BUNDLE=${BUNDLE:-1}
 CORRECTION_WEIGHT=${CORRECTION_WEIGHT:-3}
 CORRECTION_THRESHOLD=${CORRECTION_THRESHOLD:-0.3}
-HIDDEN_MOTION_ROUNDS=${HIDDEN_MOTION_ROUNDS:-2}
+HIDDEN_MOTION_ROUNDS=${HIDDEN_MOTION_ROUNDS:-0}
 WORKERS=${WORKERS:-2}
 export OMP_NUM_THREADS=${OMP_NUM_THREADS:-1} MKL_NUM_THREADS=${MKL_NUM_THREADS:-1}
 mkdir -p "$RUN"
