@@ -305,6 +305,10 @@ def test_gap_is_the_nearest_vehicle_ahead_within_range_at_any_heading(heading):
         assert world._gap_and_collision(at_limit)[0] == world.config.gap_range_m
     beyond = _snapshot([("beyond", *ahead(world.config.gap_range_m + 0.5), heading), ("behind", *behind, heading)])
     assert world._gap_and_collision(beyond) == (math.inf, None)
+    # a 16 m bus whose rear overlaps the ego's front: its centre is 10 m away, beyond a car-sized search radius
+    bus = _snapshot([("bus", *ahead(10.0), heading)])
+    bus.length[:] = 16.0
+    assert world._gap_and_collision(bus) == (pytest.approx(10.0), "bus")
 
 
 def _vehicle_behind(behind, heading, ego_length, across=0.0, speed=10.0, turn_deg=0.0, centre=(100.0, 20.0)):
@@ -332,6 +336,7 @@ def test_spawn_blockers_are_the_overlapping_and_the_fast_close_followers():
             "fast, behind, driving the other way": (at(25.0, turn_deg=180.0, speed=20.0), False),
             "fast, behind, 30.5 degrees off": (at(25.0, turn_deg=30.5, speed=20.0), False),
             "fast, far behind": (at(SPAWN_FOLLOWER_CHECK_M + 1.0, speed=30.0), False),
+            "level with it, 20 m to the side": (at(-4.5 / 2, across=20.0, speed=0.0), False),
             # closing at 8 m/s needs 8^2 / (2 room) m/s^2 to keep the minimum gap: 2 m/s^2 at room = 16 m
             "closing 8 m/s, room 15.9 m": (at(SPAWN_MIN_GAP_M + 15.9, speed=16.0), True),
             "closing 8 m/s, room 16.1 m": (at(SPAWN_MIN_GAP_M + 16.1, speed=16.0), False),
@@ -445,6 +450,9 @@ def test_spawn_blockers_at_their_exact_boundaries():
     vehicle = _vehicle_behind(0.5, 0.0, 24.0, speed=0.0)
     assert math.hypot(vehicle[1] - 100.0, vehicle[2] - 20.0) >= SPAWN_CLEAR_M
     assert spawn_blockers(100.0, 20.0, 0.0, 8.0, 24.0, [vehicle]) == ["v"]
+    # closing only 1 m/s but with 0.2 m of room: it would need 2.5 m/s^2, it goes
+    vehicle = _vehicle_behind(SPAWN_MIN_GAP_M + 0.2, 0.0, 16.0, speed=9.0)
+    assert spawn_blockers(100.0, 20.0, 0.0, 8.0, 16.0, [vehicle]) == ["v"]
     # closing 4 m/s with room 4 m needs exactly 2 m/s^2: allowed ("more than" the limit goes), exact in binary
     vehicle = _vehicle_behind(SPAWN_MIN_GAP_M + 4.0, 0.0, 16.0, speed=12.0)
     assert spawn_blockers(100.0, 20.0, 0.0, 8.0, 16.0, [vehicle]) == []
@@ -477,8 +485,8 @@ def test_reset_places_the_slow_leaders_on_their_lanes_ahead_of_the_ego():
         assert state.action == Action() and list(world.history) == [state]
         veh = world.sumo.vehicle
         ego_pos = veh.getLanePosition("ego")  # front bumpers, lane positions from the same edge start
-        for leader in plan.leaders:
-            assert veh.getLaneIndex(leader.id) == leader.lane
+        for leader in plan.leaders:  # they keep their lane: they are the reason to overtake
+            assert veh.getLaneIndex(leader.id) == leader.lane and veh.getLaneChangeMode(leader.id) == 0
             ahead = leader.pos_m - scenario.ego.length_m / 2
             assert veh.getLanePosition(leader.id) - ego_pos == pytest.approx(ahead, abs=3.0)
 
@@ -512,3 +520,23 @@ def test_planned_vehicles_depart_when_and_as_fast_as_the_plan_says():
             assert speed <= 6.0 * min(planned[vid].speed_factor, 1.0) + 0.4, (vid, speed)
     others = [speed for vid, (_, speed) in departed.items() if not vid.startswith("ego_road")]
     assert np.median(others) > 8.0  # the others depart at the lane's safe speed, not from a stop
+
+
+def test_an_episode_that_runs_out_of_time_ends_in_timeout():
+    import dataclasses
+
+    from stage_sumo.sim.scenario import load_scenario
+
+    scenario = load_scenario("straight")
+    with World(dataclasses.replace(scenario, episode_length_s=1.5)) as world:
+        world.reset(seed=1)
+        states = _drive(world, Action(0.0, 0.0, 1.0), 15)
+        assert [s.outcome for s in states[1:]] == [None] * 14 + ["timeout"] and states[-1].step == world.max_steps == 15
+
+
+def test_a_closed_world_starts_sumo_again_on_the_next_reset():
+    world = World("straight")
+    world.reset(seed=1)
+    world.close()
+    assert world.reset(seed=2).outcome is None and world.step(Action(0.0, 0.2, 0.0)).outcome is None
+    world.close()
