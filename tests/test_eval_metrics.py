@@ -195,3 +195,9 @@ def test_style_lists_parse_with_spaces_commas_and_negatives():
     assert _floats(None, "--styles") is None
     with pytest.raises(UserError):
         _floats(["fast"], "--styles")
+
+
+def test_panel_letters_go_on_past_z():
+    from stage_sumo.evaluation.plots import panel_label
+
+    assert [panel_label(i) for i in (0, 1, 25, 26, 27, 51, 52, 59)] == ["a", "b", "z", "aa", "ab", "az", "ba", "bh"]

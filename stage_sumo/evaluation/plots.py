@@ -21,6 +21,16 @@ METHOD_COLOURS = {"stage": "tab:blue", "bc-pref": "tab:green", "cvae-discrete": 
                   "gail": "tab:red", "cvae": "tab:purple", "expert": "black"}
 
 
+def panel_label(index: int) -> str:
+    """Panel letters a, b, ..., z, aa, ab, ...: a 20-scenario sweep has 60 panels, more than the alphabet."""
+    label = ""
+    index += 1
+    while index:
+        index, rest = divmod(index - 1, 26)
+        label = chr(97 + rest) + label
+    return label
+
+
 def _style_colour(style: float):
     from matplotlib import colormaps
 
@@ -90,7 +100,7 @@ def behaviour_grid(path: Path, figure_runs: dict[str, dict[float, dict]], roadma
             if key is not None:
                 _boxes(ax, [key["ego"]], "gold", 5)
             s = cell["summary"]
-            ax.set_title(f"({chr(97 + i * len(styles) + j)}) s = {style:+.1f}\n{s['outcome']}, "
+            ax.set_title(f"({panel_label(i * len(styles) + j)}) s = {style:+.1f}\n{s['outcome']}, "
                          f"{100 * s['route_completion']:.0f} % of route", fontsize=8)
             if j == 0:
                 ax.set_ylabel(scenario, fontsize=9)
