@@ -52,8 +52,7 @@ def main(argv=None) -> int:
     set_inference_threads(1)
     policy = load_policy(args.checkpoint, fast=False)
     manifest = read_manifest(Path(args.data_dir))
-    spec = json.loads(manifest["observation_spec"]) if isinstance(manifest["observation_spec"], str) \
-        else manifest["observation_spec"]
+    spec = manifest["observation_spec"]  # read_manifest checked it is a mapping
     files = sorted(Path(args.data_dir, "episodes").glob(f"{args.scenario}__policy__*.parquet"))[: args.episodes]
     if not files:
         print(f"measure_copycat: no {args.scenario}__policy__*.parquet in {args.data_dir}/episodes", file=sys.stderr)

@@ -4,7 +4,7 @@ usage: python scripts/mutation_score.py CICD_STATS_JSON RESULTS_TXT EQUIVALENT_T
        python scripts/mutation_score.py --sample N SEED ALL_RESULTS_TXT        (prints N mutant names)
        python scripts/mutation_score.py --sampled SAMPLE_TXT ALL_RESULTS_TXT EQUIVALENT_TXT
 
-The sample mode is for modules whose every mutant costs tens of seconds of real SUMO (sim/world.py:
+The sample mode is for a quick estimate on modules whose mutants run real SUMO (sim/world.py:
 ~900 mutants): a seeded uniform sample of the generated mutants is run, and the score is reported
 with its 95 % Wilson interval, so "85 %" is read with the uncertainty a sample of that size has.
 
@@ -33,11 +33,7 @@ def read_equivalent(path: Path) -> dict[str, str]:
 
 def main(stats_path: str, results_path: str, equivalent_path: str) -> int:
     stats = json.loads(Path(stats_path).read_text(encoding="utf-8"))
-    not_killed = {}
-    for line in Path(results_path).read_text(encoding="utf-8").splitlines():
-        name, sep, status = line.strip().rpartition(": ")
-        if sep:
-            not_killed[name] = status
+    not_killed = read_statuses(Path(results_path))  # `mutmut results` lists the mutants not killed
     equivalent = read_equivalent(Path(equivalent_path))
     excluded = sorted(n for n in not_killed if n in equivalent)
     stale = sorted(n for n in equivalent if n not in not_killed and n.rsplit(".", 1)[0] in

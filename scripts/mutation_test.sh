@@ -14,7 +14,7 @@
 # each with its reason) are left out of the score.
 # Environment: MUTATION_WORKERS (default 2), MUTATION_KEEP=1 keeps the scratch folder,
 # MUTATION_SAMPLE=N runs a seeded uniform sample of N mutants (MUTATION_SEED, default 0) and prints the
-# score with its 95 % interval: for sim/world.py, whose ~900 mutants each take ~20-50 s of real SUMO.
+# score with its 95 % interval: a quick estimate for sim/world.py, whose ~900 mutants take ~40 min with 2 workers.
 set -euo pipefail
 
 module=${1:?usage: scripts/mutation_test.sh MODULE [PYTEST_ARGS...]}

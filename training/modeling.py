@@ -268,9 +268,10 @@ class StagePolicyModel(nn.Module):
         self.num_tokens = num_tokens
         # hide_ego_motion: elements of the normalised inputs set to 0 (the training mean) before the
         # encoders; buffers so they follow .to(device), not persistent so checkpoints are unchanged.
-        self.motion_masked = tuple(ego_motion_masks(observation_spec)) if config.hide_ego_motion else ()
-        for name in self.motion_masked:
-            self.register_buffer(f"motion_mask_{name}", ego_motion_masks(observation_spec)[name], persistent=False)
+        masks = ego_motion_masks(observation_spec) if config.hide_ego_motion else {}
+        self.motion_masked = tuple(masks)
+        for name, mask in masks.items():
+            self.register_buffer(f"motion_mask_{name}", mask, persistent=False)
         self.token_position = nn.Parameter(torch.randn(num_tokens, hidden) * 0.02)
 
         encoder_layer = nn.TransformerEncoderLayer(hidden, config.num_heads, config.feedforward_dim, config.dropout,
