@@ -253,6 +253,7 @@ def run_eval(args) -> None:
     from pathlib import Path
 
     from stage_sumo.evaluation.runner import ResultCache, run_jobs
+    from stage_sumo.parallel import Backend
 
     jobs = eval_jobs(args.checkpoint, args.episodes, args.seed)
     print(f"eval: {len(jobs)} policy episodes (bundled model, styles -1/0/+1, every scenario), worker start-up "
@@ -260,7 +261,7 @@ def run_eval(args) -> None:
     for workers in sorted({1, args.workers}):
         with tempfile.TemporaryDirectory(prefix="stage-sumo-bench-") as tmp:
             t0 = time.perf_counter()
-            results = run_jobs(jobs, ResultCache(Path(tmp)), workers=workers, progress=False)
+            results = run_jobs(jobs, ResultCache(Path(tmp)), Backend(workers=workers), progress=False)
             wall = time.perf_counter() - t0
         steps = sum(r["summary"]["steps"] for r in results.values())
         print(f"  workers {workers}: {len(results)} episodes, {steps} steps in {wall:.1f} s = "

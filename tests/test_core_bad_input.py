@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import re
+
 import shutil
 import subprocess
 import sys
@@ -180,6 +182,16 @@ def test_bench_safety_part_times_fast_and_reference_measures():
     assert vehicles > 0 and 0 < fast_us and 0 < reference_us and 0 < share < 100
     speedup = float(line[4].rstrip("x"))  # the ratio of the unrounded medians
     assert abs(speedup - reference_us / fast_us) <= 0.05 * speedup + 0.01
+
+
+def test_bench_eval_part_times_the_same_episodes_with_1_and_k_workers():
+    proc = _cli("bench", "--part", "eval", "--episodes", "2", "--workers", "2")
+    assert proc.returncode == 0, proc.stderr
+    rows = {int(m[0]): (int(m[1]), int(m[2]), float(m[3])) for m in
+            re.findall(r"workers (\d+): (\d+) episodes, (\d+) steps in [\d.]+ s = ([\d.]+) episodes/min", proc.stdout)}
+    assert sorted(rows) == [1, 2], proc.stdout
+    assert rows[1][:2] == rows[2][:2] and rows[1][0] == 2 and rows[1][1] > 0  # same episodes, same steps
+    assert all(rate > 0 for _, _, rate in rows.values())
 
 
 def test_bench_unknown_part_is_one_line():
