@@ -17,6 +17,7 @@ again (at most `reruns` times) by a fresh worker. Ray does the same with task re
 from __future__ import annotations
 
 import multiprocessing
+import os
 import pickle
 import signal
 import sys
@@ -284,6 +285,10 @@ def connect_ray(address: str):
     options = {"logging_level": logging.WARNING, "log_to_driver": False}
     try:
         if address == "local":
+            # Ray runs its workers at niceness 15: on a machine busy with anything else they starve (measured
+            # 10x slower). Here they are this command's own episodes, as the local pool's processes are (nice
+            # 0); a RAY_worker_niceness the user set wins. A `ray start` cluster keeps what it was started with.
+            os.environ.setdefault("RAY_worker_niceness", "0")
             ray.init(include_dashboard=False, **options)
         else:
             ray.init(address=address, **options)

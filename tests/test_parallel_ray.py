@@ -36,6 +36,10 @@ TASK_TITLE = b"ray::_ray_task"
 def cluster():
     from ray.cluster_utils import Cluster
 
+    # Ray's default worker niceness (15) starves the workers whenever anything else keeps the cores busy
+    # (two of this module's tests took minutes then); the raylets pass this on to every worker they start.
+    previous = os.environ.get("RAY_worker_niceness")
+    os.environ["RAY_worker_niceness"] = "0"
     cluster = Cluster(initialize_head=True, head_node_args={
         "num_cpus": 1, "include_dashboard": False, "object_store_memory": OBJECT_STORE_BYTES})
     try:
@@ -46,6 +50,10 @@ def cluster():
         if ray.is_initialized():
             ray.shutdown()
         cluster.shutdown()
+        if previous is None:
+            os.environ.pop("RAY_worker_niceness", None)
+        else:
+            os.environ["RAY_worker_niceness"] = previous
 
 
 def running_ray_tasks() -> list[int]:
@@ -132,3 +140,13 @@ def test_eval_jobs_on_ray_give_what_serial_jobs_give(cluster, tmp_path):
 
     assert len(serial) == 3 and timeless(on_ray) == timeless(serial)
     assert sorted(p.name for p in (tmp_path / "ray").iterdir()) == sorted(f"{j.key}.json" for j in jobs)
+
+
+def test_a_local_ray_cluster_runs_its_workers_at_the_commands_priority():
+    """`--ray local`: Ray's default worker niceness (15) would starve the episodes on a busy machine."""
+    script = ("import os; from stage_sumo.parallel import connect_ray; ray = connect_ray('local'); "
+              "print('NICE', ray.get(ray.remote(num_cpus=1)(lambda: os.nice(0)).remote()))")
+    env = {k: v for k, v in os.environ.items() if k != "RAY_worker_niceness"}
+    done = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=180, cwd=REPO, env=env)
+    assert done.returncode == 0, done.stderr
+    assert "NICE 0" in done.stdout
