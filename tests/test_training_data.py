@@ -79,8 +79,8 @@ import pyarrow as pa  # noqa: E402
 import pyarrow.parquet as pq  # noqa: E402
 
 from training.data import (  # noqa: E402
-    PreferencePairs, control_window, correction_sample_weights, load_sample_scores, read_episode_samples, split_dataset,
-    style_class_thresholds, style_classes,
+    PreferencePairs, control_window, correction_sample_weights, label_onsets, load_sample_scores, read_episode_samples,
+    sample_weights, split_dataset, style_class_thresholds, style_classes,
 )
 from training.errors import DatasetError  # noqa: E402
 
@@ -227,6 +227,46 @@ def test_dagger_corrections_are_drawn_as_often_as_their_weight_says(tmp_path):
     np.testing.assert_array_equal(draws(weights), weighted)  # a pure function of (seed, step)
     with pytest.raises(DatasetError):
         BatchSampler(data, samples, None, 64, 0, 2, seed=3, sample_weights=np.zeros(rows))
+
+
+def test_onsets_are_the_rows_where_the_expert_changes_what_it_does_and_weigh_with_corrections(tmp_path):
+    first = _columns(20)
+    brake = np.zeros(20, np.float32)
+    brake[10:] = 0.5  # the expert starts braking at row 10 and keeps braking
+    first["brake"] = pa.array(brake)
+    first["throttle"] = pa.array(np.full(20, 0.3, np.float32))
+    first["steer"] = pa.array(np.zeros(20, np.float32))
+    second = _columns(8)
+    second["brake"] = pa.array(np.full(8, 0.9, np.float32))  # brakes hard from its first row: no earlier label
+    second["throttle"] = pa.array(np.zeros(8, np.float32))
+    second["steer"] = pa.array(np.zeros(8, np.float32))
+    executed = ["policy"] * 20  # the first episode is a DAgger one: rows 0-1 are corrections too
+    first["executed_action"] = pa.array(executed, pa.string())
+    moved = np.stack([np.zeros(20), np.full(20, 0.3), brake], axis=1).astype(np.float32)
+    moved[:2, 1] = 0.9
+    for k, name in enumerate(("executed_steer", "executed_throttle", "executed_brake")):
+        first[name] = pa.array(moved[:, k])
+    second["executed_action"] = pa.array(["expert"] * 8, pa.string())
+    for k, name in enumerate(("executed_steer", "executed_throttle", "executed_brake")):
+        second[name] = pa.array(np.stack([np.zeros(8), np.zeros(8), np.full(8, 0.9)], 1)[:, k].astype(np.float32))
+    data = load_episode_dataset(_write_data(tmp_path / "data", [("straight__policy__s000000", first),
+                                                                 ("straight__mixed__s000001", second)]))
+    onsets = label_onsets(data, window_steps=5, threshold=0.2)
+    # rows 10-14 of the first episode differ from five rows earlier; from row 15 on it brakes as it did; the
+    # second episode's first rows are not compared with the first episode's last ones
+    assert np.flatnonzero(onsets).tolist() == [10, 11, 12, 13, 14]
+    assert np.flatnonzero(label_onsets(data, window_steps=2, threshold=0.2)).tolist() == [10, 11]
+    assert not label_onsets(data, window_steps=5, threshold=0.5).any()  # a change of exactly 0.5 is not above it
+    samples = np.arange(data.num_samples)
+    weights = sample_weights(data, samples, 3.0, 0.3, onset_weight=4.0, onset_threshold=0.2, onset_window_steps=5)
+    expected = np.ones(28)
+    expected[:2] = 3.0  # corrections
+    expected[10:15] = 4.0  # onsets
+    np.testing.assert_array_equal(weights, expected)
+    both = sample_weights(data, samples, 3.0, 0.3, onset_weight=4.0, onset_window_steps=12)  # rows 12-19 vs 0-7
+    assert both[12:14].tolist() == [4.0, 4.0] and both[:2].tolist() == [3.0, 3.0]
+    assert sample_weights(data, samples, 1.0, 0.3) is None  # neither: uniform draws, as before
+    np.testing.assert_array_equal(sample_weights(data, samples, 1.0, 0.3, onset_weight=4.0), np.where(onsets, 4.0, 1.0))
 
 
 def test_a_spec_entry_without_dtype_reads_float32(tmp_path):

@@ -80,6 +80,12 @@ class StageConfig:
         correction_weight times as often as any other row. These are the states where the policy
         was wrong, e.g. the expert brakes 1.0 where the policy kept 0.2; 1 (the default) draws
         every row alike, as before.
+    onset_weight, onset_threshold, onset_window_steps: the random samples draw an *onset* row (the
+        expert's label differs from its own label onset_window_steps rows earlier in the episode by
+        more than onset_threshold in any control: a braking, a release, a lane change starting)
+        onset_weight times as often (multiplied with the correction weight). A policy that reads its
+        own motion learns to continue what it was doing; these are the rows where continuing is wrong
+        (Wen et al. 2021 weight such change points). 1 (the default) draws every row alike.
     learning_rate, weight_decay: AdamW (paper: 5e-5, 1e-4).
     warmup_steps: linear learning-rate warm-up, then constant (constant as the reference;
         a schedule that does not depend on max_steps lets `--resume --max-steps` extend a run
@@ -142,6 +148,9 @@ class StageConfig:
     pair_fraction: float = 0.5
     correction_weight: float = 1.0
     correction_threshold: float = 0.3
+    onset_weight: float = 1.0
+    onset_threshold: float = 0.2
+    onset_window_steps: int = 5
     learning_rate: float = 5e-4
     weight_decay: float = 1e-4
     warmup_steps: int = 200
@@ -196,6 +205,13 @@ class StageConfig:
                f"must be a number >= 1, got {self.correction_weight!r}")
         _check(isinstance(self.correction_threshold, (int, float)) and 0.0 <= self.correction_threshold < 2.0,
                "correction_threshold", f"must be in [0, 2), got {self.correction_threshold!r}")
+        _check(isinstance(self.onset_weight, (int, float)) and math.isfinite(self.onset_weight)
+               and self.onset_weight >= 1.0, "onset_weight", f"must be a number >= 1, got {self.onset_weight!r}")
+        _check(isinstance(self.onset_threshold, (int, float)) and 0.0 <= self.onset_threshold < 2.0,
+               "onset_threshold", f"must be in [0, 2), got {self.onset_threshold!r}")
+        _check(isinstance(self.onset_window_steps, int) and not isinstance(self.onset_window_steps, bool)
+               and self.onset_window_steps >= 1, "onset_window_steps",
+               f"must be an integer >= 1, got {self.onset_window_steps!r}")
         _check(0.0 < self.val_fraction < 1.0, "val_fraction", f"must be in (0, 1), got {self.val_fraction!r}")
         for name in ("pref_weight", "kl_weight", "weight_decay", "grad_clip_norm"):
             value = getattr(self, name)

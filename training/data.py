@@ -508,6 +508,29 @@ def correction_sample_weights(dataset: EpisodeDataset, samples: np.ndarray, weig
     return np.where(corrections, float(weight), 1.0)
 
 
+def label_onsets(dataset: EpisodeDataset, window_steps: int, threshold: float) -> np.ndarray:
+    """[N] bool: rows whose expert label differs from the label `window_steps` rows earlier in the same
+    episode by more than `threshold` in any control (the first `window_steps` rows of an episode: False)."""
+    rows = np.arange(dataset.num_samples)
+    earlier = rows - window_steps
+    inside = earlier >= dataset.episode_offsets[dataset.sample_episode()]
+    change = np.abs(dataset.controls - dataset.controls[np.maximum(earlier, 0)]).max(axis=1)
+    return inside & (change > threshold)
+
+
+def sample_weights(dataset: EpisodeDataset, samples: np.ndarray, correction_weight: float,
+                   correction_threshold: float, onset_weight: float = 1.0, onset_threshold: float = 0.2,
+                   onset_window_steps: int = 5) -> np.ndarray | None:
+    """The `BatchSampler` weights of a config: the correction weight (`correction_sample_weights`) times
+    `onset_weight` on the `label_onsets` rows; None when nothing is weighted (uniform draws)."""
+    weights = correction_sample_weights(dataset, samples, correction_weight, correction_threshold)
+    if onset_weight != 1.0:
+        onsets = label_onsets(dataset, onset_window_steps, onset_threshold)[samples]
+        if onsets.any():
+            weights = (1.0 if weights is None else weights) * np.where(onsets, float(onset_weight), 1.0)
+    return weights
+
+
 def read_episode_samples(path: str | Path, observation_spec: Mapping[str, Mapping],
                          chunk_size: int = 10) -> tuple[dict[str, np.ndarray], dict[str, np.ndarray]]:
     """One recorded episode file -> (observation batch, action batch) for `Policy.encode_style`.

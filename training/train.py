@@ -32,10 +32,10 @@ from training.data import (
     DatasetSplit,
     EpisodeDataset,
     PreferencePairs,
-    correction_sample_weights,
     load_episode_dataset,
     load_pairs,
     load_sample_scores,
+    sample_weights,
     split_dataset,
     style_class_thresholds,
     style_classes,
@@ -300,7 +300,8 @@ def _check_initial(initial: dict, config: StageConfig, observation_spec: dict, p
     saved = StageConfig.from_dict(checkpoint_config_values(initial), source=str(path))
     free = set(RESUMABLE_FIELDS) | {"learning_rate", "warmup_steps", "seed", "eval_max_samples", "eval_max_pairs",
                                     "calibration_max_samples", "val_fraction", "pref_weight", "kl_weight", "dropout",
-                                    "correction_weight", "correction_threshold", "hide_ego_motion"}
+                                    "correction_weight", "correction_threshold", "hide_ego_motion",
+                                    "onset_weight", "onset_threshold", "onset_window_steps"}
     for field in dataclasses.fields(StageConfig):
         if field.name not in free and getattr(saved, field.name) != getattr(config, field.name):
             raise ConfigError(f"{path}: field {field.name!r} is {getattr(saved, field.name)!r} in the checkpoint but "
@@ -446,9 +447,9 @@ def _train(data_dir: Path, pairs_path: Path | None, scores_path: Path | None, ou
     sampler = BatchSampler(dataset, split.train_samples, split.train_pairs, config.batch_size,
                            config.pairs_per_batch(pairs is not None), config.latent_dim, config.seed,
                            group.rank, group.world_size,
-                           sample_weights=correction_sample_weights(dataset, split.train_samples,
-                                                                    config.correction_weight,
-                                                                    config.correction_threshold))
+                           sample_weights=sample_weights(dataset, split.train_samples, config.correction_weight,
+                                                         config.correction_threshold, config.onset_weight,
+                                                         config.onset_threshold, config.onset_window_steps))
 
     metrics_path = out_dir / METRICS_FILE
     if group.is_main:
