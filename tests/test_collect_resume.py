@@ -196,6 +196,33 @@ def test_workers_drive_the_preset_and_aggressiveness_asked_for(tmp_path):
     assert not high_first.equals(low_first)
 
 
+def test_observations_like_a_checkpoint_start_a_dataset_in_its_spec(tmp_path):
+    """`--observations-like CKPT`: a new folder records the spec the checkpoint was trained on (the bundled
+    model's is version 2), so a DAgger round of it can start a fresh dataset its next round can train on."""
+    bundled = str(REPO / "stage_sumo" / "models" / "stage_cpu.pt")
+    out = tmp_path / "old"
+    r = run_cli("collect", "--driver", "normal", "--scenario", "straight", "--episodes", "1", "--out", str(out),
+                "--observations-like", bundled, "--no-progress")
+    assert r.returncode == 0, r.stderr
+    m = manifest(out)
+    assert m["observation_spec_version"] == 2 and m["observation_spec"]["ego"]["shape"] == [9]
+    table = pq.read_table(episode_files(out)[0], columns=["obs_ego", "obs_bev"]).to_pandas()
+    assert len(table.obs_ego.iloc[0]) == 9 and len(table.obs_bev.iloc[0]) == 4 * 64 * 64
+
+    current = tmp_path / "current"  # a dataset of the current spec is not switched silently
+    assert run_cli("collect", "--driver", "normal", "--scenario", "straight", "--episodes", "1", "--out",
+                   str(current), "--no-progress").returncode == 0
+    before = {p.name: p.read_bytes() for p in sorted(current.rglob("*")) if p.is_file()}
+    r = run_cli("collect", "--driver", "normal", "--scenario", "straight", "--episodes", "2", "--out", str(current),
+                "--observations-like", bundled, "--no-progress")
+    assert r.returncode != 0 and "--observations-like" in r.stderr and str(current) in r.stderr
+    assert r.stderr.strip().count("\n") == 0 and "Traceback" not in r.stderr
+    assert {p.name: p.read_bytes() for p in sorted(current.rglob("*")) if p.is_file()} == before
+    r = run_cli("collect", "--driver", "normal", "--scenario", "straight", "--episodes", "1", "--out",
+                str(tmp_path / "x"), "--observations-like", str(tmp_path / "nowhere.pt"), "--no-progress")
+    assert r.returncode != 0 and "nowhere.pt" in r.stderr and r.stderr.strip().count("\n") == 0
+
+
 def test_a_dataset_started_with_an_earlier_observation_spec_grows_in_that_spec(tmp_path):
     """Collecting into a version-2 dataset (no traffic-signal observations) records version-2 episodes,
     so a DAgger round can extend a dataset that predates the current default spec."""

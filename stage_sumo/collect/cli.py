@@ -17,7 +17,9 @@ from stage_sumo.drivers.factory import (EXPERTS, HUMAN_DRIVERS, POLICY_DRIVER, S
                                         make_driver)
 from stage_sumo.drivers.recovery import ActionNoiseConfig, TakeoverConfig
 from stage_sumo.drivers.style import PRESET_AGGRESSIVENESS
+from stage_sumo.collect.store import existing_observation_spec, same_observation_shapes
 from stage_sumo.errors import UserError
+from stage_sumo.observations import ObservationConfig, observation_config_for
 from stage_sumo.parallel import connect_ray, require_ray
 from stage_sumo.scenarios.resolve import SCENARIO_HELP
 from stage_sumo.sim.world import WorldConfig
@@ -90,6 +92,10 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
                    help=f"--driver policy: the expert takes over beyond this lane offset (default {TakeoverConfig.max_lane_offset_m})")
     p.add_argument("--takeover-heading-rad", default=str(TakeoverConfig.max_heading_error_rad), metavar="RAD",
                    help=f"--driver policy: ...or this heading error (default {TakeoverConfig.max_heading_error_rad})")
+    p.add_argument("--observations-like", metavar="CKPT",
+                   help="record the observations CKPT was trained on (its observation spec): e.g. a DAgger round for "
+                        "a model of an earlier spec in a new folder (default: the current spec; a dataset that exists "
+                        "goes on in its own)")
     p.add_argument("--conflicts", choices=("end", "record"), default=None,
                    help="a conflict (docs/safety.md) ends the episode (end) or is only recorded in the data (record); "
                         "default: each scenario's safety.conflict_ends_episode (end unless it says otherwise)")
@@ -171,7 +177,8 @@ def config_from_args(args) -> CollectConfig:
     takeover = TakeoverConfig(max_lane_offset_m=_positive(args.takeover_offset_m, "--takeover-offset-m"),
                               max_heading_error_rad=_positive(args.takeover_heading_rad, "--takeover-heading-rad"))
     out = Path(args.out) if args.out else DEFAULT_OUT_ROOT / driver
-    return CollectConfig(driver=driver, scenarios=scenarios, scenario_sources=sources, episodes=episodes, seed=seed, out=out,
+    observation = _observations_like(args.observations_like, out, args.overwrite)
+    return CollectConfig(observation=observation, driver=driver, scenarios=scenarios, scenario_sources=sources, episodes=episodes, seed=seed, out=out,
                          aggressiveness=aggressiveness, workers=workers, ray_address=args.ray, gui=args.gui, overwrite=args.overwrite,
                          progress=not args.no_progress, realtime_factor=realtime,
                          wheel_profile=Path(args.wheel_profile) if args.wheel_profile else None,
@@ -180,6 +187,26 @@ def config_from_args(args) -> CollectConfig:
                                            else args.conflicts == "end"),
                          noise=noise, checkpoint=Path(args.checkpoint) if args.checkpoint else None, expert=args.expert,
                          takeover=takeover)
+
+def _observations_like(checkpoint: str | None, out: Path, overwrite: bool) -> ObservationConfig:
+    """The ObservationConfig of `checkpoint`'s observation spec (None: the current default).
+
+    A dataset already in `out` keeps its spec (episodes of one dataset share their shapes); asking for
+    another one there is an error rather than a silent switch.
+    """
+    if checkpoint is None:
+        return ObservationConfig()
+    from stage_sumo.checkpoints import load_policy_or_fail
+
+    if not Path(checkpoint).is_file():
+        raise UserError(f"--observations-like '{checkpoint}' does not exist")
+    spec = load_policy_or_fail(checkpoint).observation_spec
+    existing = None if overwrite else existing_observation_spec(out)
+    if existing is not None and not same_observation_shapes(existing, spec):
+        raise UserError(f"--observations-like {checkpoint}: {out} holds a dataset of another observation spec; "
+                        "use another --out (or --overwrite)")
+    return observation_config_for(spec, owner=str(checkpoint))
+
 
 def _positive(value: str, name: str) -> float:
     number = _float(value, name)
