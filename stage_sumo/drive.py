@@ -40,8 +40,8 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--report", help="write the per-episode summary and totals to this JSON file (with the style "
                    "sequence of each episode); an existing file is kept unless --overwrite")
     p.add_argument("--overwrite", action="store_true", help="replace an existing --report file")
-    p.add_argument("--execute", default="controls", choices=("controls", "trajectory"),
-                   help="apply the predicted controls (default, as the paper) or track the predicted trajectory")
+    p.add_argument("--execute", default="controls", choices=("controls", "trajectory", "cautious"),
+                   help="apply the predicted controls (default, as the paper), track the predicted trajectory, or 'cautious': the controls, braking as the trajectory does where it brakes harder")
     p.add_argument("--realtime-factor", type=float, default=1.0, help="window speed: 2 = twice real time")
     add_torch_threads_option(p)
     p.set_defaults(func=run)

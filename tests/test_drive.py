@@ -32,7 +32,7 @@ def _cli(*args: str, env_extra: dict | None = None) -> subprocess.CompletedProce
                           timeout=300, env=env)
 
 
-@pytest.mark.parametrize("execute", ["controls", "trajectory"])
+@pytest.mark.parametrize("execute", ["controls", "trajectory", "cautious"])
 def test_short_closed_loop_run_per_scenario_with_report(checkpoint, tmp_path, execute):
     report = tmp_path / "report.json"
     proc = _cli("--style", "0.5", "--checkpoint", str(checkpoint), "--scenario", "all", "--headless",

@@ -11,7 +11,7 @@ import pytest
 
 from drive_fixtures import RecordingPolicy
 from stage_sumo.checkpoints import load_policy_or_fail
-from stage_sumo.drivers.policy import PolicyDriver, check_style
+from stage_sumo.drivers.policy import CAUTIOUS_BRAKE_MARGIN, PolicyDriver, check_style
 from stage_sumo.errors import UserError
 from stage_sumo.observations import observation_config_for
 from stage_sumo.observations import ObservationBuilder
@@ -104,10 +104,10 @@ def _plan(speed_mps: float, lateral_m_per_step2: float = 0.0, decel_mps2: float 
     return np.stack([x, lateral_m_per_step2 * k ** 2], axis=1)
 
 
-def _tracked(policy, scenario: str, trajectory, **controls):
+def _tracked(policy, scenario: str, trajectory, execute: str = "trajectory", **controls):
     with World(scenario) as world:
         world.reset(seed=3)
-        driver = PolicyDriver(PlannedPolicy(policy, trajectory, **controls), execute="trajectory")
+        driver = PolicyDriver(PlannedPolicy(policy, trajectory, **controls), execute=execute)
         driver.reset(world, 3)
         return driver.act(world), world.ego.speed
 
@@ -130,6 +130,25 @@ def test_tracking_a_plan_speeds_up_slows_down_and_steers_the_way_it_leads(policy
     right, _ = _tracked(policy, scenario, _plan(v0, -0.02))
     assert 0.02 < left.steer < sharper.steer and right.steer < -0.02, (left, sharper, right)
     assert right.steer == pytest.approx(-left.steer, abs=0.02)
+
+
+def test_cautious_mode_applies_the_controls_unless_the_plan_brakes_harder(policy):
+    """`cautious`: the policy's steer always; its throttle/brake unless tracking its own plan would brake
+    harder (by more than CAUTIOUS_BRAKE_MARGIN), then the plan's braking."""
+    _, v0 = _tracked(policy, "straight", _plan(8.0))
+    controls = {"steer": 0.1, "throttle": 0.4, "brake": 0.0}
+    steady, _ = _tracked(policy, "straight", _plan(v0), execute="cautious", **controls)
+    assert (steady.steer, steady.throttle, steady.brake) == pytest.approx((0.1, 0.4, 0.0))
+    slowing, _ = _tracked(policy, "straight", _plan(1.0), execute="cautious", **controls)
+    tracked, _ = _tracked(policy, "straight", _plan(1.0), execute="trajectory", **controls)
+    assert slowing.steer == pytest.approx(0.1) and slowing.throttle == 0.0 and tracked.brake > 0.1
+    assert slowing.brake == pytest.approx(tracked.brake)
+    harder, _ = _tracked(policy, "straight", _plan(1.0), execute="cautious", steer=-0.2, throttle=0.0, brake=1.0)
+    assert (harder.steer, harder.throttle, harder.brake) == pytest.approx((-0.2, 0.0, 1.0))
+    # a plan that brakes a little more than the controls (within the margin) leaves the controls alone
+    light = tracked.brake - CAUTIOUS_BRAKE_MARGIN / 2
+    close, _ = _tracked(policy, "straight", _plan(1.0), execute="cautious", steer=0.0, throttle=0.0, brake=light)
+    assert (close.throttle, close.brake) == pytest.approx((0.0, light))
 
 
 def test_controls_mode_applies_the_policys_controls_clipped_to_their_ranges(policy):
@@ -169,4 +188,4 @@ def test_a_style_outside_the_knob_is_refused_by_name(value, message):
 def test_an_unknown_execute_mode_is_refused_by_name(policy):
     with pytest.raises(UserError) as err:
         PolicyDriver(policy, execute="plan")
-    assert str(err.value) == "--execute must be one of controls, trajectory, got 'plan'"
+    assert str(err.value) == "--execute must be one of controls, trajectory, cautious, got 'plan'"

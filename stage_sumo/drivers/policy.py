@@ -2,7 +2,13 @@
 
 `execute="controls"` applies the predicted steer/throttle/brake (as the paper);
 `execute="trajectory"` tracks the predicted 1 s trajectory with the project's
-path tracker and speed controller instead.
+path tracker and speed controller instead;
+`execute="cautious"` applies the predicted controls, except that when tracking the predicted
+trajectory would brake harder (by more than `CAUTIOUS_BRAKE_MARGIN`), it brakes as the plan says.
+Why: the two heads fail differently. The controls head copies the ego's own motion and keeps its
+speed into the right turn (docs/results/issue11: it enters at 12-16 m/s where the experts enter at
+4-6); the trajectory head slows down there, but its path tracker leaves the road and closes on
+leaders. Both are the same network's output for the same observation and style.
 """
 
 from __future__ import annotations
@@ -20,7 +26,12 @@ from stage_sumo.sim.ego import Action
 from stage_sumo.sim.geometry import Polyline
 from stage_sumo.sim.world import World
 
-EXECUTE_MODES = ("controls", "trajectory")
+EXECUTE_MODES = ("controls", "trajectory", "cautious")
+CAUTIOUS_BRAKE_MARGIN = 0.05
+"""`cautious` takes the plan's braking only when it brakes harder than the controls by more than this: the
+plan's speed runs a little below the ego's when nothing is in the way, and following every such small
+braking made the conservative style too slow to finish the straight road in time (chosen on validation
+seeds 61000-61007, not on the evaluation seeds)."""
 
 
 def check_style(value: float) -> float:
@@ -74,8 +85,15 @@ class PolicyDriver:
         if self.execute == "controls":
             action = Action(float(np.clip(out.steer, -1, 1)), float(np.clip(out.throttle, 0, 1)),
                             float(np.clip(out.brake, 0, 1)))
-        else:
+        elif self.execute == "trajectory":
             action = self._track(world, out.trajectory)
+        else:
+            steer = float(np.clip(out.steer, -1, 1))
+            throttle, brake = float(np.clip(out.throttle, 0, 1)), float(np.clip(out.brake, 0, 1))
+            planned = self._track(world, out.trajectory)
+            if planned.brake > brake + CAUTIOUS_BRAKE_MARGIN:  # the plan slows down harder: follow its braking
+                throttle, brake = planned.throttle, planned.brake
+            action = Action(steer, throttle, brake)
         self.step_times_s.append(time.perf_counter() - t0)
         return action
 

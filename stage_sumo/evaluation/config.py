@@ -52,7 +52,8 @@ class EvalConfig:
     discrete_styles: the styles at which cvae-discrete's completion rate is reported (its classes).
     aggressiveness: scripted driver aggressiveness values (B-iii; C's expert rows use the presets).
     imitation_episodes: held-out `mixed` scripted episodes per scenario for the imitation test (B-ii).
-    execute: how the policy's output is applied ("controls" as the paper, or "trajectory").
+    execute: how the policy's output is applied ("controls" as the paper, "trajectory", or "cautious":
+        the controls, braking as the trajectory does where it brakes harder; drivers/policy.py).
     max_steps: cap on episode length in steps (None: the scenario's own time limit). For quick runs.
     plan_every_steps: the figure draws the planned 1 s trajectory every this many steps.
     workers: processes (one SUMO each); results do not depend on it.
