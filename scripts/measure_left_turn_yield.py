@@ -2,7 +2,7 @@
 
     python scripts/measure_left_turn_yield.py --checkpoint CKPT --seeds 6 --first-seed 100000 --json out.json
 
-Drives the policy (controls executed, z = 0) at styles -1, -0.5, 0, 0.5, 1 on the same unseen seeds of
+Drives the policy (controls executed unless --execute says otherwise, z = 0) at styles -1, -0.5, 0, 0.5, 1 on the same unseen seeds of
 `left_turn` and reads the world's own junction record (`World.safety.report()`, docs/safety.md):
 `accepted_gap_s` (time to arrival of the nearest priority vehicle when the ego entered the conflict
 area; 30 = nobody coming) and `stopped_before_junction`. An episode *yields* when the ego either stopped
@@ -33,6 +33,8 @@ def main(argv=None) -> int:
     parser.add_argument("--first-seed", type=int, default=100_000)
     parser.add_argument("--styles", default="-1,-0.5,0,0.5,1")
     parser.add_argument("--gap-s", type=float, default=4.0)
+    parser.add_argument("--execute", default="controls", choices=("controls", "trajectory", "cautious"),
+                        help="how the policy's output is applied, as `stage-sumo drive --execute`")
     parser.add_argument("--json")
     args = parser.parse_args(argv)
     import torch
@@ -43,7 +45,7 @@ def main(argv=None) -> int:
     rows = []
     with World("left_turn") as world:
         for style in styles:
-            driver = make_driver(DriverSpec(POLICY_DRIVER, style=style), policy=policy)
+            driver = make_driver(DriverSpec(POLICY_DRIVER, style=style, execute=args.execute), policy=policy)
             for seed in range(args.first_seed, args.first_seed + args.seeds):
                 trace = run_episode(world, driver, seed)
                 report = world.safety.report()
