@@ -21,6 +21,7 @@ import numpy as np
 from stage_sumo.checkpoints import load_policy_or_fail
 from stage_sumo.closed_loop import run_episode
 from stage_sumo.drivers.factory import POLICY_DRIVER, DriverSpec, make_driver
+from stage_sumo.drivers.policy import EXECUTE_HELP, EXECUTE_MODES
 from stage_sumo.files import write_json_atomic
 from stage_sumo.evaluation.metrics import spearman
 from stage_sumo.sim.world import World
@@ -33,8 +34,7 @@ def main(argv=None) -> int:
     parser.add_argument("--first-seed", type=int, default=100_000)
     parser.add_argument("--styles", default="-1,-0.5,0,0.5,1")
     parser.add_argument("--gap-s", type=float, default=4.0)
-    parser.add_argument("--execute", default="controls", choices=("controls", "trajectory", "cautious"),
-                        help="how the policy's output is applied, as `stage-sumo drive --execute`")
+    parser.add_argument("--execute", default="controls", choices=EXECUTE_MODES, help=EXECUTE_HELP)
     parser.add_argument("--json")
     args = parser.parse_args(argv)
     import torch

@@ -8,6 +8,7 @@ from pathlib import Path
 
 from stage_sumo.checkpoints import (BUNDLED_MODEL, FIRST_EVAL_SEED, add_torch_threads_option, apply_torch_threads,
                                     load_policy_or_fail, threads_in_use)
+from stage_sumo.drivers.policy import EXECUTE_HELP, EXECUTE_MODES
 from stage_sumo.errors import UserError
 from stage_sumo.scenarios.resolve import SCENARIO_HELP
 
@@ -40,8 +41,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--report", help="write the per-episode summary and totals to this JSON file (with the style "
                    "sequence of each episode); an existing file is kept unless --overwrite")
     p.add_argument("--overwrite", action="store_true", help="replace an existing --report file")
-    p.add_argument("--execute", default="controls", choices=("controls", "trajectory", "cautious"),
-                   help="apply the predicted controls (default, as the paper), track the predicted trajectory, or 'cautious': the controls, braking as the trajectory does where it brakes harder")
+    p.add_argument("--execute", default="controls", choices=EXECUTE_MODES, help=EXECUTE_HELP)
     p.add_argument("--realtime-factor", type=float, default=1.0, help="window speed: 2 = twice real time")
     add_torch_threads_option(p)
     p.set_defaults(func=run)

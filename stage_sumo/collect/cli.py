@@ -13,11 +13,11 @@ import sys
 from pathlib import Path
 
 from stage_sumo.collect.runner import CollectConfig, collect
+from stage_sumo.collect.store import existing_observation_spec, same_observation_shapes
 from stage_sumo.drivers.factory import (EXPERTS, HUMAN_DRIVERS, POLICY_DRIVER, SCRIPTED_DRIVERS, check_driver_name,
                                         make_driver)
 from stage_sumo.drivers.recovery import ActionNoiseConfig, TakeoverConfig
 from stage_sumo.drivers.style import PRESET_AGGRESSIVENESS
-from stage_sumo.collect.store import existing_observation_spec, same_observation_shapes
 from stage_sumo.errors import UserError
 from stage_sumo.observations import ObservationConfig, observation_config_for
 from stage_sumo.parallel import connect_ray, require_ray
@@ -178,7 +178,8 @@ def config_from_args(args) -> CollectConfig:
                               max_heading_error_rad=_positive(args.takeover_heading_rad, "--takeover-heading-rad"))
     out = Path(args.out) if args.out else DEFAULT_OUT_ROOT / driver
     observation = _observations_like(args.observations_like, out, args.overwrite)
-    return CollectConfig(observation=observation, driver=driver, scenarios=scenarios, scenario_sources=sources, episodes=episodes, seed=seed, out=out,
+    return CollectConfig(driver=driver, scenarios=scenarios, scenario_sources=sources, episodes=episodes, seed=seed, out=out,
+                         observation=observation,
                          aggressiveness=aggressiveness, workers=workers, ray_address=args.ray, gui=args.gui, overwrite=args.overwrite,
                          progress=not args.no_progress, realtime_factor=realtime,
                          wheel_profile=Path(args.wheel_profile) if args.wheel_profile else None,

@@ -27,6 +27,9 @@ from stage_sumo.sim.geometry import Polyline
 from stage_sumo.sim.world import World
 
 EXECUTE_MODES = ("controls", "trajectory", "cautious")
+EXECUTE_HELP = ("apply the predicted controls (default, as the paper), track the predicted trajectory, or 'cautious': "
+                "the controls, braking as the trajectory does where it brakes harder")
+"""The `--execute` help of every command that drives a policy (drive, eval, the measurement scripts)."""
 CAUTIOUS_BRAKE_MARGIN = 0.05
 """`cautious` takes the plan's braking only when it brakes harder than the controls by more than this: the
 plan's speed runs a little below the ego's when nothing is in the way, and following every such small
@@ -82,27 +85,28 @@ class PolicyDriver:
         else:
             out = self.policy.act(obs, self.style)
         self.last_trajectory = out.trajectory
+        controls = Action(float(np.clip(out.steer, -1, 1)), float(np.clip(out.throttle, 0, 1)),
+                          float(np.clip(out.brake, 0, 1)))
         if self.execute == "controls":
-            action = Action(float(np.clip(out.steer, -1, 1)), float(np.clip(out.throttle, 0, 1)),
-                            float(np.clip(out.brake, 0, 1)))
+            action = controls
         elif self.execute == "trajectory":
             action = self._track(world, out.trajectory)
         else:
-            steer = float(np.clip(out.steer, -1, 1))
-            throttle, brake = float(np.clip(out.throttle, 0, 1)), float(np.clip(out.brake, 0, 1))
-            planned = self._track(world, out.trajectory)
-            if planned.brake > brake + CAUTIOUS_BRAKE_MARGIN:  # the plan slows down harder: follow its braking
-                throttle, brake = planned.throttle, planned.brake
-            action = Action(steer, throttle, brake)
+            throttle, brake = self._plan_speed_control(world, self._plan_in_ego_frame(out.trajectory))
+            # the plan slows down harder than the controls: follow its braking, keep the controls' steer
+            action = Action(controls.steer, throttle, brake) if brake > controls.brake + CAUTIOUS_BRAKE_MARGIN \
+                else controls
         self.step_times_s.append(time.perf_counter() - t0)
         return action
 
-    def _track(self, world: World, trajectory: np.ndarray) -> Action:
-        """Follow the planned trajectory: steer along it, and drive at the speed it implies."""
-        ego = world.ego
-        c, s = math.cos(ego.heading), math.sin(ego.heading)
-        local = np.vstack([[0.0, 0.0], np.asarray(trajectory, dtype=np.float64)])
-        world_pts = np.stack([ego.x + local[:, 0] * c - local[:, 1] * s, ego.y + local[:, 0] * s + local[:, 1] * c], -1)
+    @staticmethod
+    def _plan_in_ego_frame(trajectory: np.ndarray) -> np.ndarray:
+        """The plan with the ego's position (the origin) in front: [T + 1, 2] float64."""
+        return np.vstack([[0.0, 0.0], np.asarray(trajectory, dtype=np.float64)])
+
+    @staticmethod
+    def _plan_speed_control(world: World, local: np.ndarray) -> tuple[float, float]:
+        """(throttle, brake) to drive at the speed the plan implies (`local`: `_plan_in_ego_frame`)."""
         dt = world.config.step_length_s
         step_len = np.linalg.norm(np.diff(local, axis=0), axis=1)
         # Speed over the first half second of the plan; the end of the plan says whether to stop.
@@ -110,7 +114,15 @@ class PolicyDriver:
         accel = float((step_len[5:].mean() - step_len[:5].mean()) / dt / (5 * dt))
         if np.linalg.norm(local[-1]) < 0.5:
             target_speed = 0.0
-        throttle, brake = speed_control(ego.speed, target_speed, world.params, accel_target=accel)
+        return speed_control(world.ego.speed, target_speed, world.params, accel_target=accel)
+
+    def _track(self, world: World, trajectory: np.ndarray) -> Action:
+        """Follow the planned trajectory: steer along it, and drive at the speed it implies."""
+        ego = world.ego
+        c, s = math.cos(ego.heading), math.sin(ego.heading)
+        local = self._plan_in_ego_frame(trajectory)
+        world_pts = np.stack([ego.x + local[:, 0] * c - local[:, 1] * s, ego.y + local[:, 0] * s + local[:, 1] * c], -1)
+        throttle, brake = self._plan_speed_control(world, local)
         if local.shape[0] >= 3 and np.linalg.norm(local[-1]) > 1.0:
             steer, _ = track_path(ego, Polyline(world_pts), world.params)
         else:

@@ -6,6 +6,7 @@ import argparse
 import shlex
 
 from stage_sumo.checkpoints import add_torch_threads_option
+from stage_sumo.drivers.policy import EXECUTE_HELP, EXECUTE_MODES
 from stage_sumo.errors import UserError
 
 EXAMPLE = """\
@@ -65,8 +66,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--ray", nargs="?", const="auto", metavar="ADDRESS",
                    help="run the episodes on a Ray cluster: the running one (`ray start`; default), HOST:PORT, or "
                         "'local'; checkpoints must be at the same path on every node; needs the [ray] extra")
-    p.add_argument("--execute", default="controls", choices=("controls", "trajectory", "cautious"),
-                   help="apply the predicted controls (default, as the paper), track the predicted trajectory, or 'cautious': the controls, braking as the trajectory does where it brakes harder")
+    p.add_argument("--execute", default="controls", choices=EXECUTE_MODES, help=EXECUTE_HELP)
     add_torch_threads_option(p)
     p.add_argument("--max-steps", type=int, metavar="N", help="cap on episode length in steps (quick runs); "
                    "with --train-baselines: optimiser steps per variant (default: the config's)")
