@@ -96,9 +96,10 @@ def test_init_from_starts_from_the_checkpoints_weights_and_normalisation(synthet
     train(synthetic_data.data_dir, synthetic_data.pairs_path, first, tiny_config(max_steps=10), progress=False)
     warm = tmp_path / "round1"
     # a vanishing learning rate: the warm-started run must still hold the weights it started from; what it
-    # draws (correction_weight) may differ from the first run, the network may not
+    # draws (correction_weight, batch size) and its schedule may differ from the first run, the network may not
     train(synthetic_data.data_dir, synthetic_data.pairs_path, warm,
-          tiny_config(max_steps=10, learning_rate=1e-12, correction_weight=2.0), progress=False,
+          tiny_config(max_steps=10, learning_rate=1e-12, correction_weight=2.0, batch_size=8, lr_schedule="cosine"),
+          progress=False,
           init_from=first / "last.pt")
     a, b = load_checkpoint(first / "last.pt"), load_checkpoint(warm / "last.pt")
     for name, tensor in a["model_state"].items():

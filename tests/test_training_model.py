@@ -213,6 +213,10 @@ def test_config_validates_fields_and_rejects_unknown_ones(tmp_path):
         StageConfig(hidden_dim=30, num_heads=4)
     with pytest.raises(ConfigError, match="variant"):
         StageConfig(variant="dagger")
+    with pytest.raises(ConfigError, match="lr_schedule"):
+        StageConfig(lr_schedule="linear")
+    with pytest.raises(ConfigError, match="final_lr_fraction"):
+        StageConfig(lr_schedule="cosine", final_lr_fraction=1.5)
     path = tmp_path / "bad.yaml"
     path.write_text("preset: tiny\nhidden_dim: 64\nlearning_rat: 0.1\n")
     with pytest.raises(ConfigError, match="learning_rat"):

@@ -49,6 +49,23 @@ def test_train_writes_metrics_best_and_last(synthetic_data, tmp_path):
     assert payload["training_state"]["step"] == 20
 
 
+def test_cosine_schedule_decays_to_its_final_fraction_and_constant_stays(synthetic_data, tmp_path):
+    logged = {}
+    for schedule in ("constant", "cosine"):
+        config = tiny_config(max_steps=20, warmup_steps=4, log_interval=1, lr_schedule=schedule, final_lr_fraction=0.2)
+        train(synthetic_data.data_dir, synthetic_data.pairs_path, tmp_path / schedule, config, progress=False)
+        records = [json.loads(line) for line in (tmp_path / schedule / "metrics.jsonl").read_text().splitlines()]
+        logged[schedule] = [r["lr"] for r in records if r["split"] == "train"]
+    peak = tiny_config().learning_rate
+    constant, cosine = logged["constant"], logged["cosine"]
+    assert len(constant) == len(cosine) == 20
+    assert constant[:3] == cosine[:3] and all(v < peak for v in cosine[:2])  # the same warm-up
+    assert constant[3:] == pytest.approx([peak] * 17)
+    assert cosine[3] == pytest.approx(peak) and cosine[-1] == pytest.approx(0.2 * peak)
+    assert all(a > b for a, b in zip(cosine[3:], cosine[4:]))  # falls every step after the warm-up
+    assert cosine[11] == pytest.approx(peak * (0.2 + 0.8 * 0.5 * (1 + np.cos(np.pi * 8 / 16))))  # the half cosine
+
+
 def test_checkpoint_round_trip_gives_identical_outputs_without_the_dataset(synthetic_data, tmp_path):
     data_copy = tmp_path / "data"
     shutil.copytree(synthetic_data.data_dir, data_copy)

@@ -23,7 +23,7 @@ from training.inference import Policy
 from training.modeling import StagePolicyModel
 from training.processing import Normalizer
 from training.synthetic import write_synthetic_data
-from training.train import batch_tensors, forward_and_loss, style_calibration, warmup_then_constant
+from training.train import batch_tensors, forward_and_loss, learning_rate_factor, style_calibration
 
 DEFAULT_STEPS = {"tiny": 30, "cpu": 20, "paper": 2}
 
@@ -44,7 +44,7 @@ def bench_training(dataset, pairs, preset: str, steps: int) -> dict:
     config = StageConfig.preset(preset)
     _, normalizer, model, sampler = _setup(dataset, pairs, config)
     optimizer = torch.optim.AdamW(model.parameters(), lr=config.learning_rate, weight_decay=config.weight_decay)
-    scheduler = torch.optim.lr_scheduler.LambdaLR(optimizer, warmup_then_constant(config.warmup_steps))
+    scheduler = torch.optim.lr_scheduler.LambdaLR(optimizer, learning_rate_factor(config))
     model.train()
     times = []
     for step in range(steps + 1):  # step 0 warms up (allocator, kernels) and is not counted

@@ -27,6 +27,8 @@ VARIANTS = ("stage", "bc", "cvae", "cvae-discrete", "bc-pref", "gail")
 OFFLINE_VARIANTS = ("stage", "bc", "cvae", "cvae-discrete", "bc-pref")
 """The variants `stage-sumo train` trains from a dataset."""
 IMAGE_ENCODERS = ("small_cnn", "resnet18")
+#: Learning-rate schedules after the warm-up (StageConfig.lr_schedule).
+LR_SCHEDULES = ("constant", "cosine")
 
 
 @dataclass
@@ -87,9 +89,15 @@ class StageConfig:
         own motion learns to continue what it was doing; these are the rows where continuing is wrong
         (Wen et al. 2021 weight such change points). 1 (the default) draws every row alike.
     learning_rate, weight_decay: AdamW (paper: 5e-5, 1e-4).
-    warmup_steps: linear learning-rate warm-up, then constant (constant as the reference;
-        a schedule that does not depend on max_steps lets `--resume --max-steps` extend a run
-        without changing the steps already taken).
+    warmup_steps: linear learning-rate warm-up, then as `lr_schedule` says.
+    lr_schedule: "constant" (default, as the reference: a schedule that does not depend on
+        max_steps lets `--resume --max-steps` extend a run without changing the steps already
+        taken) or "cosine": after the warm-up, a half cosine from learning_rate down to
+        final_lr_fraction * learning_rate at max_steps. A small CPU budget stops long before a
+        constant rate has settled; the decay lets the last steps fit finely (the snapshots of a
+        constant run wander by a few points of closed-loop score). It is tied to max_steps:
+        extending a cosine run with `--resume --max-steps` stretches the rest of the curve.
+    final_lr_fraction: the cosine schedule's last factor, in [0, 1].
     grad_clip_norm: clip the gradient norm to this (0 = no clipping).
     max_steps: optimiser steps of the run.
 
@@ -154,6 +162,8 @@ class StageConfig:
     learning_rate: float = 5e-4
     weight_decay: float = 1e-4
     warmup_steps: int = 200
+    lr_schedule: str = "constant"
+    final_lr_fraction: float = 0.1
     grad_clip_norm: float = 1.0
     max_steps: int = 8000
 
@@ -226,6 +236,11 @@ class StageConfig:
                f"must be auto, cpu, cuda or cuda:N, got {self.device!r}")
         _check(isinstance(self.include_tie_pairs, bool), "include_tie_pairs",
                f"must be true or false, got {self.include_tie_pairs!r}")
+        _check(self.lr_schedule in LR_SCHEDULES, "lr_schedule",
+               f"must be one of {', '.join(LR_SCHEDULES)}, got {self.lr_schedule!r}")
+        _check(isinstance(self.final_lr_fraction, (int, float)) and not isinstance(self.final_lr_fraction, bool)
+               and 0.0 <= self.final_lr_fraction <= 1.0, "final_lr_fraction",
+               f"must be a number in [0, 1], got {self.final_lr_fraction!r}")
         _check(isinstance(self.hide_ego_motion, bool), "hide_ego_motion",
                f"must be true or false, got {self.hide_ego_motion!r}")
 

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import math
 import os
 import time
 from dataclasses import dataclass
@@ -139,10 +140,19 @@ def forward_and_loss(model: torch.nn.Module, normalizer: Normalizer, batch: dict
     return stage_loss(output, targets, config.pref_weight, config.kl_weight)
 
 
-def warmup_then_constant(warmup_steps: int):
-    """Learning-rate factor: linear warm-up, then 1 (independent of max_steps, so runs can be extended)."""
+def learning_rate_factor(config: StageConfig):
+    """The LambdaLR factor of a step: linear warm-up, then 1 ("constant", independent of max_steps,
+    so runs can be extended) or a half cosine down to final_lr_fraction at max_steps ("cosine")."""
+    warmup, total, final = config.warmup_steps, config.max_steps, config.final_lr_fraction
+    cosine = config.lr_schedule == "cosine"
+
     def factor(step: int) -> float:
-        return min(1.0, (step + 1) / warmup_steps) if warmup_steps > 0 else 1.0
+        if warmup > 0 and step < warmup:
+            return (step + 1) / warmup
+        if not cosine:
+            return 1.0
+        progress = min(1.0, (step - warmup) / max(1, total - warmup))
+        return final + (1.0 - final) * 0.5 * (1.0 + math.cos(math.pi * progress))
     return factor
 
 
@@ -298,7 +308,8 @@ def _check_resume_config(saved: StageConfig, config: StageConfig, path: Path) ->
 def _check_initial(initial: dict, config: StageConfig, observation_spec: dict, path) -> None:
     """`--init-from` needs the same network (every config field but the schedule and bookkeeping) and inputs."""
     saved = StageConfig.from_dict(checkpoint_config_values(initial), source=str(path))
-    free = set(RESUMABLE_FIELDS) | {"learning_rate", "warmup_steps", "seed", "eval_max_samples", "eval_max_pairs",
+    free = set(RESUMABLE_FIELDS) | {"learning_rate", "warmup_steps", "lr_schedule", "final_lr_fraction",
+                                    "batch_size", "pair_fraction", "weight_decay", "seed", "eval_max_samples", "eval_max_pairs",
                                     "calibration_max_samples", "val_fraction", "pref_weight", "kl_weight", "dropout",
                                     "correction_weight", "correction_threshold", "hide_ego_motion",
                                     "onset_weight", "onset_threshold", "onset_window_steps"}
@@ -434,7 +445,7 @@ def _train(data_dir: Path, pairs_path: Path | None, scores_path: Path | None, ou
     # --- model, optimiser, schedule (restored exactly when resuming)
     model = StagePolicyModel(config, dataset.observation_spec).to(device)
     optimizer = torch.optim.AdamW(model.parameters(), lr=config.learning_rate, weight_decay=config.weight_decay)
-    scheduler = torch.optim.lr_scheduler.LambdaLR(optimizer, warmup_then_constant(config.warmup_steps))
+    scheduler = torch.optim.lr_scheduler.LambdaLR(optimizer, learning_rate_factor(config))
     start_step, best_val_loss = 0, float("inf")
     if initial is not None:
         model.load_state_dict(initial["model_state"])
