@@ -57,6 +57,12 @@ def test_a_generated_folder_works_with_every_command(maps, tmp_path, capsys):
     for method in ("stage", "expert"):
         for side in ("fixed", "unseen"):
             assert side_by_side["methods"][method][side]["episodes"] > 0
+    # (D) reads the very ACR of (C): the same strict and lenient numbers, not another measure under its name.
+    for side, scenario in (("fixed", "right_turn"), ("unseen", "right_turn_random")):
+        cell = side_by_side["methods"]["stage"][side]
+        block = results["safety"]["methods"]["stage"]["by_scenario"][scenario]
+        assert (cell["strict_acr_pct"], cell["lenient_acr_pct"], cell["completed_pct"]) == \
+            (block["mean_pct"], block["lenient_mean_pct"], block["completed_pct"])
     assert side_by_side["methods"]["stage"]["unseen"]["rho"] is not None or \
         side_by_side["methods"]["stage"]["unseen"]["levels"] is not None
     assert "## (D) Unseen maps" in (out / "report.md").read_text()

@@ -203,8 +203,8 @@ def _safety(results: dict, config: EvalConfig) -> list[str]:
 
 def _maps(results: dict) -> list[str]:
     lines = ["Per network family: the fixed map beside generated maps never seen in training (a new map per "
-             "evaluation seed, `--scenario FAMILY:random`). Strict ACR: episodes completed (%); lenient: mean route "
-             "completion (%); ρ: Spearman ρ(style, rule aggressiveness); levels: monotone style levels.", ""]
+             "evaluation seed, `--scenario FAMILY:random`). Strict and lenient ACR as in (C); completed: episodes "
+             "completed (%); ρ: Spearman ρ(style, rule aggressiveness); levels: monotone style levels.", ""]
     for family, block in results["maps"].items():
         rows = []
         for name, cells in block["methods"].items():
@@ -212,17 +212,18 @@ def _maps(results: dict) -> list[str]:
             for side in ("fixed", "unseen"):
                 c = cells[side]
                 if c is None:
-                    row += ["-"] * 4
+                    row += ["-"] * 5
                     continue
                 levels = "-" if c.get("levels") is None else f"{c['levels']}{'' if c['monotone'] else ' (not monotone)'}"
-                row += [_num(c["strict_acr_pct"], ".1f"), _acr({"mean_pct": c["lenient_acr_pct"],
-                                                                  "std_pct": c["lenient_std_pct"]}),
-                        _num(c.get("rho"), "+.3f", "-"), levels]
+                row += [_acr({"mean_pct": c["strict_acr_pct"], "std_pct": c["strict_std_pct"]}),
+                        _acr({"mean_pct": c["lenient_acr_pct"], "std_pct": c["lenient_std_pct"]}),
+                        _num(c["completed_pct"], ".0f"), _num(c.get("rho"), "+.3f", "-"), levels]
             rows.append(row)
         fixed = block["fixed"] or "(not in this run)"
         lines += [f"**{family}**: fixed `{fixed}` | unseen `{block['unseen']}`", ""]
-        lines += _table(["Method", "fixed strict ACR", "fixed lenient ACR", "fixed ρ", "fixed levels",
-                         "unseen strict ACR", "unseen lenient ACR", "unseen ρ", "unseen levels"], rows)
+        lines += _table(["Method", "fixed strict ACR", "fixed lenient ACR", "fixed completed %", "fixed ρ",
+                         "fixed levels", "unseen strict ACR", "unseen lenient ACR", "unseen completed %", "unseen ρ",
+                         "unseen levels"], rows)
     return lines
 
 

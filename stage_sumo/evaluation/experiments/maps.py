@@ -3,8 +3,9 @@
 A `<family>:random` scenario (results name it `<family>_random`) drives a new map per
 evaluation seed (map seed = episode seed, disjoint from training by the same seed check);
 when the run also holds the fixed `<family>` scenario, both columns come from the same
-methods, styles and seeds. Strict ACR: the share of episodes completed; lenient ACR: the mean
-route completion (the paper's Average Completion Rate); ρ and the continuity levels as (B)(i).
+methods, styles and seeds. Strict and lenient ACR exactly as (C) (the mean route completion up to
+the first failure, strict counting conflicts and wrong-way driving), the share of episodes completed
+beside them; ρ and the continuity levels as (B)(i).
 """
 
 from __future__ import annotations
@@ -17,8 +18,9 @@ SUFFIX = f"_{RANDOM}"
 def _cell(block: dict | None, response: dict | None) -> dict | None:
     if block is None:
         return None
-    cell = {"strict_acr_pct": block["completed_pct"], "lenient_acr_pct": block["mean_pct"],
-            "lenient_std_pct": block["std_pct"], "episodes": block["episodes"], "outcomes": block["outcomes"]}
+    cell = {"strict_acr_pct": block["mean_pct"], "strict_std_pct": block["std_pct"],
+            "lenient_acr_pct": block["lenient_mean_pct"], "lenient_std_pct": block["lenient_std_pct"],
+            "completed_pct": block["completed_pct"], "episodes": block["episodes"], "outcomes": block["outcomes"]}
     if response is not None:
         cell.update(rho=response["rho"], p_value=response["p_value"], levels=response["levels"],
                     monotone=response["monotone"])
