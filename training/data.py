@@ -191,6 +191,14 @@ def _read_columns(path: Path, columns: list[str]) -> pa.Table:
         raise DatasetError(f"{path}: the file's data cannot be read, it is damaged ({reason}); {RECOLLECT_HINT}") from None
 
 
+def _row_count(path: Path) -> int:
+    """The rows of a Parquet file from its footer (nothing else is read)."""
+    try:
+        return int(pq.read_metadata(path).num_rows)
+    except (pa.ArrowException, OSError) as err:
+        raise DatasetError(f"{path}: not a readable Parquet file ({err})") from None
+
+
 def load_episode_dataset(data_dir: str | Path) -> EpisodeDataset:
     """Read every episode listed in the manifest into memory (only the columns the trainer uses)."""
     data_dir = Path(data_dir)
@@ -199,9 +207,10 @@ def load_episode_dataset(data_dir: str | Path) -> EpisodeDataset:
     target = manifest["target_spec"]
     steps_ahead = int(target["shape"][0])
     columns = ["step", *CONTROL_COLUMNS, target["column"], "target_valid"] + [e["column"] for e in spec.values()]
-    parts: dict[str, list[np.ndarray]] = {name: [] for name in spec}
-    trajectories, valids, controls, windows, episode_ids, lengths = [], [], [], [], [], []
-    disagreements: list[np.ndarray] = []
+    # The observation arrays (the BEV is most of the memory) are allocated once at their final size and
+    # filled episode by episode: concatenating per-episode chunks at the end held every observation
+    # twice (375k rows: 2 x 7.2 GiB of BEV), which ran a 24 GiB machine out of memory in training.
+    files = []
     for entry in manifest["episodes"]:
         if not isinstance(entry, dict) or "episode_id" not in entry or "file" not in entry:
             raise DatasetError(f"{data_dir / 'manifest.json'}: every episode needs 'episode_id' and 'file'")
@@ -209,10 +218,19 @@ def load_episode_dataset(data_dir: str | Path) -> EpisodeDataset:
         if not file.is_file():
             raise DatasetError(f"{file}: listed in the manifest but missing")
         names = _require_columns(file, columns, f"dataset format {EPISODES_FORMAT}")
+        files.append((entry, file, names, _row_count(file)))
+    total = sum(rows for *_, rows in files)
+    parts = {name: np.empty((total, *map(int, e["shape"])), dtype=e.get("dtype", "float32")) for name, e in spec.items()}
+    trajectories, valids, controls, windows, episode_ids, lengths = [], [], [], [], [], []
+    disagreements: list[np.ndarray] = []
+    offset = 0
+    for entry, file, names, expected_rows in files:
         # Files from before recovery data have no executed_action column: they executed their labels.
         recovery = EXECUTED_ACTION_COLUMN in names
         table = _read_columns(file, columns + ([EXECUTED_ACTION_COLUMN, *EXECUTED_CONTROL_COLUMNS] if recovery else []))
         rows = table.num_rows
+        if rows != expected_rows:
+            raise DatasetError(f"{file}: {rows} rows, its footer says {expected_rows}; {RECOLLECT_HINT}")
         if rows == 0:
             continue  # an empty episode contributes nothing; the split checks that enough remain
         step = table.column("step").to_numpy()
@@ -224,7 +242,8 @@ def load_episode_dataset(data_dir: str | Path) -> EpisodeDataset:
                                           dtype, file, spec_entry["column"])
             if values.dtype.kind == "f" and not np.isfinite(values).all():
                 raise DatasetError(f"{file}: column {spec_entry['column']!r} has NaN or infinite values")
-            parts[name].append(values)
+            parts[name][offset:offset + rows] = values
+        offset += rows
         trajectory = _fixed_list_to_numpy(table.column(target["column"]), rows, (steps_ahead, 2), "float32",
                                           file, target["column"])
         if not np.isfinite(trajectory).all():
@@ -256,7 +275,7 @@ def load_episode_dataset(data_dir: str | Path) -> EpisodeDataset:
         data_dir=data_dir,
         manifest=manifest,
         observation_spec={name: dict(entry) for name, entry in spec.items()},
-        observations={name: np.concatenate(chunks) for name, chunks in parts.items()},
+        observations=parts,
         trajectory=np.concatenate(trajectories),
         trajectory_valid=np.concatenate(valids),
         controls=np.concatenate(controls),
