@@ -19,7 +19,7 @@ from pathlib import Path
 from training.checkpoint import DIGEST_KEY, load_checkpoint, save_checkpoint
 
 MODELS = Path(__file__).resolve().parent.parent / "stage_sumo" / "models"
-KEPT_TRAINING_STATE = ("step", "train_episodes", "val_episodes")
+KEPT_TRAINING_STATE = ("step", "train_episodes", "val_episodes", "inherited_episodes")
 """What the bundled model keeps of `training_state`: its step and the episodes it saw (the seed guard's input)."""
 
 
@@ -30,7 +30,7 @@ def main(run_dir: str, ckpt_dir: str | None = None, pairs_dir: str | None = None
     payload = load_checkpoint(ckpt / "best.pt")
     payload.pop(DIGEST_KEY)
     state = payload["training_state"]
-    payload["training_state"] = {key: state[key] for key in KEPT_TRAINING_STATE}
+    payload["training_state"] = {key: state[key] for key in KEPT_TRAINING_STATE if key in state}
     save_checkpoint(MODELS / "stage_cpu.pt", payload)
     manifest = _trained_on(json.loads((run / "data" / "manifest.json").read_text()), payload["training_state"])
     metrics = [json.loads(line) for line in (ckpt / "metrics.jsonl").read_text().splitlines() if line]

@@ -107,3 +107,23 @@ def test_init_from_starts_from_the_checkpoints_weights_and_normalisation(synthet
     torch.testing.assert_close(a["normalization"]["controls"]["std"], b["normalization"]["controls"]["std"])
     assert b["training_state"]["init_from"] == str(first / "last.pt")
     assert sorted(p.name for p in (warm / "snapshots").iterdir()) == ["step_000010.pt"]
+
+
+def test_a_warm_start_inherits_the_episodes_its_weights_saw(synthetic_data, tmp_path):
+    """Warm-started on other data, the checkpoint still names the episodes of the run it started from, so the
+    evaluation's seed guard refuses those seeds too (here: one the first run's data never held)."""
+    from stage_sumo.evaluation.methods import training_episodes
+
+    first = tmp_path / "round0"
+    train(synthetic_data.data_dir, synthetic_data.pairs_path, first, tiny_config(max_steps=4), progress=False)
+    earlier = load_checkpoint(first / "last.pt")
+    earlier["training_state"]["train_episodes"] = earlier["training_state"]["train_episodes"] + ["straight__mixed__s424242"]
+    save_checkpoint(first / "earlier.pt", earlier)
+    warm = tmp_path / "round1"
+    train(synthetic_data.data_dir, synthetic_data.pairs_path, warm, tiny_config(max_steps=4), progress=False,
+          init_from=first / "earlier.pt")
+    state = load_checkpoint(warm / "last.pt")["training_state"]
+    assert state["inherited_episodes"] == ["straight__mixed__s424242"]
+    assert ("straight", 424242) in training_episodes(warm / "last.pt")
+    cold = load_checkpoint(first / "last.pt")["training_state"]
+    assert cold["inherited_episodes"] == [] and ("straight", 424242) not in training_episodes(first / "last.pt")

@@ -147,7 +147,8 @@ def training_payload(*, config, observation_spec: dict, normalizer, style_calibr
     """The payload `save_checkpoint` writes during training (each key: this module's docstring).
 
     `provenance`: what the run was trained on and how, kept in `training_state` after the resume state:
-    train_episodes, val_episodes (the episode ids `check_unseen` reads), data_dir, pairs_path, scores_path,
+    train_episodes, val_episodes and inherited_episodes (the episode ids `check_unseen` reads; inherited: seen
+    by a warm start's initial weights, `train.inherited_episodes`), data_dir, pairs_path, scores_path,
     world_size, init_from.
     """
     return {

@@ -305,6 +305,15 @@ def _check_resume_config(saved: StageConfig, config: StageConfig, path: Path) ->
                               f"{getattr(config, field.name)!r} now; resume with the same config")
 
 
+def inherited_episodes(initial: dict, split) -> list[str]:
+    """The episodes a warm start's weights saw before this run (the initial checkpoint's own and inherited
+    ones) and this run's split does not hold: the seed guard must refuse them too, whatever data this run has."""
+    state = initial.get("training_state", {}) or {}
+    seen = set(state.get("train_episodes") or []) | set(state.get("val_episodes") or []) \
+        | set(state.get("inherited_episodes") or [])
+    return sorted(seen - set(split.train_episodes) - set(split.val_episodes))
+
+
 def _check_initial(initial: dict, config: StageConfig, observation_spec: dict, path) -> None:
     """`--init-from` needs the same network (every config field but the schedule and bookkeeping) and inputs."""
     saved = StageConfig.from_dict(checkpoint_config_values(initial), source=str(path))
@@ -485,6 +494,8 @@ def _train(data_dir: Path, pairs_path: Path | None, scores_path: Path | None, ou
         "world_size": group.world_size,
         "init_from": str(init_from) if init_from is not None else
         (saved["training_state"].get("init_from") if saved is not None else None),
+        "inherited_episodes": inherited_episodes(initial, split) if initial is not None else
+        (list(saved["training_state"].get("inherited_episodes", [])) if saved is not None else []),
     }
 
     def checkpoint_payload(step: int, val_metrics: dict[str, Any]) -> dict[str, Any]:
