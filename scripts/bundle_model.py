@@ -16,10 +16,10 @@ import json
 import sys
 from pathlib import Path
 
-from training.checkpoint import DIGEST_KEY, load_checkpoint, save_checkpoint
+from training.checkpoint import DIGEST_KEY, SEEN_EPISODE_KEYS, load_checkpoint, save_checkpoint
 
 MODELS = Path(__file__).resolve().parent.parent / "stage_sumo" / "models"
-KEPT_TRAINING_STATE = ("step", "train_episodes", "val_episodes", "inherited_episodes")
+KEPT_TRAINING_STATE = ("step", *SEEN_EPISODE_KEYS)
 """What the bundled model keeps of `training_state`: its step and the episodes it saw (the seed guard's input)."""
 
 

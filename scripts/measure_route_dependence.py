@@ -22,7 +22,7 @@ import numpy as np
 from stage_sumo.drivers.factory import DriverSpec, make_driver
 from stage_sumo.observations import ObservationBuilder
 from stage_sumo.observations.spec import observation_config_for
-from stage_sumo.sim.junction import JunctionModel
+from stage_sumo.sim.junction import watched_junctions
 from stage_sumo.sim.lanes import LanePath
 from stage_sumo.sim.world import World
 from training.inference import load_policy, set_inference_threads
@@ -39,11 +39,9 @@ def straight_road(observation: dict[str, np.ndarray], config) -> dict[str, np.nd
 
 
 def junction_entries(roadmap) -> list[tuple[float, float]]:
-    """(entry, exit) arc lengths of the route's junctions with a conflict or a signal (those drivers slow for)."""
+    """(entry, exit) arc lengths of the junctions the scripted drivers watch on the ego's default route."""
     path = LanePath.build(roadmap, roadmap.default_lane_path())
-    width = roadmap.scenario.ego.width_m
-    models = (JunctionModel(roadmap, path, a, b, width) for a, b in path.junctions)
-    return [(m.entry_s, m.exit_s) for m in models if m.conflicts or m.signal is not None]
+    return [(m.entry_s, m.exit_s) for m in watched_junctions(roadmap, path, roadmap.scenario.ego.width_m)]
 
 
 def longitudinal(out) -> float:

@@ -140,6 +140,15 @@ def checkpoint_config_values(payload: dict[str, Any]) -> dict[str, Any]:
     return values
 
 
+SEEN_EPISODE_KEYS = ("train_episodes", "val_episodes", "inherited_episodes")
+"""The `training_state` lists whose episode ids the weights saw (the seed guard refuses them all)."""
+
+
+def seen_episode_ids(training_state: dict) -> set[str]:
+    """Every episode id a checkpoint's weights were trained or validated on, this run's or inherited."""
+    return {str(e) for key in SEEN_EPISODE_KEYS for e in (training_state.get(key) or [])}
+
+
 # --- the two halves of a training run's checkpoint: what `train` writes, and how `--resume` restores it
 def training_payload(*, config, observation_spec: dict, normalizer, style_calibration: dict, model, optimizer,
                      scheduler, step: int, best_val_loss: float, device: torch.device, provenance: dict[str, Any],

@@ -165,17 +165,19 @@ def _fixed_list_to_numpy(column: pa.ChunkedArray, rows: int, shape: tuple[int, .
     return flat.astype(dtype, copy=False).reshape((rows, *shape))
 
 
-def _require_columns(path: Path, columns, format_hint: str) -> set[str]:
+def _require_columns(path: Path, columns, format_hint: str) -> tuple[set[str], int]:
     """A readable Parquet file that holds every named column, or a DatasetError naming file and column.
-    Returns every column name of the file (the optional ones are read when present)."""
+    Returns every column name of the file (the optional ones are read when present) and its row count,
+    both from the footer (nothing else is read)."""
     try:
-        names = set(pq.read_schema(path).names)
+        footer = pq.read_metadata(path)
+        names = set(footer.schema.to_arrow_schema().names)
     except (pa.ArrowException, OSError) as err:
         raise DatasetError(f"{path}: not a readable Parquet file ({err})") from None
     missing = [c for c in columns if c not in names]
     if missing:
         raise DatasetError(f"{path}: column {missing[0]!r} is missing ({format_hint})")
-    return names
+    return names, int(footer.num_rows)
 
 
 RECOLLECT_HINT = "run the same `stage-sumo collect` again: it re-records episode files that fail their checksum"
@@ -189,14 +191,6 @@ def _read_columns(path: Path, columns: list[str]) -> pa.Table:
     except (pa.ArrowException, OSError, KeyError) as err:
         reason = str(err).strip().splitlines()[0] if str(err).strip() else type(err).__name__
         raise DatasetError(f"{path}: the file's data cannot be read, it is damaged ({reason}); {RECOLLECT_HINT}") from None
-
-
-def _row_count(path: Path) -> int:
-    """The rows of a Parquet file from its footer (nothing else is read)."""
-    try:
-        return int(pq.read_metadata(path).num_rows)
-    except (pa.ArrowException, OSError) as err:
-        raise DatasetError(f"{path}: not a readable Parquet file ({err})") from None
 
 
 def load_episode_dataset(data_dir: str | Path) -> EpisodeDataset:
@@ -217,8 +211,8 @@ def load_episode_dataset(data_dir: str | Path) -> EpisodeDataset:
         file = data_dir / entry["file"]
         if not file.is_file():
             raise DatasetError(f"{file}: listed in the manifest but missing")
-        names = _require_columns(file, columns, f"dataset format {EPISODES_FORMAT}")
-        files.append((entry, file, names, _row_count(file)))
+        names, rows = _require_columns(file, columns, f"dataset format {EPISODES_FORMAT}")
+        files.append((entry, file, names, rows))
     total = sum(rows for *_, rows in files)
     parts = {name: np.empty((total, *map(int, e["shape"])), dtype=e.get("dtype", "float32")) for name, e in spec.items()}
     trajectories, valids, controls, windows, episode_ids, lengths = [], [], [], [], [], []

@@ -24,7 +24,7 @@ import torch.distributed as dist
 from tqdm import tqdm
 
 from training.checkpoint import (checkpoint_config_values, load_checkpoint, restore_training, save_checkpoint,
-                                 snapshot_payload, training_payload)
+                                 seen_episode_ids, snapshot_payload, training_payload)
 from training.configuration import OFFLINE_VARIANTS, StageConfig
 from training.data import (
     CONTROL_COLUMNS,
@@ -308,9 +308,7 @@ def _check_resume_config(saved: StageConfig, config: StageConfig, path: Path) ->
 def inherited_episodes(initial: dict, split) -> list[str]:
     """The episodes a warm start's weights saw before this run (the initial checkpoint's own and inherited
     ones) and this run's split does not hold: the seed guard must refuse them too, whatever data this run has."""
-    state = initial.get("training_state", {}) or {}
-    seen = set(state.get("train_episodes") or []) | set(state.get("val_episodes") or []) \
-        | set(state.get("inherited_episodes") or [])
+    seen = seen_episode_ids(initial.get("training_state", {}) or {})
     return sorted(seen - set(split.train_episodes) - set(split.val_episodes))
 
 

@@ -33,7 +33,7 @@ from stage_sumo.drivers.idm import free_road_accel, interaction_accel, stop_acce
 from stage_sumo.drivers.paths import feeding_lanes, lane_neighbours, route_lane_path, vehicles_on_path
 from stage_sumo.drivers.style import PRESET_AGGRESSIVENESS, DriverStyle, style_for
 from stage_sumo.sim.ego import Action
-from stage_sumo.sim.junction import JunctionModel, traffic_accel
+from stage_sumo.sim.junction import JunctionModel, traffic_accel, watched_junctions
 from stage_sumo.sim.lanes import LanePath
 from stage_sumo.sim.roadmap import RoadMap
 from stage_sumo.sim.signals import AMBER_STATES, GREEN_STATES, RED_STATES
@@ -208,8 +208,7 @@ class ScriptedDriver:
         key = (str(rm.net_file), path.lane_ids)  # the built network's path names the network uniquely
         data = self._path_cache.get(key)
         if data is None:
-            junctions = [JunctionModel(rm, path, a, b, ego_width) for a, b in path.junctions]
-            junctions = [j for j in junctions if j.conflicts or j.signal is not None]
+            junctions = watched_junctions(rm, path, ego_width)
             s, kappa = path.curvature_profile
             limit = np.array([path.speed_limit_at(v) for v in s])
             feeders = feeding_lanes(rm, path.lane_ids[0])

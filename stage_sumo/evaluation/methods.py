@@ -92,9 +92,9 @@ def file_digest(path: Path) -> str:
 def training_episodes(path: Path) -> set[tuple[str, int]]:
     """(scenario, seed) of every episode the checkpoint was trained or validated on (from its episode ids).
 
-    Every checkpoint records its episode ids (`training_state.train_episodes` / `val_episodes`, and a
-    warm start's `inherited_episodes`: those its initial weights saw; kept by scripts/bundle_model.py too); one that does not cannot be checked, so it is refused rather
-    than trusted.
+    Every checkpoint records its episode ids (`training.checkpoint.SEEN_EPISODE_KEYS`, a warm start's
+    inherited ones among them; kept by scripts/bundle_model.py too); one that does not cannot be checked,
+    so it is refused rather than trusted.
     """
     from training.checkpoint import load_checkpoint
 
@@ -114,10 +114,11 @@ def rollout_seed_range(path: Path) -> tuple[int, int] | None:
 
 
 def _episode_keys(state: dict) -> set[tuple[str, int]]:
+    from training.checkpoint import seen_episode_ids
+
     seen = set()
-    for episode_id in (list(state.get("train_episodes") or []) + list(state.get("val_episodes") or [])
-                       + list(state.get("inherited_episodes") or [])):
-        match = EPISODE_ID_RE.match(str(episode_id))
+    for episode_id in seen_episode_ids(state):
+        match = EPISODE_ID_RE.match(episode_id)
         if match:
             seen.add((match["scenario"], int(match["seed"])))
     return seen

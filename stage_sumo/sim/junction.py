@@ -280,6 +280,13 @@ _AXIS_POINTS = np.array([-1.0, 0.0, 1.0])
 """Rear, centre and front of a vehicle, in half lengths along its heading (`JunctionModel.in_area`)."""
 
 
+def watched_junctions(roadmap: RoadMap, path: LanePath, ego_width_m: float) -> list[JunctionModel]:
+    """The junctions of `path` a driver must watch: those with a conflict area or a signal (a plain join of
+    two edges is none)."""
+    models = (JunctionModel(roadmap, path, a, b, ego_width_m) for a, b in path.junctions)
+    return [m for m in models if m.conflicts or m.signal is not None]
+
+
 def arrival_time(distance_m: float, speed_mps: float, accel_mps2: float) -> float:
     """Time to cover a distance at constant acceleration (inf if a braking vehicle stops short of it)."""
     if accel_mps2 > -0.3:  # measurement noise: treat as constant speed
