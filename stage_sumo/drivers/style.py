@@ -50,7 +50,12 @@ class DriverStyle:
     overtake_speed_gain: float
     """Overtake a leader only if it is at least this fraction slower than the driver's cruise speed."""
     overtake_patience_s: float
-    """Follow a slow leader at least this long before pulling out."""
+    """Follow a slow leader at least this long before pulling out.
+
+    At most ~1 s (the observation history's span): with a longer timer the moment of pulling out
+    depends on a clock the policy cannot see, and imitation averages "keep following" and "pull
+    out" into a half-hearted drift that does neither (measured on generated straight maps).
+    """
     lane_change_rear_headway_s: float
     """Lane change: time headway the follower in the target lane must keep behind the ego."""
     lane_change_front_headway_s: float
@@ -82,7 +87,7 @@ _RANGES: dict[str, tuple[float, float, float]] = {
     "approach_speed_mps": (1.5, 7.0, 0.08),
     "patience_s": (15.0, 6.0, 0.15),
     "overtake_speed_gain": (0.6, 0.1, 0.1),
-    "overtake_patience_s": (10.0, 0.5, 0.2),
+    "overtake_patience_s": (1.0, 0.3, 0.2),
     "lane_change_rear_headway_s": (2.0, 0.7, 0.08),
     "lane_change_front_headway_s": (1.6, 0.6, 0.08),
     "lane_change_gain": (0.35, 0.9, 0.06),
