@@ -199,3 +199,69 @@ traffic:
     first_left = lanes.index("A2B_2")  # it overtook on the car lane beside it...
     assert "A2B_1" in lanes[first_left:]  # ...and moved back
     assert driver.lane_changes == 2
+
+
+TWO_LANE_NODES = """<nodes>
+    <node id="A" x="0.0" y="0.0" type="dead_end"/>
+    <node id="B" x="800.0" y="0.0" type="dead_end"/>
+</nodes>
+"""
+TWO_LANE_EDGES = """<edges>
+    <edge id="A2B" from="A" to="B" priority="1" numLanes="2" speed="16.67"/>
+</edges>
+"""
+
+
+def _leaning_run(tmp_path, lean_m: float) -> tuple[list[str], float]:
+    """The aggressive driver behind a slow car with a patience it never reaches; the first steps steer it
+    `lean_m` left of its lane's centre, then it drives alone for 6 s. Returns (lanes driven, lean at the end)."""
+    import dataclasses
+
+    from stage_sumo.sim.ego import Action
+
+    tmp_path.mkdir()
+    (tmp_path / "road.nod.xml").write_text(TWO_LANE_NODES)
+    (tmp_path / "road.edg.xml").write_text(TWO_LANE_EDGES)
+    (tmp_path / "scenario.yaml").write_text("""name: two_lane_road
+description: a straight two-lane road with a slow car ahead of the ego (tests)
+network:
+  sources: [road.nod.xml, road.edg.xml]
+episode_length_s: 70.0
+ego:
+  route: [A2B]
+  depart_pos_m: 40.0
+  depart_lane: 0
+  depart_speed_mps: [12.0, 12.0]
+  goal_pos_m: 760.0
+traffic:
+  warmup_s: 0.0
+  flows: []
+  slow_leaders: [{lane: 0, ahead_m: [60.0, 60.0], speed_factor: [0.4, 0.4]}]
+""")
+    driver = ScriptedDriver("aggressive")
+    with World(str(tmp_path)) as world:
+        state = world.reset(3)
+        driver.reset(world, 3)
+        driver.style = dataclasses.replace(driver.style, overtake_patience_s=1e9)
+        lanes = [state.lane_id]
+        for _ in range(100):  # the drift: the driver's own action with a bias to the left
+            if driver._leaning_left(world) >= lean_m:
+                break
+            a = driver.act(world)
+            state = world.step(Action(a.steer + 0.1, a.throttle, a.brake))
+            lanes.append(state.lane_id)
+        assert driver._leaning_left(world) >= lean_m  # the bias did move it left
+        for _ in range(60):
+            state = world.step(driver.act(world))
+            lanes.append(state.lane_id)
+        return lanes, driver._leaning_left(world)
+
+
+def test_a_car_already_pulling_out_is_taken_over_not_steered_back(tmp_path):
+    """DAgger (issue 11): the policy drifts toward the passing lane behind a slow leader; the shadow expert's
+    label must follow that state. Beyond `lane_change_lean_m` the patience counts as spent and the driver
+    finishes the overtake (the lane is free); a smaller drift, lane keeping's own size, is steered back."""
+    lanes, _ = _leaning_run(tmp_path / "far", ScriptedDriver("aggressive").config.lane_change_lean_m + 0.1)
+    assert "A2B_1" in lanes, "leaning past lane_change_lean_m, it should have gone over"
+    lanes, lean = _leaning_run(tmp_path / "near", 0.2)
+    assert "A2B_1" not in lanes and abs(lean) < 0.15, (set(lanes), lean)

@@ -86,6 +86,12 @@ class ScriptedDriverConfig:
     lane_change_ttc_s: float = 4.0
     """Closing vehicles in the target lane must be at least this far away in time."""
     lane_change_cooldown_s: float = 3.0
+    lane_change_lean_m: float = 0.4
+    """The overtake's patience counts as spent once the car is already this far left of its lane's centre, toward
+    the passing lane (the drivers' own lane keeping stays within 0.31 m on 99.9 % of the steps): a car that a
+    policy's drift or DART noise has started pulling out is taken over if the lane is safe, not steered back
+    because a timer it cannot see has not run out. Without it a DAgger shadow expert labels the same drifting
+    state "steer back" or "go over" by its hidden timer, and the policy learns the average, a drift."""
     lane_change_max_rear_decel_mps2: float = 3.0
     """A lane change must not make the new follower brake harder than this (MOBIL's safety criterion, with the
     traffic's own car-following model, SUMO's IDM, and its parameters); well below the conflict limit (IDM
@@ -471,7 +477,8 @@ class ScriptedDriver:
                 and pv.along_speed[front] < cruise * (1.0 - sty.overtake_speed_gain))
         self._slow_follow_s = self._slow_follow_s + dt if slow else 0.0
         left, right_lane = rm.neighbour_lane(lane, +1), rm.neighbour_lane(lane, -1)
-        if not self._overtaking and slow and left is not None and self._slow_follow_s >= sty.overtake_patience_s:
+        if not self._overtaking and slow and left is not None and (
+                self._slow_follow_s >= sty.overtake_patience_s or self._leaning_left(world) >= cfg.lane_change_lean_m):
             self._try_change(world, left.id, near, overtaking=True)
         elif self._overtaking and right_lane is not None:
             right = right_lane.id
@@ -484,6 +491,11 @@ class ScriptedDriver:
             rear_far = r is None or s_t - pv_t.s[r] - p.length_m / 2 - pv_t.half_extent_along[r] >= sty.return_gap_m
             if not front_slow and rear_far:
                 self._try_change(world, right, near, overtaking=False)
+
+    def _leaning_left(self, world) -> float:
+        """How far left of its current path's centre line the ego is (m; negative: right of it)."""
+        window = self.config.projection_window_m
+        return self._current.path.line.project(world.ego.x, world.ego.y, self.s - window, self.s + window).lateral
 
     def _try_change(self, world, lane_id: str, near, overtaking: bool) -> None:
         rm, p = world.roadmap, world.params
