@@ -45,6 +45,7 @@ MAP_EPISODES=${MAP_EPISODES:-20}
 MAP_NOISY_EPISODES=${MAP_NOISY_EPISODES:-10}
 MAP_DAGGER_EPISODES=${MAP_DAGGER_EPISODES:-10}
 MAPS=left_turn:random,right_turn:random,straight:random
+DART_NOISE="--noise 0.1 --noise-steer 0.06 --noise-correlation-s 0.5"  # every DART collection's executed-control noise
 PAIRS=${PAIRS:-100000}
 MAX_STEPS=${MAX_STEPS:-6000}
 DAGGER_STEPS=${DAGGER_STEPS:-3000}
@@ -70,7 +71,7 @@ stage-sumo collect --driver mixed --scenario all --episodes "$EPISODES" --seed 0
     --workers "$WORKERS" --no-progress
 stamp "collect DART recovery data"
 stage-sumo collect --driver mixed --scenario all --episodes "$NOISY_EPISODES" --seed 1 --out "$RUN/data" \
-    --noise 0.1 --noise-steer 0.06 --noise-correlation-s 0.5 --workers "$WORKERS" --no-progress
+    $DART_NOISE --workers "$WORKERS" --no-progress
 
 train_round() {  # $1 = round, $2 = init checkpoint or "", $3 = config (default: the cpu preset)
     local round=$1 init=$2 config=${3:-cpu} steps=$MAX_STEPS
@@ -108,7 +109,7 @@ dagger_collect() {  # $1 = round, $2 = the policy that drives (the previous roun
             stage-sumo collect --driver mixed --scenario "$MAPS" --episodes "$MAP_EPISODES" --seed 20 \
                 --out "$RUN/data" --workers "$WORKERS" --no-progress
             stage-sumo collect --driver mixed --scenario "$MAPS" --episodes "$MAP_NOISY_EPISODES" --seed 21 \
-                --out "$RUN/data" --noise 0.1 --noise-steer 0.06 --noise-correlation-s 0.5 --workers "$WORKERS" \
+                --out "$RUN/data" $DART_NOISE --workers "$WORKERS" \
                 --no-progress
         fi
         stamp "round $round: DAgger on generated maps"
@@ -149,15 +150,14 @@ fresh_data() {  # $1 = the best model so far. Fresh data, a warm start on it, on
     # it for 1,500 steps; the best of its snapshots, that model and $1 is bundled (docs/results/issue11).
     local init=$1 F="$RUN/fresh" O
     O="--workers $WORKERS --no-progress --out $RUN/fresh/data"
-    local NOISE="--noise 0.1 --noise-steer 0.06 --noise-correlation-s 0.5"
     mkdir -p "$F"
     printf 'preset: cpu\ncorrection_weight: %s\ncorrection_threshold: %s\nlr_schedule: cosine\n' "$CORRECTION_WEIGHT" \
         "$CORRECTION_THRESHOLD" > "$F/train.yaml"
     stamp "fresh data: clean, DART, generated maps, DAgger of $init"
     stage-sumo collect --driver mixed --scenario all --episodes 80 --seed 0 --observations-like "$init" $O
-    stage-sumo collect --driver mixed --scenario all --episodes 50 --seed 1 $NOISE $O
+    stage-sumo collect --driver mixed --scenario all --episodes 50 --seed 1 $DART_NOISE $O
     stage-sumo collect --driver mixed --scenario "$MAPS" --episodes 100 --seed 20 $O
-    stage-sumo collect --driver mixed --scenario "$MAPS" --episodes 50 --seed 21 $NOISE $O
+    stage-sumo collect --driver mixed --scenario "$MAPS" --episodes 50 --seed 21 $DART_NOISE $O
     stage-sumo collect --driver policy --checkpoint "$init" --expert mixed --scenario all --episodes 40 --seed 6 $O
     stage-sumo collect --driver policy --checkpoint "$init" --expert mixed --scenario "$MAPS" --episodes 40 --seed 26 $O
     stage-sumo collect --driver policy --checkpoint "$init" --expert mixed --scenario straight,straight:random \

@@ -147,43 +147,49 @@ def test_an_overtake_waits_for_the_follower_still_on_the_lane_before():
     assert report["conflicts"] == 0 and report["max_decel_caused"] < 4.5, report  # ...without forcing anyone to brake
 
 
-SIDEWALK_NODES = """<nodes>
+def _write_straight_road(folder, name: str, description: str, edge_xml: str, length_m: float, ego_lane: int,
+                         depart_speed_mps: float, slow_leader: str) -> str:
+    """A one-edge road A2B of `length_m` (`edge_xml`: its <edge> element) as a scenario folder: the ego departs at
+    40 m on `ego_lane` and must reach 40 m before the end; `slow_leader` is the scenario's slow_leaders entry."""
+    (folder / "road.nod.xml").write_text(f"""<nodes>
     <node id="A" x="0.0" y="0.0" type="dead_end"/>
-    <node id="B" x="600.0" y="0.0" type="dead_end"/>
+    <node id="B" x="{length_m:.1f}" y="0.0" type="dead_end"/>
 </nodes>
-"""
-SIDEWALK_EDGES = """<edges>
-    <edge id="A2B" from="A" to="B" priority="1" numLanes="3" speed="13.89">
-        <lane index="0" allow="pedestrian" width="2.0"/>
-    </edge>
-</edges>
-"""
-
-
-def test_overtakes_and_returns_on_a_road_whose_lane_0_is_a_sidewalk(tmp_path):
-    """Car lanes 1 and 2 beside a sidewalk lane 0 (as netconvert builds real streets): the lane beside the
-    ego is found among the car lanes, not by SUMO index. Taking `lanes[index + 1]` the driver, on lane 1
-    behind a slow car, saw no lane to its left (1 + 1 is not below two car lanes) and never overtook."""
-    (tmp_path / "road.nod.xml").write_text(SIDEWALK_NODES)
-    (tmp_path / "road.edg.xml").write_text(SIDEWALK_EDGES)
-    (tmp_path / "scenario.yaml").write_text("""name: sidewalk_road
-description: a straight road with a sidewalk lane 0 and two car lanes (tests)
+""")
+    (folder / "road.edg.xml").write_text(f"<edges>\n{edge_xml}\n</edges>\n")
+    (folder / "scenario.yaml").write_text(f"""name: {name}
+description: {description}
 network:
   sources: [road.nod.xml, road.edg.xml]
 episode_length_s: 70.0
 ego:
   route: [A2B]
   depart_pos_m: 40.0
-  depart_lane: 1
-  depart_speed_mps: [10.0, 10.0]
-  goal_pos_m: 560.0
+  depart_lane: {ego_lane}
+  depart_speed_mps: [{depart_speed_mps:.1f}, {depart_speed_mps:.1f}]
+  goal_pos_m: {length_m - 40.0:.1f}
 traffic:
   warmup_s: 0.0
   flows: []
-  slow_leaders: [{lane: 1, ahead_m: [40.0, 40.0], speed_factor: [0.35, 0.35]}]
+  slow_leaders: [{slow_leader}]
 """)
+    return str(folder)
+
+
+SIDEWALK_EDGE = """    <edge id="A2B" from="A" to="B" priority="1" numLanes="3" speed="13.89">
+        <lane index="0" allow="pedestrian" width="2.0"/>
+    </edge>"""
+
+
+def test_overtakes_and_returns_on_a_road_whose_lane_0_is_a_sidewalk(tmp_path):
+    """Car lanes 1 and 2 beside a sidewalk lane 0 (as netconvert builds real streets): the lane beside the
+    ego is found among the car lanes, not by SUMO index. Taking `lanes[index + 1]` the driver, on lane 1
+    behind a slow car, saw no lane to its left (1 + 1 is not below two car lanes) and never overtook."""
+    road = _write_straight_road(tmp_path, "sidewalk_road", "a straight road with a sidewalk lane 0 and two car lanes (tests)",
+                                SIDEWALK_EDGE, 600.0, ego_lane=1, depart_speed_mps=10.0,
+                                slow_leader="{lane: 1, ahead_m: [40.0, 40.0], speed_factor: [0.35, 0.35]}")
     driver = ScriptedDriver("aggressive")
-    with World(str(tmp_path)) as world:
+    with World(road) as world:
         state = world.reset(5)
         rm = world.roadmap
         one, two = rm.lanes["A2B_1"], rm.lanes["A2B_2"]
@@ -201,17 +207,6 @@ traffic:
     assert driver.lane_changes == 2
 
 
-TWO_LANE_NODES = """<nodes>
-    <node id="A" x="0.0" y="0.0" type="dead_end"/>
-    <node id="B" x="800.0" y="0.0" type="dead_end"/>
-</nodes>
-"""
-TWO_LANE_EDGES = """<edges>
-    <edge id="A2B" from="A" to="B" priority="1" numLanes="2" speed="16.67"/>
-</edges>
-"""
-
-
 def _leaning_run(tmp_path, lean_m: float) -> tuple[list[str], float]:
     """The aggressive driver behind a slow car with a patience it never reaches; the first steps steer it
     `lean_m` left of its lane's centre, then it drives alone for 6 s. Returns (lanes driven, lean at the end)."""
@@ -220,26 +215,12 @@ def _leaning_run(tmp_path, lean_m: float) -> tuple[list[str], float]:
     from stage_sumo.sim.ego import Action
 
     tmp_path.mkdir()
-    (tmp_path / "road.nod.xml").write_text(TWO_LANE_NODES)
-    (tmp_path / "road.edg.xml").write_text(TWO_LANE_EDGES)
-    (tmp_path / "scenario.yaml").write_text("""name: two_lane_road
-description: a straight two-lane road with a slow car ahead of the ego (tests)
-network:
-  sources: [road.nod.xml, road.edg.xml]
-episode_length_s: 70.0
-ego:
-  route: [A2B]
-  depart_pos_m: 40.0
-  depart_lane: 0
-  depart_speed_mps: [12.0, 12.0]
-  goal_pos_m: 760.0
-traffic:
-  warmup_s: 0.0
-  flows: []
-  slow_leaders: [{lane: 0, ahead_m: [60.0, 60.0], speed_factor: [0.4, 0.4]}]
-""")
+    road = _write_straight_road(tmp_path, "two_lane_road", "a straight two-lane road with a slow car ahead of the ego (tests)",
+                                '    <edge id="A2B" from="A" to="B" priority="1" numLanes="2" speed="16.67"/>', 800.0,
+                                ego_lane=0, depart_speed_mps=12.0,
+                                slow_leader="{lane: 0, ahead_m: [60.0, 60.0], speed_factor: [0.4, 0.4]}")
     driver = ScriptedDriver("aggressive")
-    with World(str(tmp_path)) as world:
+    with World(road) as world:
         state = world.reset(3)
         driver.reset(world, 3)
         driver.style = dataclasses.replace(driver.style, overtake_patience_s=1e9)
