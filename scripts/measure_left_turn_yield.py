@@ -8,7 +8,12 @@ Drives the policy (controls executed unless --execute says otherwise, z = 0) at 
 area; 30 = nobody coming) and `stopped_before_junction`. An episode *yields* when the ego either stopped
 before the junction or entered with no priority vehicle within `--gap-s` (4 s). Prints, per style, the
 share of episodes that yielded, the outcomes, and Spearman rho(style, accepted gap) over all episodes
-that entered the junction.
+that entered the junction and over the contested ones (someone was coming: a gap under 30 s). In light
+traffic most entries are "nobody coming" at every style, which holds the first rho near 0 for any driver;
+the second is the gap a driver took when there was one to judge.
+
+`--expert` drives the scripted driver instead, at the aggressiveness a DAgger shadow expert gets for each
+style (`expert_aggressiveness`): the reference the policy imitates, on the same seeds and measure.
 """
 
 from __future__ import annotations
@@ -22,8 +27,11 @@ from stage_sumo.checkpoints import load_policy_or_fail
 from stage_sumo.closed_loop import run_episode
 from stage_sumo.drivers.factory import POLICY_DRIVER, DriverSpec, make_driver
 from stage_sumo.drivers.policy import EXECUTE_HELP, EXECUTE_MODES
+from stage_sumo.drivers.recovery import expert_aggressiveness
+from stage_sumo.drivers.scripted import ScriptedDriver
 from stage_sumo.files import write_json_atomic
 from stage_sumo.evaluation.metrics import spearman
+from stage_sumo.sim.safety import GAP_CAP_S
 from stage_sumo.sim.world import World
 
 
@@ -35,17 +43,21 @@ def main(argv=None) -> int:
     parser.add_argument("--styles", default="-1,-0.5,0,0.5,1")
     parser.add_argument("--gap-s", type=float, default=4.0)
     parser.add_argument("--execute", default="controls", choices=EXECUTE_MODES, help=EXECUTE_HELP)
+    parser.add_argument("--expert", action="store_true", help="drive the scripted expert of each style instead")
     parser.add_argument("--json")
     args = parser.parse_args(argv)
     import torch
 
     torch.set_num_threads(1)
-    policy = load_policy_or_fail(args.checkpoint)
+    policy = None if args.expert else load_policy_or_fail(args.checkpoint)
     styles = [float(s) for s in args.styles.split(",")]
     rows = []
     with World("left_turn") as world:
         for style in styles:
-            driver = make_driver(DriverSpec(POLICY_DRIVER, style=style, execute=args.execute), policy=policy)
+            if args.expert:
+                driver = ScriptedDriver(aggressiveness=expert_aggressiveness(style))
+            else:
+                driver = make_driver(DriverSpec(POLICY_DRIVER, style=style, execute=args.execute), policy=policy)
             for seed in range(args.first_seed, args.first_seed + args.seeds):
                 trace = run_episode(world, driver, seed)
                 report = world.safety.report()
@@ -57,8 +69,12 @@ def main(argv=None) -> int:
                              "yielded": stopped or (gap is not None and gap >= args.gap_s)})
     entered = [r for r in rows if r["accepted_gap_s"] is not None]
     rho = spearman([r["style"] for r in entered], [r["accepted_gap_s"] for r in entered]) if len(entered) > 2 else None
-    summary = {"checkpoint": args.checkpoint or "bundled", "gap_s": args.gap_s, "rho_style_accepted_gap": rho,
-               "by_style": {}}
+    contested = [r for r in entered if r["accepted_gap_s"] < GAP_CAP_S]
+    rho_contested = (spearman([r["style"] for r in contested], [r["accepted_gap_s"] for r in contested])
+                     if len(contested) > 2 else None)
+    summary = {"checkpoint": "scripted expert" if args.expert else (args.checkpoint or "bundled"), "gap_s": args.gap_s,
+               "rho_style_accepted_gap": rho, "rho_style_accepted_gap_contested": rho_contested,
+               "contested_entries": len(contested), "by_style": {}}
     for style in styles:
         mine = [r for r in rows if r["style"] == style]
         gaps = [r["accepted_gap_s"] for r in mine if r["accepted_gap_s"] is not None]
@@ -73,7 +89,7 @@ def main(argv=None) -> int:
         s = summary["by_style"][str(style)]
         print(f"style {style:+.1f}: yielded {100 * s['yielded_share']:5.1f} %  stopped {100 * s['stopped_share']:5.1f} %  "
               f"median gap {s['median_accepted_gap_s']}  ACR {s['acr_pct']:5.1f} %  {outcomes}")
-    print(f"Spearman rho(style, accepted gap) = {rho}")
+    print(f"Spearman rho(style, accepted gap) = {rho}; over the {len(contested)} contested entries = {rho_contested}")
     if args.json:
         write_json_atomic(args.json, {"summary": summary, "episodes": rows})
     return 0

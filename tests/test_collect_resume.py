@@ -208,6 +208,22 @@ def test_observations_like_a_checkpoint_start_a_dataset_in_its_spec(tmp_path):
     assert m["observation_spec_version"] == 2 and m["observation_spec"]["ego"]["shape"] == [9]
     table = pq.read_table(episode_files(out)[0], columns=["obs_ego", "obs_bev"]).to_pandas()
     assert len(table.obs_ego.iloc[0]) == 9 and len(table.obs_bev.iloc[0]) == 4 * 64 * 64
+    assert m["observation_spec"]["history"]["range_m"] == 100.0  # the bundled model's view: it records none
+
+    # Its shapes with today's 150 m history (a warm start that sees what the expert decides on); the dataset
+    # then goes on in that spec, and another range for it is a one-line error.
+    wide = tmp_path / "wide"
+    r = run_cli("collect", "--driver", "normal", "--scenario", "straight", "--episodes", "1", "--out", str(wide),
+                "--observations-like", bundled, "--history-range-m", "150", "--no-progress")
+    assert r.returncode == 0, r.stderr
+    spec = manifest(wide)["observation_spec"]
+    assert spec["ego"]["shape"] == [9] and spec["history"]["range_m"] == 150.0
+    assert run_cli("collect", "--driver", "normal", "--scenario", "straight", "--episodes", "2", "--out", str(wide),
+                   "--no-progress").returncode == 0
+    assert manifest(wide)["observation_spec"] == spec and manifest(wide)["counts"]["episodes"] == 2
+    r = run_cli("collect", "--driver", "normal", "--scenario", "straight", "--episodes", "3", "--out", str(wide),
+                "--history-range-m", "100", "--no-progress")
+    assert r.returncode != 0 and "--history-range-m" in r.stderr and r.stderr.strip().count("\n") == 0
 
     current = tmp_path / "current"  # a dataset of the current spec is not switched silently
     assert run_cli("collect", "--driver", "normal", "--scenario", "straight", "--episodes", "1", "--out",
@@ -240,7 +256,7 @@ def test_a_dataset_started_with_an_earlier_observation_spec_grows_in_that_spec(t
     r = run_cli("collect", "--driver", "aggressive", "--scenario", "straight", "--episodes", "1", "--out", str(out),
                 "--no-progress")
     assert r.returncode == 0, r.stderr
-    assert "earlier observation spec" in r.stderr
+    assert "another observation spec" in r.stderr
     m = manifest(out)
     assert m["counts"]["episodes"] == 2 and m["observation_spec_version"] == 2
     assert m["observation_spec"]["ego"]["shape"] == [9] and m["observation_spec"]["bev"]["shape"][0] == 4

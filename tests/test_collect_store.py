@@ -190,7 +190,7 @@ def test_a_new_dataset_has_the_documented_manifest(store):
     assert on_disk["project_version"] == __version__
     assert on_disk["step_length_s"] == 0.1 and on_disk["future_steps"] == 10
     assert on_disk["observation_spec"] == observation_spec()
-    assert on_disk["observation_spec_version"] == 3
+    assert on_disk["observation_spec_version"] == 4
     assert on_disk["target_spec"]["column"] == "target_traj"
     assert on_disk["target_spec"]["shape"] == [10, 2] and on_disk["target_spec"]["dtype"] == "float32"
     assert "ego frame" in on_disk["target_spec"]["description"]
@@ -474,8 +474,10 @@ def test_store_refuses_a_dataset_of_other_settings(tmp_path):
                                     "use another --out or --overwrite")
     with pytest.raises(UserError) as err:
         DatasetStore(out, observation_spec(ObservationConfig(bev_size_px=32)), 0.1)
-    assert _one_line_error(err) == (f"{manifest}: collected with other observation shapes; "
+    assert _one_line_error(err) == (f"{manifest}: collected with other observation shapes or history range; "
                                     "use another --out or --overwrite")
+    with pytest.raises(UserError, match="other observation shapes or history range"):  # same shapes, other meaning
+        DatasetStore(out, observation_spec(ObservationConfig(history_range_m=100.0)), 0.1)
     renamed = observation_spec()
     renamed["lidar"] = {**renamed["lidar"], "column": "obs_lidar2"}  # same shapes, another column
     with pytest.raises(UserError, match="other observation shapes"):

@@ -141,6 +141,32 @@ def test_lidar_sees_road_edges_and_a_vehicle_ahead():
         assert left == pytest.approx(3.5 + 1.75 + 0.5, abs=0.5)
 
 
+def test_the_history_holds_the_vehicles_within_its_range_and_old_specs_keep_their_100_m():
+    """Spec version 4 draws the history's vehicles from 150 m (the world's context radius, what the scripted
+    expert decides on); a checkpoint or dataset whose spec records no range gets the 100 m it was made with."""
+    from stage_sumo.observations import observation_config_for
+
+    spec = observation_spec()
+    assert spec["history"]["range_m"] == 150.0 == World("straight").config.context_range_m
+    legacy = {name: {k: v for k, v in entry.items() if k != "range_m"} for name, entry in spec.items()}
+    assert observation_config_for(legacy).history_range_m == 100.0
+    assert observation_config_for(spec).history_range_m == 150.0
+    with World("left_turn") as world:
+        world.reset(seed=3)
+        follower = RouteFollower(world, target_speed=8.0)
+        seen_far = False
+        for _ in range(120):
+            world.step(follower.action())
+            t, ego = world.state.traffic, world.ego
+            dist = np.sort(np.hypot(t.x - ego.x, t.y - ego.y)) if len(t) else np.zeros(0)
+            for range_m in (30.0, 100.0, 150.0):
+                history = ObservationBuilder(ObservationConfig(history_range_m=range_m)).build(world)["history"]
+                present = int((np.abs(history[1:, -1]).sum(axis=1) > 0).sum())
+                assert present == min(8, int((dist <= range_m).sum())), (range_m, dist)
+            seen_far = seen_far or bool(np.any((dist > 100.0) & (dist <= 150.0)))
+    assert seen_far  # the episode had oncoming vehicles between 100 and 150 m that only the new range holds
+
+
 def test_route_points_run_ahead_and_history_holds_the_past():
     with World("left_turn") as world:
         world.reset(seed=3)

@@ -92,6 +92,38 @@ def test_left_turn_accepted_gap_shrinks_on_a_gap_ladder():
     assert measured[0] > measured[1] > measured[2], measured
 
 
+def _enter_between_two_oncoming_cars(view_m: float, headway_s: float = 8.0) -> dict:
+    """A conservative driver at the empty left turn; two oncoming cars at full speed, `headway_s` apart, the
+    first one stops it at the line. Returns the world's junction report."""
+    from stage_sumo.drivers.scripted import ScriptedDriverConfig
+    from stage_sumo.sim.world import WorldConfig
+
+    with World(ladder_scenario(), config=WorldConfig(context_range_m=view_m)) as world:
+        driver = ScriptedDriver("conservative", config=ScriptedDriverConfig(perception_range_m=view_m))
+        state = world.reset(1)
+        driver.reset(world, 1)
+        added: list[float] = []
+        while not state.done:
+            if (not added and state.progress_m > 40.0) or (len(added) == 1 and state.t >= added[0] + headway_s - 1e-6):
+                # 130 m before the junction, at full speed (the ladder's insertion point).
+                world.sumo.vehicle.add(f"oncoming_{len(added)}", "route_oncoming", typeID="idm", depart="now",
+                                       departSpeed="max", departPos="60", departLane="0")
+                added.append(state.t)
+            state = world.step(driver.act(world))
+        assert state.outcome == "completed" and len(added) == 2
+        return world.safety.report()
+
+
+def test_a_cautious_driver_sees_the_gap_it_needs_before_taking_it():
+    """The second car is 110 m out when the first has passed: beyond a 100 m view. Seeing 150 m (the world's
+    and the driver's default), the conservative driver waits for it too, as its 7 s critical gap says; with
+    the old 100 m view it entered in front of it, 5 s away when the ego reached the conflict area."""
+    report = _enter_between_two_oncoming_cars(view_m=150.0)
+    assert report["stopped_before_junction"] and report["accepted_gap_s"] >= 7.0, report
+    short_view = _enter_between_two_oncoming_cars(view_m=100.0)
+    assert short_view["accepted_gap_s"] < 6.0, short_view
+
+
 def test_same_seed_same_driving_other_seed_other_driving():
     def actions(seed):
         with World("right_turn") as world:

@@ -24,7 +24,7 @@ CONFIGS = {
     "default": ObservationConfig(),
     "other sizes": ObservationConfig(bev_size_px=80, bev_resolution_m=0.4, bev_ego_row_fraction=0.6, lidar_beams=45,
                                      lidar_range_m=70.0, route_points=7, route_spacing_m=3.0, history_steps=6,
-                                     history_vehicles=6),
+                                     history_vehicles=6, history_range_m=30.0),
 }
 
 

@@ -8,18 +8,19 @@ dataset directory behind.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import math
 import sys
 from pathlib import Path
 
 from stage_sumo.collect.runner import CollectConfig, collect
-from stage_sumo.collect.store import existing_observation_spec, same_observation_shapes
+from stage_sumo.collect.store import existing_observation_spec, same_observations
 from stage_sumo.drivers.factory import (EXPERTS, HUMAN_DRIVERS, POLICY_DRIVER, SCRIPTED_DRIVERS, check_driver_name,
                                         make_driver)
 from stage_sumo.drivers.recovery import ActionNoiseConfig, TakeoverConfig
 from stage_sumo.drivers.style import PRESET_AGGRESSIVENESS
 from stage_sumo.errors import UserError
-from stage_sumo.observations import ObservationConfig, observation_config_for
+from stage_sumo.observations import ObservationConfig, observation_config_for, observation_spec
 from stage_sumo.parallel import connect_ray, require_ray
 from stage_sumo.scenarios.resolve import SCENARIO_HELP
 from stage_sumo.sim.world import WorldConfig
@@ -96,6 +97,11 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
                    help="record the observations CKPT was trained on (its observation spec): e.g. a DAgger round for "
                         "a model of an earlier spec in a new folder (default: the current spec; a dataset that exists "
                         "goes on in its own)")
+    p.add_argument("--history-range-m", metavar="M",
+                   help="the history holds the nearest vehicles within M metres (default: 150, the world's view; "
+                        "with --observations-like, that checkpoint's: 100 for specs before version 4), e.g. "
+                        "--observations-like CKPT --history-range-m 150 for a warm start of CKPT that sees as far "
+                        "as the scripted expert")
     p.add_argument("--conflicts", choices=("end", "record"), default=None,
                    help="a conflict (docs/safety.md) ends the episode (end) or is only recorded in the data (record); "
                         "default: each scenario's safety.conflict_ends_episode (end unless it says otherwise)")
@@ -178,6 +184,9 @@ def config_from_args(args) -> CollectConfig:
                               max_heading_error_rad=_positive(args.takeover_heading_rad, "--takeover-heading-rad"))
     out = Path(args.out) if args.out else DEFAULT_OUT_ROOT / driver
     observation = _observations_like(args.observations_like, out, args.overwrite)
+    if args.history_range_m is not None:
+        observation = _with_history_range(observation, _positive(args.history_range_m, "--history-range-m"),
+                                          out, args.overwrite)
     return CollectConfig(driver=driver, scenarios=scenarios, scenario_sources=sources, episodes=episodes, seed=seed, out=out,
                          observation=observation,
                          aggressiveness=aggressiveness, workers=workers, ray_address=args.ray, gui=args.gui, overwrite=args.overwrite,
@@ -203,10 +212,20 @@ def _observations_like(checkpoint: str | None, out: Path, overwrite: bool) -> Ob
         raise UserError(f"--observations-like '{checkpoint}' does not exist")
     spec = load_policy_or_fail(checkpoint).observation_spec
     existing = None if overwrite else existing_observation_spec(out)
-    if existing is not None and not same_observation_shapes(existing, spec):
+    if existing is not None and not same_observations(existing, spec):
         raise UserError(f"--observations-like {checkpoint}: {out} holds a dataset of another observation spec; "
                         "use another --out (or --overwrite)")
     return observation_config_for(spec, owner=str(checkpoint))
+
+
+def _with_history_range(observation: ObservationConfig, range_m: float, out: Path, overwrite: bool) -> ObservationConfig:
+    """`observation` with the history drawn from `range_m`; refused where `out` holds a dataset of another one."""
+    observation = dataclasses.replace(observation, history_range_m=range_m)
+    existing = None if overwrite else existing_observation_spec(out)
+    if existing is not None and not same_observations(existing, observation_spec(observation)):
+        raise UserError(f"--history-range-m {range_m:g}: {out} holds a dataset of another observation spec or "
+                        "history range; use another --out (or --overwrite)")
+    return observation
 
 
 def _positive(value: str, name: str) -> float:

@@ -21,7 +21,7 @@ from stage_sumo.collect.episode import CollectJob, record_episode
 from stage_sumo.collect.format import episode_seed
 from stage_sumo.collect.summary import format_summary, summary_rows
 from stage_sumo.collect.store import (DatasetStore, episode_file_bytes, existing_observation_spec,
-                                      same_observation_shapes, write_episode_bytes)
+                                      same_observations, write_episode_bytes)
 from stage_sumo.drivers.human import HumanStop
 from stage_sumo.drivers.factory import HUMAN_DRIVERS, POLICY_DRIVER, DriverSpec, make_driver
 from stage_sumo.drivers.recovery import ActionNoiseConfig, TakeoverConfig
@@ -207,7 +207,7 @@ def _close_worker() -> None:
 
 # -- the loop -------------------------------------------------------------------------
 def with_dataset_observations(config: CollectConfig, stream=sys.stderr) -> CollectConfig:
-    """`config` recording the observations of the dataset already in `config.out`, when that is an older spec.
+    """`config` recording the observations of the dataset already in `config.out`, when that is another spec.
 
     A dataset is one format: episodes added to it (a DAgger round, more seeds) must have the shapes of
     those already there, or no trainer could read them together. When the default spec has grown since
@@ -217,10 +217,11 @@ def with_dataset_observations(config: CollectConfig, stream=sys.stderr) -> Colle
     if config.overwrite:
         return config
     existing = existing_observation_spec(config.out)
-    if existing is None or same_observation_shapes(existing, observation_spec(config.observation)):
+    if existing is None or same_observations(existing, observation_spec(config.observation)):
         return config
     observation = observation_config_for(existing, owner=f"the dataset in {config.out}")
-    print(f"stage-sumo collect: {config.out} was started with an earlier observation spec; "
+    print(f"stage-sumo collect: {config.out} was started with another observation spec (an earlier version, or "
+          "--observations-like / --history-range-m); "
           "recording these episodes with it", file=stream)
     return replace(config, observation=observation)
 

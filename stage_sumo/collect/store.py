@@ -27,7 +27,7 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 
 from stage_sumo import __version__
-from stage_sumo.observations.spec import observation_spec_version_of
+from stage_sumo.observations.spec import history_range_of, observation_spec_version_of
 from stage_sumo.collect.format import EPISODE_ID_RE, EPISODE_METADATA_KEY, FORMAT, FORMAT_VERSION, FUTURE_STEPS, target_spec
 from stage_sumo.errors import UserError
 from stage_sumo.files import TEMP_MARK, atomic_write
@@ -182,8 +182,9 @@ class DatasetStore:
         if manifest.get("step_length_s") != self.step_length_s:
             raise UserError(f"{where}: collected with step_length_s={manifest.get('step_length_s')}, "
                             f"now {self.step_length_s}; use another --out or --overwrite")
-        if not same_observation_shapes(manifest.get("observation_spec", {}), self.observation_spec):
-            raise UserError(f"{where}: collected with other observation shapes; use another --out or --overwrite")
+        if not same_observations(manifest.get("observation_spec", {}), self.observation_spec):
+            raise UserError(f"{where}: collected with other observation shapes or history range; "
+                            "use another --out or --overwrite")
         self.observation_spec_version = manifest.get("observation_spec_version", self.observation_spec_version)
         for entry in manifest["episodes"]:
             if not isinstance(entry, dict) or "episode_id" not in entry:
@@ -312,9 +313,12 @@ def _lock_directory(out: Path):
         handle.close()  # the previous holder removed the file between our open and our lock
 
 
-def same_observation_shapes(a: dict, b: dict) -> bool:
-    """Two observation specs store the same columns with the same shapes (what makes episodes readable together)."""
-    return _shapes(a) == _shapes(b)
+def same_observations(a: dict, b: dict) -> bool:
+    """Two observation specs store the same columns with the same shapes (what makes episodes readable
+    together) and the same history range (what makes them mean the same)."""
+    if _shapes(a) != _shapes(b):
+        return False
+    return "history" not in a or "history" not in b or history_range_of(a) == history_range_of(b)
 
 
 def _shapes(spec: dict) -> dict:

@@ -46,8 +46,10 @@ _NOISE_STREAM = 0x0015E
 class ScriptedDriverConfig:
     """Settings shared by every style (the style itself lives in `DriverStyle`)."""
 
-    perception_range_m: float = 100.0
-    """Vehicles farther than this are ignored (the world reports those within 100 m)."""
+    perception_range_m: float = 150.0
+    """Vehicles farther than this are ignored (the world reports those within `WorldConfig.context_range_m`,
+    150 m, and the policy's history is drawn from the same radius: a shadow expert decides on nothing the
+    learner cannot see)."""
     decision_distance_m: float = 40.0
     """Gap acceptance starts when the ego's front is this close to a junction entry."""
     stop_line_margin_m: float = 0.5

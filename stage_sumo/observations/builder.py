@@ -202,9 +202,10 @@ class ObservationBuilder(ReferenceObservationBuilder):
         offset = steps - len(past)
         t = s.traffic
         chosen: list[str] = []
-        if len(t) and c.history_vehicles:  # nearest vehicles now, nearest first
-            order = np.argsort(np.hypot(t.x - ego.x, t.y - ego.y), kind="stable")[: c.history_vehicles]
-            chosen = [t.ids[i] for i in order]
+        if len(t) and c.history_vehicles:  # nearest vehicles now within the range, nearest first
+            dist = np.hypot(t.x - ego.x, t.y - ego.y)
+            order = np.argsort(dist, kind="stable")[: c.history_vehicles]
+            chosen = [t.ids[i] for i in order[dist[order] <= c.history_range_m]]
         # Rows (entity, time) and their world values; each snapshot's id index finds a vehicle's row.
         cells = [offset + k for k in range(len(past))]  # entity 0, the ego
         values = []  # flat: x, y, heading, speed per cell

@@ -180,9 +180,10 @@ class ReferenceObservationBuilder:
         offset = c.history_steps - len(past)
         t = s.traffic
         chosen: list[str] = []
-        if len(t) and c.history_vehicles:  # nearest vehicles now, nearest first
-            order = np.argsort(np.hypot(t.x - ego.x, t.y - ego.y), kind="stable")[: c.history_vehicles]
-            chosen = [t.ids[i] for i in order]
+        if len(t) and c.history_vehicles:  # nearest vehicles now within the range, nearest first
+            dist = np.hypot(t.x - ego.x, t.y - ego.y)
+            order = [i for i in np.argsort(dist, kind="stable") if dist[i] <= c.history_range_m]
+            chosen = [t.ids[i] for i in order[: c.history_vehicles]]
         # Gather (entity, time, x, y, heading, speed) rows in Python, then transform them in one go.
         ent, row, xs, ys, hs, vs = [], [], [], [], [], []
         for k, ps in enumerate(past):

@@ -20,12 +20,16 @@ BEV_CHANNELS = BASE_BEV_CHANNELS + ("stop_line",)
 """BEV channels of the default spec: `stop_line` draws the stop lines of the next signal's approach whose
 links say stop (red or amber), `sim.signals.STOP_LINE_DEPTH_M` deep across each lane."""
 HISTORY_FEATURES = ("x_m", "y_m", "heading_rad", "speed_mps")
-OBSERVATION_SPEC_VERSION = 3
-"""Bumped when a default shape changes (written to every manifest as `observation_spec_version`).
+OBSERVATION_SPEC_VERSION = 4
+"""Bumped when a default shape or meaning changes (written to every manifest as `observation_spec_version`).
 2: `history_vehicles` 4 -> 8 (the [9, 10, 4] history; see ObservationConfig.history_vehicles).
 3: traffic signals: the ego vector gains `SIGNAL_FEATURES` ([14]) and the BEV the `stop_line` channel
 ([5, 64, 64]); see ObservationConfig.traffic_signals. Checkpoints and datasets of earlier versions keep
-their shapes: `observation_config_for` rebuilds the config their spec describes."""
+their shapes: `observation_config_for` rebuilds the config their spec describes.
+4: the history's vehicles come from 150 m around the ego instead of 100 (`ObservationConfig.history_range_m`,
+the spec's `history.range_m`); no shape changes, so a spec without `range_m` is one of 100 m."""
+LEGACY_HISTORY_RANGE_M = 100.0
+"""The history range of specs before version 4, which do not record one: the world's context radius then."""
 
 
 @dataclass(frozen=True)
@@ -49,6 +53,11 @@ class ObservationConfig:
     the conflict zone within 4 s) events before the ego enters, the 4 nearest include it in 89.9 %,
     the 24 m BEV in 25.4 %, the 50 m lidar in 57.2 % (missed ones: median 72 m away); the 8 nearest
     include it in 100 % (scripts/measure_yield_visibility.py, 8 episodes, docs/results/perception)."""
+    history_range_m: float = 150.0
+    """...among those within this distance of the ego (centre to centre). The world's context radius
+    (`WorldConfig.context_range_m`), so the policy sees every vehicle the scripted expert decides on: a
+    conservative driver's gap at the left turn needs ~10 s of oncoming road, 140 m at 50 km/h, and with
+    100 m it committed on gaps it could not see (docs/results/issue11). Specs before version 4: 100 m."""
     traffic_signals: bool = True
     """Observe the signal of the ego's next link: `SIGNAL_FEATURES` in the ego vector and the `stop_line`
     BEV channel (spec version 3). False: the version-2 ego vector and BEV, for checkpoints trained on them."""
@@ -62,6 +71,8 @@ class ObservationConfig:
             raise ValueError("lidar_beams, route_points and history_steps must be >= 1")
         if not self.signal_range_m > 0:
             raise ValueError("signal_range_m must be > 0")
+        if not self.history_range_m > 0:
+            raise ValueError("history_range_m must be > 0")
 
     @property
     def ego_features(self) -> tuple[str, ...]:
@@ -104,9 +115,9 @@ def observation_spec(config: ObservationConfig | None = None) -> dict[str, dict]
         },
         "history": {
             "column": "obs_history", "shape": [1 + c.history_vehicles, c.history_steps, len(HISTORY_FEATURES)],
-            "dtype": "float32",
-            "description": ("entity (0 ego, then nearest vehicles now) x time (oldest first, last = now) x "
-                            f"{list(HISTORY_FEATURES)} in the ego frame now; zeros where absent"),
+            "dtype": "float32", "range_m": c.history_range_m,
+            "description": (f"entity (0 ego, then the nearest vehicles now within {c.history_range_m:g} m) x time "
+                            f"(oldest first, last = now) x {list(HISTORY_FEATURES)} in the ego frame now; zeros where absent"),
         },
     }
 
@@ -115,7 +126,8 @@ def observation_config_for(spec: dict, owner: str = "the checkpoint") -> Observa
     """The ObservationConfig that reproduces an observation spec (a checkpoint's or a dataset's; sizes from its shapes).
 
     A spec of version 2 or earlier (ego vector [9], BEV of 4 channels) gets the observations it was
-    made with, without the traffic-signal entries of version 3 (`ObservationConfig.traffic_signals`).
+    made with, without the traffic-signal entries of version 3 (`ObservationConfig.traffic_signals`); one
+    without the history's `range_m` (version 3 or earlier) the 100 m history it was made with.
     `owner` names whose spec it is in the error raised when this version cannot produce it.
     """
     from stage_sumo.errors import UserError
@@ -125,7 +137,8 @@ def observation_config_for(spec: dict, owner: str = "the checkpoint") -> Observa
     signals = not (int(bev[0]) == len(BASE_BEV_CHANNELS) and int(spec["ego"]["shape"][0]) == len(BASE_EGO_FEATURES))
     config = ObservationConfig(bev_size_px=int(bev[1]), lidar_beams=int(spec["lidar"]["shape"][0]),
                                route_points=int(spec["route"]["shape"][0]), history_steps=int(history[1]),
-                               history_vehicles=int(history[0]) - 1, traffic_signals=signals)
+                               history_vehicles=int(history[0]) - 1, traffic_signals=signals,
+                               history_range_m=history_range_of(spec))
     mine = observation_spec(config)
     for name, entry in spec.items():
         if name not in mine or list(mine[name]["shape"]) != list(entry["shape"]):
@@ -134,8 +147,14 @@ def observation_config_for(spec: dict, owner: str = "the checkpoint") -> Observa
     return config
 
 
+def history_range_of(spec: dict) -> float:
+    """The history range of an observation spec (`LEGACY_HISTORY_RANGE_M` for one that records none)."""
+    return float(spec["history"].get("range_m", LEGACY_HISTORY_RANGE_M))
+
+
 def observation_spec_version_of(spec: dict) -> int:
-    """The `OBSERVATION_SPEC_VERSION` whose default shapes `spec` has (3: signals; 2: 8-vehicle history; 1)."""
+    """The `OBSERVATION_SPEC_VERSION` whose defaults `spec` has (4: 150 m history; 3: signals; 2: 8-vehicle
+    history; 1)."""
     if int(spec["ego"]["shape"][0]) == len(EGO_FEATURES) and int(spec["bev"]["shape"][0]) == len(BEV_CHANNELS):
-        return OBSERVATION_SPEC_VERSION
+        return OBSERVATION_SPEC_VERSION if history_range_of(spec) == ObservationConfig.history_range_m else 3
     return 2 if int(spec["history"]["shape"][0]) == 1 + ObservationConfig.history_vehicles else 1

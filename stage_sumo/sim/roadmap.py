@@ -23,9 +23,9 @@ from stage_sumo.sim.scenario import Scenario
 
 CAR_CLASS = "passenger"
 """The SUMO vehicle class of the ego: only lanes that allow it are road (drivable, spawnable, drawn)."""
-CORRIDOR_MARGIN_M = 120.0
+CORRIDOR_MARGIN_M = 170.0
 """Car lanes are kept if some point of them is within this distance of the ego's reference path:
-the traffic subscription's 100 m radius (`WorldConfig.context_range_m`) around an ego anywhere on
+the traffic subscription's 150 m radius (`WorldConfig.context_range_m`) around an ego anywhere on
 its route, plus 20 m for an ego off its lane centre. Every vehicle the world sees is then on a
 kept lane, and the lanes of a city far from the route are never built."""
 CORRIDOR_SAMPLE_M = 5.0

@@ -64,8 +64,12 @@ class WorldConfig:
     """10 Hz, as the paper's MetaDrive setup."""
     gap_range_m: float = 50.0
     """`gap` is +inf when no vehicle ahead is closer than this."""
-    context_range_m: float = 100.0
-    """Radius of the traffic subscription around the ego."""
+    context_range_m: float = 150.0
+    """Radius of the traffic subscription around the ego: everything any driver, observation or safety
+    measure knows of the traffic. It must cover the gap a cautious driver accepts: at 50 km/h a 10 s gap
+    is 140 m of oncoming road, and with 100 m the scripted conservative driver committed at the left
+    turn on gaps it could not see (an oncoming car entered the view just after, reached the conflict area
+    4 s after the ego), and the junction's `accepted_gap_s` could not measure gaps beyond ~7 s."""
     sumo_extra_args: tuple[str, ...] = ()
     conflict_ends_episode: bool | None = None
     """Override of the scenario's `safety.conflict_ends_episode` (None: the scenario's; False: record only)."""
