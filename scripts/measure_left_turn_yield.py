@@ -19,7 +19,7 @@ style (`expert_aggressiveness`): the reference the policy imitates, on the same 
 from __future__ import annotations
 
 import argparse
-import json
+import math
 
 import numpy as np
 
@@ -33,6 +33,13 @@ from stage_sumo.files import write_json_atomic
 from stage_sumo.evaluation.metrics import spearman
 from stage_sumo.sim.safety import GAP_CAP_S
 from stage_sumo.sim.world import World
+
+
+def _rho_style_gap(rows: list[dict]) -> float | None:
+    """Spearman rho(style, accepted gap); None (JSON null) where it is undefined: fewer than 3 entries, or
+    one side constant (every gap 30 s when nobody came at any style)."""
+    rho = spearman([r["style"] for r in rows], [r["accepted_gap_s"] for r in rows])
+    return None if math.isnan(rho) else rho
 
 
 def main(argv=None) -> int:
@@ -68,10 +75,8 @@ def main(argv=None) -> int:
                              "stopped_before_junction": stopped,
                              "yielded": stopped or (gap is not None and gap >= args.gap_s)})
     entered = [r for r in rows if r["accepted_gap_s"] is not None]
-    rho = spearman([r["style"] for r in entered], [r["accepted_gap_s"] for r in entered]) if len(entered) > 2 else None
     contested = [r for r in entered if r["accepted_gap_s"] < GAP_CAP_S]
-    rho_contested = (spearman([r["style"] for r in contested], [r["accepted_gap_s"] for r in contested])
-                     if len(contested) > 2 else None)
+    rho, rho_contested = _rho_style_gap(entered), _rho_style_gap(contested)
     summary = {"checkpoint": "scripted expert" if args.expert else (args.checkpoint or "bundled"), "gap_s": args.gap_s,
                "rho_style_accepted_gap": rho, "rho_style_accepted_gap_contested": rho_contested,
                "contested_entries": len(contested), "by_style": {}}

@@ -16,7 +16,8 @@
 #      DAgger rounds of that policy; compared with the others, and the best round is bundled
 #   7. (FRESH=1, the default) fresh data with today's scripted drivers (short overtake patience, a shadow expert
 #      that finishes a pull-out the policy has started): a warm start from the best round on it, one DAgger
-#      round of that, and the best of those and the best round is bundled (`fresh_data` below)
+#      round of that, the best of those and the best round kept (`fresh_data` below); then the same again
+#      from that best with the history's range widened to 150 m (observation spec 4), whose best is bundled
 # Every stage resumes (collect skips finished episodes, train/select skip what is done), so an
 # interrupted run is continued by running the same command again.
 # Usage: scripts/train_bundled_model.sh [RUN_DIR]
@@ -25,13 +26,14 @@
 #      MAP_ROUND, MAP_EPISODES, MAP_NOISY_EPISODES, MAP_DAGGER_EPISODES (per family),
 #      CORRECTION_WEIGHT (1: no corrections round), CORRECTION_THRESHOLD, HIDDEN_MOTION_ROUNDS (0: none),
 #      FRESH (0: no fresh-data rounds)
-# The bundled model is fresh round 2 (RUN/fresh/ckpt2), built on the corrections round, round 5 (DAGGER_ROUNDS=4;
-# its run named the folder ckpt5c), by FRESH=1; FRESH=0 stops at round 5 and bundles the best round.
+# The bundled model is the 150 m stage's round 2 (RUN/fresh150/ckpt2), built on fresh round 2 (RUN/fresh/ckpt2,
+# bundled before it), built on the corrections round, round 5 (DAGGER_ROUNDS=4; its run named the folder ckpt5c),
+# by FRESH=1; FRESH=0 stops at round 5 and bundles the best round.
 # Rounds 0-5 of the bundled model's run were collected with the scripted drivers before the overtake changes
 # (commits 0e0eda6, 66a012a: a 10-0.5 s patience, no lean adoption); a run today collects every stage with
 # today's drivers, so its rounds will not match the recorded ones exactly. Wall time on this 2-core CPU: rounds
-# 0-5 about 3 h 10 min (several sessions), the fresh-data stage about 40 min (collection 12 + 4.5 min, training 9 + 7.5
-# min, selection 4 min).
+# 0-5 about 3 h 10 min (several sessions), the first fresh-data stage about 40 min (collection 12 + 4.5 min, training
+# 9 + 7.5 min, selection 4 min), the 150 m stage 42 min (collection 16 + 5.3 min, training 8.6 + 7.3, selection 4.4).
 # HIDDEN_MOTION_ROUNDS=2 adds rounds 6-7 (folders ckpt6m, ckpt7m in that run): compared, not better (88.9 / 82.2 %
 # vs 89.6 % on the validation episodes; docs/results/issue11/README.md), so the default leaves them out.
 set -euo pipefail
@@ -142,19 +144,20 @@ report = json.load(open(sys.argv[1]))
 print(int(re.search(r"step_(\d+)[.]pt$", report["best"]["checkpoint"]).group(1)))' "$RUN/final/selection.json")
 }
 
-fresh_data() {  # $1 = the best model so far. Fresh data, a warm start on it, one DAgger round; bundles the best
+fresh_data() {  # $1 = the model to start from, $2 = its folder under RUN, $3 = more flags for its first collect.
+    # Fresh data, a warm start on $1, one DAgger round, and the best of them selected into $RUN/$2/ckpt2/best.pt
     # Data collected with today's scripted drivers (the short overtake patience and the lean-adopting shadow
     # expert, docs/collect.md), which the rounds above were not: C's mix of clean, DART and generated-map
     # episodes, DAgger episodes of $1 (more on the straight roads, where the overtake was lost), a warm start
     # on all of it (2,000 steps, cosine), then a DAgger round of that model's last snapshot, warm-started from
-    # it for 1,500 steps; the best of its snapshots, that model and $1 is bundled (docs/results/issue11).
-    local init=$1 F="$RUN/fresh" O
-    O="--workers $WORKERS --no-progress --out $RUN/fresh/data"
+    # it for 1,500 steps; the best of its snapshots, that model and $1 is kept (docs/results/issue11).
+    local init=$1 F="$RUN/$2" O
+    O="--workers $WORKERS --no-progress --out $F/data"
     mkdir -p "$F"
     printf 'preset: cpu\ncorrection_weight: %s\ncorrection_threshold: %s\nlr_schedule: cosine\n' "$CORRECTION_WEIGHT" \
         "$CORRECTION_THRESHOLD" > "$F/train.yaml"
-    stamp "fresh data: clean, DART, generated maps, DAgger of $init"
-    stage-sumo collect --driver mixed --scenario all --episodes 80 --seed 0 --observations-like "$init" $O
+    stamp "$2: clean, DART, generated maps, DAgger of $init"
+    stage-sumo collect --driver mixed --scenario all --episodes 80 --seed 0 --observations-like "$init" $3 $O
     stage-sumo collect --driver mixed --scenario all --episodes 50 --seed 1 $DART_NOISE $O
     stage-sumo collect --driver mixed --scenario "$MAPS" --episodes 100 --seed 20 $O
     stage-sumo collect --driver mixed --scenario "$MAPS" --episodes 50 --seed 21 $DART_NOISE $O
@@ -162,30 +165,28 @@ fresh_data() {  # $1 = the best model so far. Fresh data, a warm start on it, on
     stage-sumo collect --driver policy --checkpoint "$init" --expert mixed --scenario "$MAPS" --episodes 40 --seed 26 $O
     stage-sumo collect --driver policy --checkpoint "$init" --expert mixed --scenario straight,straight:random \
         --episodes 40 --seed 7 $O
-    fresh_train 1 "$init" 2000
+    fresh_train "$F" 1 "$init" 2000
     local first="$F/ckpt1/snapshots/step_002000.pt"
-    stamp "fresh data: DAgger round of $first"
+    stamp "$2: DAgger round of $first"
     stage-sumo collect --driver policy --checkpoint "$first" --expert mixed --scenario all --episodes 40 --seed 8 $O
     stage-sumo collect --driver policy --checkpoint "$first" --expert mixed --scenario "$MAPS" --episodes 40 --seed 28 $O
-    fresh_train 2 "$first" 1500
+    fresh_train "$F" 2 "$first" 1500
     cp "$init" "$F/ckpt2/snapshots/step_000000.pt"
     cp "$first" "$F/ckpt2/snapshots/step_000001.pt"
-    stamp "fresh data: its snapshots, the warm start and the best model so far compared"
+    stamp "$2: its snapshots, the warm start and the model it started from compared"
     stage-sumo select "$F/ckpt2" --seeds 3 --styles=-1,-0.5,0,0.5,1 --scenario "left_turn,right_turn,straight,$MAPS" \
         --workers "$WORKERS" --no-progress
-    stamp "bundling the fresh-data selection's best"
-    python "$(dirname "$0")/bundle_model.py" "$F" "$F/ckpt2" "$F/pairs2"
 }
 
-fresh_train() {  # $1 = fresh round, $2 = init checkpoint, $3 = steps
-    local F="$RUN/fresh" ckpt="$RUN/fresh/ckpt$1"
-    [ -f "$F/pairs$1/pairs.parquet" ] || stage-sumo score "$F/data" --pairs "$PAIRS" --out "$F/pairs$1" --seed 0
-    stamp "fresh round $1: train ($3 steps from $2)"
+fresh_train() {  # $1 = the fresh stage's folder, $2 = its round, $3 = init checkpoint, $4 = steps
+    local F=$1 ckpt="$1/ckpt$2"
+    [ -f "$F/pairs$2/pairs.parquet" ] || stage-sumo score "$F/data" --pairs "$PAIRS" --out "$F/pairs$2" --seed 0
+    stamp "$(basename "$F") round $2: train ($4 steps from $3)"
     if [ -f "$ckpt/last.pt" ]; then
-        stage-sumo train "$F/data" --pairs "$F/pairs$1/pairs.parquet" --out "$ckpt" --resume --max-steps "$3" --no-progress
+        stage-sumo train "$F/data" --pairs "$F/pairs$2/pairs.parquet" --out "$ckpt" --resume --max-steps "$4" --no-progress
     else
-        stage-sumo train "$F/data" --pairs "$F/pairs$1/pairs.parquet" --out "$ckpt" --config "$F/train.yaml" --seed 0 \
-            --max-steps "$3" --init-from "$2" --no-progress
+        stage-sumo train "$F/data" --pairs "$F/pairs$2/pairs.parquet" --out "$ckpt" --config "$F/train.yaml" --seed 0 \
+            --max-steps "$4" --init-from "$3" --no-progress
     fi
 }
 
@@ -218,7 +219,13 @@ if [ "$BUNDLE" = 1 ]; then
         compare_rounds "$last"
     fi
     if [ "$FRESH" = 1 ]; then
-        fresh_data "$RUN/ckpt$BEST/best.pt"
+        # Two fresh-data stages: the first from the best round (its history sees 100 m, as that round was
+        # trained), the second from the first's best with the history's range widened to the 150 m that the
+        # scripted drivers and the world see (observation spec 4); the second's best is bundled.
+        fresh_data "$RUN/ckpt$BEST/best.pt" fresh ""
+        fresh_data "$RUN/fresh/ckpt2/best.pt" fresh150 "--history-range-m 150"
+        stamp "bundling the second fresh-data stage's best"
+        python "$(dirname "$0")/bundle_model.py" "$RUN/fresh150" "$RUN/fresh150/ckpt2" "$RUN/fresh150/pairs2"
     else
         stamp "bundling round $BEST"
         python "$(dirname "$0")/bundle_model.py" "$RUN" "$RUN/ckpt$BEST" "$RUN/pairs$BEST"

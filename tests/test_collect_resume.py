@@ -198,9 +198,13 @@ def test_workers_drive_the_preset_and_aggressiveness_asked_for(tmp_path):
 
 def test_observations_like_a_checkpoint_start_a_dataset_in_its_spec(tmp_path):
     """`--observations-like CKPT`: a new folder records the spec the checkpoint was trained on (the bundled
-    model's is version 2), so a DAgger round of it can start a fresh dataset its next round can train on."""
+    model's shapes are version 2's, with the 150 m history of spec 4), so a DAgger round of it can start a
+    fresh dataset its next round can train on; a checkpoint from before the history recorded its range
+    (a copy of the bundled model without `history.range_m`) keeps the 100 m it was trained with."""
+    from training.checkpoint import DIGEST_KEY, load_checkpoint, save_checkpoint
+
     bundled = str(REPO / "stage_sumo" / "models" / "stage_cpu.pt")
-    out = tmp_path / "old"
+    out = tmp_path / "bundled_spec"
     r = run_cli("collect", "--driver", "normal", "--scenario", "straight", "--episodes", "1", "--out", str(out),
                 "--observations-like", bundled, "--no-progress")
     assert r.returncode == 0, r.stderr
@@ -208,13 +212,23 @@ def test_observations_like_a_checkpoint_start_a_dataset_in_its_spec(tmp_path):
     assert m["observation_spec_version"] == 2 and m["observation_spec"]["ego"]["shape"] == [9]
     table = pq.read_table(episode_files(out)[0], columns=["obs_ego", "obs_bev"]).to_pandas()
     assert len(table.obs_ego.iloc[0]) == 9 and len(table.obs_bev.iloc[0]) == 4 * 64 * 64
-    assert m["observation_spec"]["history"]["range_m"] == 100.0  # the bundled model's view: it records none
+    assert m["observation_spec"]["history"]["range_m"] == 150.0  # the bundled model's view
+
+    payload = load_checkpoint(bundled)
+    payload.pop(DIGEST_KEY)
+    del payload["observation_spec"]["history"]["range_m"]
+    legacy = str(save_checkpoint(tmp_path / "before_range.pt", payload))
+    old = tmp_path / "old"
+    r = run_cli("collect", "--driver", "normal", "--scenario", "straight", "--episodes", "1", "--out", str(old),
+                "--observations-like", legacy, "--no-progress")
+    assert r.returncode == 0, r.stderr
+    assert manifest(old)["observation_spec"]["history"]["range_m"] == 100.0  # it recorded none: 100 m
 
     # Its shapes with today's 150 m history (a warm start that sees what the expert decides on); the dataset
     # then goes on in that spec, and another range for it is a one-line error.
     wide = tmp_path / "wide"
     r = run_cli("collect", "--driver", "normal", "--scenario", "straight", "--episodes", "1", "--out", str(wide),
-                "--observations-like", bundled, "--history-range-m", "150", "--no-progress")
+                "--observations-like", legacy, "--history-range-m", "150", "--no-progress")
     assert r.returncode == 0, r.stderr
     spec = manifest(wide)["observation_spec"]
     assert spec["ego"]["shape"] == [9] and spec["history"]["range_m"] == 150.0

@@ -163,10 +163,10 @@ def test_the_bundled_model_drives_without_a_checkpoint(tmp_path):
     """No --checkpoint: the bundled model drives, and its report is the episode SUMO ran.
 
     right_turn seed 100001 at style 0.8 is an episode the bundled model completes today.
-    NOTE for the lead: at style 0.8 the current bundled model leaves the road on `straight` (35 % of
-    the route, seeds 100000-100001), and since the safety outcomes landed it ends left_turn and
-    right_turn seed 100000 in `conflict` (left_turn 100001: `wrong_way`). Once the retrained model
-    lands, run this on `--scenario all` with the default seeds and require `completed` everywhere.
+    NOTE for the lead: at style 0.8 the bundled model ends seed 100000 (drive's default) in `conflict`
+    on every scenario (left_turn 58 %, right_turn 43 %, straight 97 % of the route; README, "The bundled
+    model"). Once a model completes them, run this on `--scenario all` with the default seeds and
+    require `completed` everywhere (issue 11's target).
     """
     report = tmp_path / "bundled.json"
     proc = _cli("--style", "0.8", "--scenario", "right_turn", "--seed", "100001", "--headless",
