@@ -82,7 +82,8 @@ from training.data import (  # noqa: E402
     PreferencePairs, control_window, correction_sample_weights, label_onsets, load_sample_scores, read_episode_samples,
     sample_weights, split_dataset, style_class_thresholds, style_classes,
 )
-from training.errors import DatasetError  # noqa: E402
+from training.configuration import StageConfig  # noqa: E402
+from training.errors import ConfigError, DatasetError  # noqa: E402
 
 SPEC = {"ego": {"column": "obs_ego", "shape": [2], "dtype": "float32", "description": "ego"},
         "bev": {"column": "obs_bev", "shape": [1, 2, 2], "dtype": "uint8"}}
@@ -267,6 +268,37 @@ def test_onsets_are_the_rows_where_the_expert_changes_what_it_does_and_weigh_wit
     assert both[12:14].tolist() == [4.0, 4.0] and both[:2].tolist() == [3.0, 3.0]
     assert sample_weights(data, samples, 1.0, 0.3) is None  # neither: uniform draws, as before
     np.testing.assert_array_equal(sample_weights(data, samples, 1.0, 0.3, onset_weight=4.0), np.where(onsets, 4.0, 1.0))
+
+
+def test_brake_corrections_are_where_the_expert_braked_harder_than_the_policy_and_weigh_on_their_own(tmp_path):
+    """`brake_shortfall`: label brake - executed brake on the policy's rows (never negative, 0 on the expert's
+    rows); `brake_correction_weight` multiplies the rows above the threshold, not the other corrections."""
+    rows = 12
+    columns = _columns(rows, valid=np.zeros(rows))
+    labels = np.stack([np.zeros(rows), np.full(rows, 0.3), np.zeros(rows)], axis=1).astype(np.float32)
+    labels[:3, 1], labels[:3, 2] = 0.0, 0.6  # rows 0-2: the expert brakes 0.6 ...
+    executed = labels.copy()
+    executed[:3, 1], executed[:3, 2] = 0.3, 0.0  # ... where the policy kept its throttle
+    executed[3:5, 0] = 0.5  # rows 3-4: a steering correction, no braking difference
+    executed[5, 2] = 0.8  # row 5: the policy braked harder than the expert (a shortfall of 0, not negative)
+    labels[11, 2] = 0.6  # row 11: a takeover row (executed by the expert): not the policy's shortfall
+    for k, name in enumerate(("steer", "throttle", "brake")):
+        columns[name] = pa.array(labels[:, k])
+        columns[f"executed_{name}"] = pa.array(executed[:, k])
+    columns["executed_action"] = pa.array(["policy"] * 11 + ["expert"], pa.string())
+    data = load_episode_dataset(_write_data(tmp_path / "data", [("left_turn__policy__s000000", columns)]))
+    np.testing.assert_allclose(data.brake_shortfall, [0.6, 0.6, 0.6] + [0.0] * 9, atol=1e-6)
+    assert data.brake_shortfall.dtype == np.float32
+    samples = np.arange(rows)
+    weights = sample_weights(data, samples, 3.0, 0.3, brake_correction_weight=5.0)
+    # rows 0-2: a correction (x3) and a brake correction (x5); rows 3-5: corrections only
+    np.testing.assert_array_equal(weights, [15.0] * 3 + [3.0] * 3 + [1.0] * 6)
+    np.testing.assert_array_equal(sample_weights(data, samples, 1.0, 0.3, brake_correction_weight=5.0),
+                                  [5.0] * 3 + [1.0] * 9)
+    assert sample_weights(data, samples[3:], 1.0, 0.3, brake_correction_weight=5.0) is None  # none there
+    assert sample_weights(data, samples, 1.0, 0.3) is None  # off by default: uniform draws, as before
+    with pytest.raises(ConfigError, match="brake_correction_weight"):
+        StageConfig(brake_correction_weight=0.5)
 
 
 def test_a_spec_entry_without_dtype_reads_float32(tmp_path):

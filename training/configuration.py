@@ -88,6 +88,13 @@ class StageConfig:
         onset_weight times as often (multiplied with the correction weight). A policy that reads its
         own motion learns to continue what it was doing; these are the rows where continuing is wrong
         (Wen et al. 2021 weight such change points). 1 (the default) draws every row alike.
+    brake_correction_weight: the random samples draw a DAgger *brake correction* (the shadow expert
+        braked harder than the policy did by more than correction_threshold, `EpisodeDataset.brake_shortfall`)
+        brake_correction_weight times as often (multiplied with the other weights). They are the states
+        where the policy should have braked and did not, before a turn with priority traffic coming or
+        behind a slow leader: ~1.4 % of a DAgger-aggregated dataset, 9 % of its corrections, and a model
+        that copies its own motion predicts the executed throttle there (scripts/measure_junction_corrections.py).
+        1 (the default) draws them like any other row.
     learning_rate, weight_decay: AdamW (paper: 5e-5, 1e-4).
     warmup_steps: linear learning-rate warm-up, then as `lr_schedule` says.
     lr_schedule: "constant" (default, as the reference: a schedule that does not depend on
@@ -159,6 +166,7 @@ class StageConfig:
     onset_weight: float = 1.0
     onset_threshold: float = 0.2
     onset_window_steps: int = 5
+    brake_correction_weight: float = 1.0
     learning_rate: float = 5e-4
     weight_decay: float = 1e-4
     warmup_steps: int = 200
@@ -213,6 +221,9 @@ class StageConfig:
         _check(isinstance(self.correction_weight, (int, float)) and math.isfinite(self.correction_weight)
                and self.correction_weight >= 1.0, "correction_weight",
                f"must be a number >= 1, got {self.correction_weight!r}")
+        _check(isinstance(self.brake_correction_weight, (int, float)) and math.isfinite(self.brake_correction_weight)
+               and self.brake_correction_weight >= 1.0, "brake_correction_weight",
+               f"must be a number >= 1, got {self.brake_correction_weight!r}")
         _check(isinstance(self.correction_threshold, (int, float)) and 0.0 <= self.correction_threshold < 2.0,
                "correction_threshold", f"must be in [0, 2), got {self.correction_threshold!r}")
         _check(isinstance(self.onset_weight, (int, float)) and math.isfinite(self.onset_weight)

@@ -58,6 +58,9 @@ class EpisodeDataset:
     label_disagreement: np.ndarray | None = None
     """[N] float32: on rows a trained policy executed (DAgger), the largest |label - executed| over the three
     controls, i.e. how wrong the policy was there by its shadow expert; 0 on every other row. None: all 0."""
+    brake_shortfall: np.ndarray | None = None
+    """[N] float32: on DAgger rows, how much harder the shadow expert braked than the policy did (label brake -
+    executed brake, 0 when the policy braked as hard or harder); 0 on every other row. None: all 0."""
 
     @property
     def num_samples(self) -> int:
@@ -217,6 +220,7 @@ def load_episode_dataset(data_dir: str | Path) -> EpisodeDataset:
     parts = {name: np.empty((total, *map(int, e["shape"])), dtype=e.get("dtype", "float32")) for name, e in spec.items()}
     trajectories, valids, controls, windows, episode_ids, lengths = [], [], [], [], [], []
     disagreements: list[np.ndarray] = []
+    shortfalls: list[np.ndarray] = []
     offset = 0
     for entry, file, names, expected_rows in files:
         # Files from before recovery data have no executed_action column: they executed their labels.
@@ -245,15 +249,20 @@ def load_episode_dataset(data_dir: str | Path) -> EpisodeDataset:
         trajectories.append(trajectory)
         valid = np.clip(table.column("target_valid").to_numpy().astype(np.int64), 0, steps_ahead)
         disagreement = np.zeros(rows, np.float32)
+        shortfall = np.zeros(rows, np.float32)
         if recovery:
             executed_action = table.column(EXECUTED_ACTION_COLUMN).to_numpy(zero_copy_only=False)
             valid = expert_consistent_valid(valid, executed_action)
             executed = np.stack([table.column(c).to_numpy().astype(np.float32) for c in EXECUTED_CONTROL_COLUMNS], axis=1)
             labels = np.stack([table.column(c).to_numpy().astype(np.float32) for c in CONTROL_COLUMNS], axis=1)
-            disagreement = np.where(np.asarray(executed_action) == POLICY_EXECUTED,
-                                    np.abs(labels - executed).max(axis=1), 0.0).astype(np.float32)
+            policy_rows = np.asarray(executed_action) == POLICY_EXECUTED
+            disagreement = np.where(policy_rows, np.abs(labels - executed).max(axis=1), 0.0).astype(np.float32)
+            brake = CONTROL_COLUMNS.index("brake")
+            shortfall = np.where(policy_rows, np.maximum(labels[:, brake] - executed[:, brake], 0.0),
+                                 0.0).astype(np.float32)
         valids.append(valid)
         disagreements.append(disagreement)
+        shortfalls.append(shortfall)
         control = np.stack([table.column(c).to_numpy().astype(np.float32) for c in CONTROL_COLUMNS], axis=1)
         if not np.isfinite(control).all():
             raise DatasetError(f"{file}: columns steer/throttle/brake have NaN or infinite values")
@@ -277,6 +286,7 @@ def load_episode_dataset(data_dir: str | Path) -> EpisodeDataset:
         episode_ids=episode_ids,
         episode_offsets=np.concatenate([[0], np.cumsum(lengths)]).astype(np.int64),
         label_disagreement=np.concatenate(disagreements),
+        brake_shortfall=np.concatenate(shortfalls),
     )
 
 
@@ -533,14 +543,19 @@ def label_onsets(dataset: EpisodeDataset, window_steps: int, threshold: float) -
 
 def sample_weights(dataset: EpisodeDataset, samples: np.ndarray, correction_weight: float,
                    correction_threshold: float, onset_weight: float = 1.0, onset_threshold: float = 0.2,
-                   onset_window_steps: int = 5) -> np.ndarray | None:
+                   onset_window_steps: int = 5, brake_correction_weight: float = 1.0) -> np.ndarray | None:
     """The `BatchSampler` weights of a config: the correction weight (`correction_sample_weights`) times
-    `onset_weight` on the `label_onsets` rows; None when nothing is weighted (uniform draws)."""
+    `onset_weight` on the `label_onsets` rows times `brake_correction_weight` on the brake corrections
+    (`brake_shortfall` > correction_threshold); None when nothing is weighted (uniform draws)."""
     weights = correction_sample_weights(dataset, samples, correction_weight, correction_threshold)
     if onset_weight != 1.0:
         onsets = label_onsets(dataset, onset_window_steps, onset_threshold)[samples]
         if onsets.any():
             weights = (1.0 if weights is None else weights) * np.where(onsets, float(onset_weight), 1.0)
+    if brake_correction_weight != 1.0 and dataset.brake_shortfall is not None:
+        braked = dataset.brake_shortfall[samples] > correction_threshold
+        if braked.any():
+            weights = (1.0 if weights is None else weights) * np.where(braked, float(brake_correction_weight), 1.0)
     return weights
 
 

@@ -319,7 +319,7 @@ def _check_initial(initial: dict, config: StageConfig, observation_spec: dict, p
                                     "batch_size", "pair_fraction", "weight_decay", "seed", "eval_max_samples", "eval_max_pairs",
                                     "calibration_max_samples", "val_fraction", "pref_weight", "kl_weight", "dropout",
                                     "correction_weight", "correction_threshold", "hide_ego_motion",
-                                    "onset_weight", "onset_threshold", "onset_window_steps"}
+                                    "onset_weight", "onset_threshold", "onset_window_steps", "brake_correction_weight"}
     for field in dataclasses.fields(StageConfig):
         if field.name not in free and getattr(saved, field.name) != getattr(config, field.name):
             raise ConfigError(f"{path}: field {field.name!r} is {getattr(saved, field.name)!r} in the checkpoint but "
@@ -467,7 +467,8 @@ def _train(data_dir: Path, pairs_path: Path | None, scores_path: Path | None, ou
                            group.rank, group.world_size,
                            sample_weights=sample_weights(dataset, split.train_samples, config.correction_weight,
                                                          config.correction_threshold, config.onset_weight,
-                                                         config.onset_threshold, config.onset_window_steps))
+                                                         config.onset_threshold, config.onset_window_steps,
+                                                         config.brake_correction_weight))
 
     metrics_path = out_dir / METRICS_FILE
     if group.is_main:
