@@ -25,19 +25,20 @@ from stage_sumo.checkpoints import load_policy_or_fail
 from stage_sumo.drivers.recovery import style_for_aggressiveness
 from stage_sumo.errors import UserError
 from stage_sumo.files import write_json_atomic
-from training.data import read_manifest
+from training.data import read_episode_samples, read_manifest
 from training.errors import DatasetError
 
-STEP_S = 0.1
 LABEL_BRAKE_MIN = 0.3
 EXECUTED_BRAKE_MAX = 0.1
 
 
 def _junction_corrections(path: Path, spec: dict, window_steps: int) -> tuple[dict, np.ndarray, dict] | None:
-    """The observations, styles and recorded controls of one episode's pre-junction brake corrections."""
-    columns = ["lane_id", "aggressiveness", "brake", "executed_brake", "executed_throttle", "executed_action",
-               *(entry["column"] for entry in spec.values())]
-    table = pq.read_table(path, columns=columns).to_pandas()
+    """The observations, styles and recorded controls of one episode's pre-junction brake corrections.
+
+    The light columns pick the rows; the observations (the BEV is most of a file) are read only for an
+    episode that has some, by the trainer's own reader."""
+    table = pq.read_table(path, columns=["lane_id", "aggressiveness", "brake", "executed_brake", "executed_throttle",
+                                         "executed_action"]).to_pandas()
     inside = np.flatnonzero(table.lane_id.str.startswith(":").to_numpy())
     if len(inside) == 0:
         return None
@@ -46,8 +47,8 @@ def _junction_corrections(path: Path, spec: dict, window_steps: int) -> tuple[di
                   & (before.executed_brake < EXECUTED_BRAKE_MAX)]
     if rows.empty:
         return None
-    observation = {name: np.stack([np.asarray(v, dtype=np.float32).reshape(entry["shape"])
-                                   for v in rows[entry["column"]]]) for name, entry in spec.items()}
+    observation, _ = read_episode_samples(path, spec)
+    observation = {name: values[rows.index.to_numpy()] for name, values in observation.items()}
     styles = np.array([style_for_aggressiveness(a) for a in rows.aggressiveness])
     recorded = {"label_brake": rows.brake.to_numpy(), "executed_brake": rows.executed_brake.to_numpy(),
                 "executed_throttle": rows.executed_throttle.to_numpy()}
@@ -65,12 +66,13 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     try:
         data = Path(args.data)
-        spec = read_manifest(data)["observation_spec"]
+        manifest = read_manifest(data)
+        spec = manifest["observation_spec"]
         policy = load_policy_or_fail(args.checkpoint)
     except (UserError, DatasetError) as error:
         print(f"measure_junction_corrections.py: {error}", file=sys.stderr)
         return 2
-    window_steps = int(round(args.window_s / STEP_S))
+    window_steps = int(round(args.window_s / float(manifest["step_length_s"])))
     summary: dict = {"checkpoint": args.checkpoint or "bundled", "data": str(data), "window_s": args.window_s,
                      "by_scenario": {}}
     for scenario in args.scenarios.split(","):

@@ -547,15 +547,16 @@ def sample_weights(dataset: EpisodeDataset, samples: np.ndarray, correction_weig
     """The `BatchSampler` weights of a config: the correction weight (`correction_sample_weights`) times
     `onset_weight` on the `label_onsets` rows times `brake_correction_weight` on the brake corrections
     (`brake_shortfall` > correction_threshold); None when nothing is weighted (uniform draws)."""
+    def times(weights: np.ndarray | None, rows: np.ndarray, weight: float) -> np.ndarray | None:
+        if not rows.any():
+            return weights
+        return (1.0 if weights is None else weights) * np.where(rows, float(weight), 1.0)
+
     weights = correction_sample_weights(dataset, samples, correction_weight, correction_threshold)
     if onset_weight != 1.0:
-        onsets = label_onsets(dataset, onset_window_steps, onset_threshold)[samples]
-        if onsets.any():
-            weights = (1.0 if weights is None else weights) * np.where(onsets, float(onset_weight), 1.0)
+        weights = times(weights, label_onsets(dataset, onset_window_steps, onset_threshold)[samples], onset_weight)
     if brake_correction_weight != 1.0 and dataset.brake_shortfall is not None:
-        braked = dataset.brake_shortfall[samples] > correction_threshold
-        if braked.any():
-            weights = (1.0 if weights is None else weights) * np.where(braked, float(brake_correction_weight), 1.0)
+        weights = times(weights, dataset.brake_shortfall[samples] > correction_threshold, brake_correction_weight)
     return weights
 
 

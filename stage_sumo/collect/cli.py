@@ -183,10 +183,7 @@ def config_from_args(args) -> CollectConfig:
     takeover = TakeoverConfig(max_lane_offset_m=_positive(args.takeover_offset_m, "--takeover-offset-m"),
                               max_heading_error_rad=_positive(args.takeover_heading_rad, "--takeover-heading-rad"))
     out = Path(args.out) if args.out else DEFAULT_OUT_ROOT / driver
-    observation = _observations_like(args.observations_like, out, args.overwrite)
-    if args.history_range_m is not None:
-        observation = _with_history_range(observation, _positive(args.history_range_m, "--history-range-m"),
-                                          out, args.overwrite)
+    observation = _requested_observations(args.observations_like, args.history_range_m, out, args.overwrite)
     return CollectConfig(driver=driver, scenarios=scenarios, scenario_sources=sources, episodes=episodes, seed=seed, out=out,
                          observation=observation,
                          aggressiveness=aggressiveness, workers=workers, ray_address=args.ray, gui=args.gui, overwrite=args.overwrite,
@@ -198,33 +195,33 @@ def config_from_args(args) -> CollectConfig:
                          noise=noise, checkpoint=Path(args.checkpoint) if args.checkpoint else None, expert=args.expert,
                          takeover=takeover)
 
-def _observations_like(checkpoint: str | None, out: Path, overwrite: bool) -> ObservationConfig:
-    """The ObservationConfig of `checkpoint`'s observation spec (None: the current default).
+def _requested_observations(checkpoint: str | None, history_range_m: str | None, out: Path,
+                            overwrite: bool) -> ObservationConfig:
+    """The ObservationConfig that `--observations-like CKPT` and `--history-range-m M` ask for (neither: the
+    current default).
 
-    A dataset already in `out` keeps its spec (episodes of one dataset share their shapes); asking for
-    another one there is an error rather than a silent switch.
+    A dataset already in `out` keeps its spec (episodes of one dataset share their shapes and history
+    range); asking for another one there is an error naming the flags, rather than a silent switch.
     """
-    if checkpoint is None:
+    if checkpoint is None and history_range_m is None:
         return ObservationConfig()
-    from stage_sumo.checkpoints import load_policy_or_fail
+    asked = []
+    observation = ObservationConfig()
+    if checkpoint is not None:
+        from stage_sumo.checkpoints import load_policy_or_fail
 
-    if not Path(checkpoint).is_file():
-        raise UserError(f"--observations-like '{checkpoint}' does not exist")
-    spec = load_policy_or_fail(checkpoint).observation_spec
-    existing = None if overwrite else existing_observation_spec(out)
-    if existing is not None and not same_observations(existing, spec):
-        raise UserError(f"--observations-like {checkpoint}: {out} holds a dataset of another observation spec; "
-                        "use another --out (or --overwrite)")
-    return observation_config_for(spec, owner=str(checkpoint))
-
-
-def _with_history_range(observation: ObservationConfig, range_m: float, out: Path, overwrite: bool) -> ObservationConfig:
-    """`observation` with the history drawn from `range_m`; refused where `out` holds a dataset of another one."""
-    observation = dataclasses.replace(observation, history_range_m=range_m)
+        if not Path(checkpoint).is_file():
+            raise UserError(f"--observations-like '{checkpoint}' does not exist")
+        observation = observation_config_for(load_policy_or_fail(checkpoint).observation_spec, owner=str(checkpoint))
+        asked.append(f"--observations-like {checkpoint}")
+    if history_range_m is not None:
+        range_m = _positive(history_range_m, "--history-range-m")
+        observation = dataclasses.replace(observation, history_range_m=range_m)
+        asked.append(f"--history-range-m {range_m:g}")
     existing = None if overwrite else existing_observation_spec(out)
     if existing is not None and not same_observations(existing, observation_spec(observation)):
-        raise UserError(f"--history-range-m {range_m:g}: {out} holds a dataset of another observation spec or "
-                        "history range; use another --out (or --overwrite)")
+        raise UserError(f"{' '.join(asked)}: {out} holds a dataset of another observation spec or history range; "
+                        "use another --out (or --overwrite)")
     return observation
 
 
