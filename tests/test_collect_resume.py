@@ -262,7 +262,7 @@ def test_a_dataset_started_with_an_earlier_observation_spec_grows_in_that_spec(t
     from stage_sumo.observations import ObservationConfig
 
     out = tmp_path / "data"
-    old = ObservationConfig(traffic_signals=False)
+    old = ObservationConfig(traffic_signals=False, junction_features=False)
     collect(CollectConfig(driver="normal", scenarios=("straight",), episodes=1, seed=0, out=out, progress=False,
                           observation=old), stream=io.StringIO())
     assert manifest(out)["observation_spec_version"] == 2
@@ -282,4 +282,4 @@ def test_a_dataset_started_with_an_earlier_observation_spec_grows_in_that_spec(t
     fresh = run_cli("collect", "--driver", "aggressive", "--scenario", "straight", "--episodes", "1",
                     "--out", str(tmp_path / "new"), "--no-progress")
     assert fresh.returncode == 0, fresh.stderr
-    assert manifest(tmp_path / "new")["observation_spec"]["ego"]["shape"] == [14]
+    assert manifest(tmp_path / "new")["observation_spec"]["ego"]["shape"] == [17]

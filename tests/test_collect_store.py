@@ -190,7 +190,7 @@ def test_a_new_dataset_has_the_documented_manifest(store):
     assert on_disk["project_version"] == __version__
     assert on_disk["step_length_s"] == 0.1 and on_disk["future_steps"] == 10
     assert on_disk["observation_spec"] == observation_spec()
-    assert on_disk["observation_spec_version"] == 4
+    assert on_disk["observation_spec_version"] == 5
     assert on_disk["target_spec"]["column"] == "target_traj"
     assert on_disk["target_spec"]["shape"] == [10, 2] and on_disk["target_spec"]["dtype"] == "float32"
     assert "ego frame" in on_disk["target_spec"]["description"]
@@ -258,7 +258,7 @@ def test_non_finite_numbers_are_written_as_null(store):
 
 def test_a_dataset_keeps_the_observation_spec_version_it_was_started_with(tmp_path):
     out = tmp_path / "data"
-    old_spec = observation_spec(ObservationConfig(traffic_signals=False))
+    old_spec = observation_spec(ObservationConfig(traffic_signals=False, junction_features=False))
     first = DatasetStore(out, old_spec, 0.1)
     _recorded(first, _entry())
     first.close()

@@ -123,3 +123,66 @@ def test_sumo_keeps_the_ego_on_its_scenario_route_through_the_junction(name):
                     assert list(world.sumo.vehicle.getRoute("ego")) == route, (seed, state.step, roads[-1])
             assert any(r.startswith(":") for r in roads) and roads[-1] == route[-1]
             assert state.outcome == "completed"
+
+
+def test_the_junction_ahead_says_when_the_oncoming_car_reaches_the_conflict_area():
+    """left_turn, one oncoming car at constant speed: the world's `junction.priority_arrival_s`, read while
+    the ego waits before the junction, comes true (the car's front reaches the area when it said), the
+    distance is the ego's path to the area, and the observation's ego vector carries both, capped."""
+    from stage_sumo.observations import ObservationBuilder, ObservationConfig
+    from stage_sumo.observations.spec import JUNCTION_FEATURES
+
+    config = ObservationConfig()
+    tail = slice(-len(JUNCTION_FEATURES), None)
+    with empty_world("left_turn") as world:
+        world.reset(seed=5)
+        first = world.state.safety.junction
+        assert first.give_way and 0.0 < first.distance_m < math.inf and first.priority_arrival_s == math.inf
+        follower = RouteFollower(world, target_speed=6.0)
+        distances = []
+        while world.state.safety.junction.distance_m > 8.0:  # up to the junction, then wait
+            distances.append(world.step(follower.action()).safety.junction.distance_m)
+            assert world.state.outcome is None and len(distances) < 400
+        assert all(b < a for a, b in zip(distances, distances[1:]))  # it closes in, step by step
+        travelled = world.state.progress_m
+        follower.target_speed = 0.0
+        for _ in range(20):
+            world.step(follower.action())
+        waiting = world.state.safety.junction
+        assert waiting.distance_m == pytest.approx(distances[-1] - (world.state.progress_m - travelled), abs=0.3)
+        world.sumo.route.add("oncoming_test", ["E2C", "C2W"])
+        world.sumo.vehicle.add("oncoming", "oncoming_test", typeID="idm", depart="now", departPos="20",
+                               departSpeed="10")
+        world.sumo.vehicle.setSpeedMode("oncoming", 0)  # keeps 10 m/s whatever it sees
+        world.sumo.vehicle.setSpeed("oncoming", 10.0)
+        said: list[tuple[float, float]] = []  # (t, predicted arrival time)
+        arrived_at = None
+        ego_vectors = ObservationBuilder(config)
+        for _ in range(250):
+            state = world.step(follower.action())
+            j = state.safety.junction
+            ego = ego_vectors.build(world)["ego"][tail]
+            assert ego[0] == pytest.approx(min(j.distance_m, config.junction_range_m), abs=1e-4)
+            assert ego[1] == pytest.approx(min(j.priority_arrival_s, config.priority_horizon_s), abs=1e-4)
+            assert ego[2] == 1.0
+            if "oncoming" in state.traffic.ids and j.priority_arrival_s > 0.0 and arrived_at is None:
+                said.append((state.t, state.t + j.priority_arrival_s))
+            elif j.priority_arrival_s == 0.0 and arrived_at is None:
+                arrived_at = state.t
+        assert arrived_at is not None and len(said) > 50  # seen for over 5 s before it got there
+        errors = [abs(predicted - arrived_at) for t, predicted in said if arrived_at - t < 10.0]
+        assert max(errors) < 0.3, max(errors)
+        assert world.state.safety.junction.priority_arrival_s == math.inf  # it has passed; nobody else comes
+
+
+def test_a_straight_road_has_no_junction_ahead_and_observes_the_caps():
+    from stage_sumo.observations import ObservationBuilder, ObservationConfig
+
+    config = ObservationConfig()
+    with empty_world("straight") as world:
+        world.reset(seed=5)
+        for _ in range(5):
+            world.step(Action(0.0, 0.3, 0.0))
+        assert world.state.safety.junction.distance_m == math.inf
+        ego = ObservationBuilder(config).build(world)["ego"]
+        assert list(ego[-3:]) == [config.junction_range_m, config.priority_horizon_s, 0.0]

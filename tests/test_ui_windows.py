@@ -87,6 +87,15 @@ def test_gap_text_says_what_an_infinite_gap_means():
     assert panel.format_gap(12.34, 50.0) == "12.3 m"
 
 
+def test_junction_text_says_how_far_and_when_the_car_to_wait_for_comes():
+    from stage_sumo.sim.junction import JunctionAhead
+
+    assert panel.format_junction(JunctionAhead()) == "no junction ahead"
+    assert panel.format_junction(JunctionAhead(42.4, 3.14, True)) == "give way  42 m: next car in  3.1 s"
+    assert panel.format_junction(JunctionAhead(0.0, 0.0, True)) == "give way   0 m: a car is in it"
+    assert panel.format_junction(JunctionAhead(12.0, float("inf"), False)) == "junction  12 m: nobody to wait for"
+
+
 def test_windows_initialise_no_audio():
     """pygame.init() would open the sound card (ALSA noise on machines without one); the windows must not."""
     pygame.quit()

@@ -46,6 +46,7 @@ from training.losses import (LossTargets, LossTerms, kl_to_standard_normal, pref
                              stage_loss)
 from training.modeling import StagePolicyModel
 from training.processing import Normalizer
+from training.widening import grown_features, widened_normalizer, widened_state
 
 METRICS_FILE = "metrics.jsonl"
 BEST_CHECKPOINT = "best.pt"
@@ -312,8 +313,9 @@ def inherited_episodes(initial: dict, split) -> list[str]:
     return sorted(seen - set(split.train_episodes) - set(split.val_episodes))
 
 
-def _check_initial(initial: dict, config: StageConfig, observation_spec: dict, path) -> None:
-    """`--init-from` needs the same network (every config field but the schedule and bookkeeping) and inputs."""
+def _check_initial(initial: dict, config: StageConfig, observation_spec: dict, path) -> dict[str, tuple[int, int]]:
+    """`--init-from` needs the same network (every config field but the schedule and bookkeeping) and inputs,
+    or inputs whose vectors gained trailing elements (returned: name -> (old, new) size; `training.widening`)."""
     saved = StageConfig.from_dict(checkpoint_config_values(initial), source=str(path))
     free = set(RESUMABLE_FIELDS) | {"learning_rate", "warmup_steps", "lr_schedule", "final_lr_fraction",
                                     "batch_size", "pair_fraction", "weight_decay", "seed", "eval_max_samples", "eval_max_pairs",
@@ -324,9 +326,10 @@ def _check_initial(initial: dict, config: StageConfig, observation_spec: dict, p
         if field.name not in free and getattr(saved, field.name) != getattr(config, field.name):
             raise ConfigError(f"{path}: field {field.name!r} is {getattr(saved, field.name)!r} in the checkpoint but "
                               f"{getattr(config, field.name)!r} now; --init-from needs the same network")
-    shapes = {k: list(v["shape"]) for k, v in initial["observation_spec"].items()}
-    if shapes != {k: list(v["shape"]) for k, v in observation_spec.items()}:
-        raise DatasetError(f"{path}: trained on observations shaped {shapes}, which this dataset does not have")
+    try:
+        return grown_features(initial["observation_spec"], observation_spec)
+    except DatasetError as err:
+        raise DatasetError(f"{path}: {err}") from None
 
 
 def _restart_metrics(path: Path, resume_step: int | None) -> None:
@@ -442,11 +445,14 @@ def _train(data_dir: Path, pairs_path: Path | None, scores_path: Path | None, ou
                                 train_arrays["trajectory_valid"], config.min_std,
                                 controls=train_arrays["controls"] if config.standardises_controls else None)
     del train_arrays
+    grown: dict[str, tuple[int, int]] = {}
     if saved is not None:
         normalizer = Normalizer.from_state_dict(saved["normalization"])
     elif initial is not None:
-        _check_initial(initial, config, dataset.observation_spec, init_from)
-        normalizer = Normalizer.from_state_dict(initial["normalization"])  # the weights expect its scaling
+        grown = _check_initial(initial, config, dataset.observation_spec, init_from)
+        fitted, normalizer = normalizer, Normalizer.from_state_dict(initial["normalization"])  # the weights' scaling
+        if grown:
+            normalizer = widened_normalizer(normalizer, fitted, grown)
     normalizer.to(device)
 
     # --- model, optimiser, schedule (restored exactly when resuming)
@@ -455,7 +461,8 @@ def _train(data_dir: Path, pairs_path: Path | None, scores_path: Path | None, ou
     scheduler = torch.optim.lr_scheduler.LambdaLR(optimizer, learning_rate_factor(config))
     start_step, best_val_loss = 0, float("inf")
     if initial is not None:
-        model.load_state_dict(initial["model_state"])
+        state = initial["model_state"]
+        model.load_state_dict(widened_state(state, model, grown) if grown else state)
     if saved is not None:
         start_step, best_val_loss = restore_training(saved, model, optimizer, scheduler, device)
     trained_model = model

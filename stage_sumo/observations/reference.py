@@ -13,6 +13,7 @@ import numpy as np
 
 from stage_sumo.observations.spec import BEV_CHANNELS, ObservationConfig, observation_spec
 from stage_sumo.sim.geometry import to_ego_frame, wrap_angle
+from stage_sumo.sim.junction import JunctionAhead
 from stage_sumo.sim.roadmap import DRIVABLE_BIT, MARKING_BIT, ROUTE_BIT
 from stage_sumo.sim.signals import STOP_LINE_DEPTH_M, SignalStep
 from stage_sumo.sim.world import TrafficSnapshot, World, WorldState
@@ -27,6 +28,13 @@ def signal_features(signal: SignalStep, range_m: float) -> list[float]:
         return [0.0, 0.0, 0.0, 0.0, float(range_m)]
     return [float(signal.red), float(signal.amber), float(signal.green), float(signal.must_yield),
             float(signal.distance_m)]
+
+
+def junction_features(junction: JunctionAhead, range_m: float, horizon_s: float) -> list[float]:
+    """`JUNCTION_FEATURES` of the junction ahead: capped distance, capped priority arrival, give-way flag."""
+    if not junction.distance_m <= range_m:
+        return [float(range_m), float(horizon_s), 0.0]
+    return [float(junction.distance_m), float(min(junction.priority_arrival_s, horizon_s)), float(junction.give_way)]
 
 
 def stop_line_boxes(signal: SignalStep, range_m: float) -> TrafficSnapshot:
@@ -77,8 +85,11 @@ class ReferenceObservationBuilder:
     def ego_vector(self, s: WorldState) -> np.ndarray:
         values = [s.ego.speed, s.ego.accel, s.ego.yaw_rate, s.lane_offset, s.heading_error,
                   s.dist_left_edge, s.dist_right_edge, s.speed_limit, s.progress_fraction]
-        if self.config.traffic_signals:
-            values += signal_features(s.signal, self.config.signal_range_m)
+        c = self.config
+        if c.traffic_signals:
+            values += signal_features(s.signal, c.signal_range_m)
+        if c.junction_features:
+            values += junction_features(s.safety.junction, c.junction_range_m, c.priority_horizon_s)
         return np.array(values, dtype=np.float32)
 
     def bev(self, world: World, s: WorldState) -> np.ndarray:

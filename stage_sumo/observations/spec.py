@@ -13,21 +13,31 @@ SIGNAL_FEATURES = ("signal_red", "signal_amber", "signal_green", "signal_must_yi
 `traffic_signals`: one-hot-ish flags (red = red or red+amber; green = any green; must_yield = a permissive
 green `g`/`s`, set with green), all 0 without a signal within `signal_range_m`; and the metres from the
 ego's front to its stop line, `signal_range_m` when there is none that near."""
-EGO_FEATURES = BASE_EGO_FEATURES + SIGNAL_FEATURES
+JUNCTION_FEATURES = ("junction_m", "priority_arrival_s", "junction_give_way")
+"""The junction movement ahead (`WorldState.safety.junction`, `sim.junction.JunctionAhead`), appended to the ego
+vector with `junction_features`: path metres from the ego's front to its next conflict area (0 inside it),
+seconds until a vehicle it must give way to reaches that area (0: one is in it), and 1 when that area is a
+give-way now; `junction_range_m`, `priority_horizon_s` and 0 with no conflict area that near, the time capped
+at `priority_horizon_s`."""
+SIGNAL_EGO_FEATURES = BASE_EGO_FEATURES + SIGNAL_FEATURES
+"""The ego vector of spec version 3 and 4."""
+EGO_FEATURES = SIGNAL_EGO_FEATURES + JUNCTION_FEATURES
 """The ego vector of the default (current) spec."""
 BASE_BEV_CHANNELS = ("drivable", "lane_markings", "route", "vehicles")
 BEV_CHANNELS = BASE_BEV_CHANNELS + ("stop_line",)
 """BEV channels of the default spec: `stop_line` draws the stop lines of the next signal's approach whose
 links say stop (red or amber), `sim.signals.STOP_LINE_DEPTH_M` deep across each lane."""
 HISTORY_FEATURES = ("x_m", "y_m", "heading_rad", "speed_mps")
-OBSERVATION_SPEC_VERSION = 4
+OBSERVATION_SPEC_VERSION = 5
 """Bumped when a default shape or meaning changes (written to every manifest as `observation_spec_version`).
 2: `history_vehicles` 4 -> 8 (the [9, 10, 4] history; see ObservationConfig.history_vehicles).
 3: traffic signals: the ego vector gains `SIGNAL_FEATURES` ([14]) and the BEV the `stop_line` channel
 ([5, 64, 64]); see ObservationConfig.traffic_signals. Checkpoints and datasets of earlier versions keep
 their shapes: `observation_config_for` rebuilds the config their spec describes.
 4: the history's vehicles come from 150 m around the ego instead of 100 (`ObservationConfig.history_range_m`,
-the spec's `history.range_m`); no shape changes, so a spec without `range_m` is one of 100 m."""
+the spec's `history.range_m`); no shape changes, so a spec without `range_m` is one of 100 m.
+5: the ego vector gains `JUNCTION_FEATURES` ([17]): the time until a vehicle the ego must give way to reaches
+its next conflict area, which the learned driver could not read off the history (ObservationConfig.junction_features)."""
 LEGACY_HISTORY_RANGE_M = 100.0
 """The history range of specs before version 4, which do not record one: the world's context radius then."""
 
@@ -63,6 +73,16 @@ class ObservationConfig:
     BEV channel (spec version 3). False: the version-2 ego vector and BEV, for checkpoints trained on them."""
     signal_range_m: float = 100.0
     """A signal whose stop line is farther than this is not observed (the traffic's context range)."""
+    junction_features: bool = True
+    """Observe the junction movement ahead: `JUNCTION_FEATURES` in the ego vector (spec version 5). False: the
+    version-4 ego vector, for checkpoints trained on it."""
+    junction_range_m: float = 100.0
+    """A conflict area farther along the path than this is not observed (`junction_m` is capped here): the
+    scripted drivers decide on a give-way from 40 m before it (`ScriptedDriverConfig.decision_distance_m`),
+    and the approach slows down before that."""
+    priority_horizon_s: float = 15.0
+    """`priority_arrival_s` is capped here: the most cautious critical gap of the scripted drivers is 7 s, so
+    longer times change no decision, and the cap keeps "none coming" (inf) a finite input."""
 
     def __post_init__(self):
         if self.bev_size_px < 8 or self.bev_resolution_m <= 0 or not 0 < self.bev_ego_row_fraction < 1:
@@ -73,10 +93,13 @@ class ObservationConfig:
             raise ValueError("signal_range_m must be > 0")
         if not self.history_range_m > 0:
             raise ValueError("history_range_m must be > 0")
+        if not (self.junction_range_m > 0 and self.priority_horizon_s > 0):
+            raise ValueError("junction_range_m and priority_horizon_s must be > 0")
 
     @property
     def ego_features(self) -> tuple[str, ...]:
-        return EGO_FEATURES if self.traffic_signals else BASE_EGO_FEATURES
+        base = SIGNAL_EGO_FEATURES if self.traffic_signals else BASE_EGO_FEATURES
+        return base + JUNCTION_FEATURES if self.junction_features else base
 
     @property
     def bev_channels(self) -> tuple[str, ...]:
@@ -107,7 +130,9 @@ def observation_spec(config: ObservationConfig | None = None) -> dict[str, dict]
             "column": "obs_ego", "shape": [len(c.ego_features)], "dtype": "float32",
             "description": "ego state: " + ", ".join(c.ego_features)
                            + (f" (signal of the next link within {c.signal_range_m:g} m; stop_line_m capped there)"
-                              if c.traffic_signals else ""),
+                              if c.traffic_signals else "")
+                           + (f" (next conflict area within {c.junction_range_m:g} m; junction_m capped there; "
+                              f"priority_arrival_s capped at {c.priority_horizon_s:g} s)" if c.junction_features else ""),
         },
         "route": {
             "column": "obs_route", "shape": [c.route_points, 2], "dtype": "float32",
@@ -127,18 +152,21 @@ def observation_config_for(spec: dict, owner: str = "the checkpoint") -> Observa
 
     A spec of version 2 or earlier (ego vector [9], BEV of 4 channels) gets the observations it was
     made with, without the traffic-signal entries of version 3 (`ObservationConfig.traffic_signals`); one
-    without the history's `range_m` (version 3 or earlier) the 100 m history it was made with.
+    without the history's `range_m` (version 3 or earlier) the 100 m history it was made with; one whose
+    ego vector lacks `JUNCTION_FEATURES` (version 4 or earlier) no junction entries.
     `owner` names whose spec it is in the error raised when this version cannot produce it.
     """
     from stage_sumo.errors import UserError
 
     bev = spec["bev"]["shape"]
     history = spec["history"]["shape"]
-    signals = not (int(bev[0]) == len(BASE_BEV_CHANNELS) and int(spec["ego"]["shape"][0]) == len(BASE_EGO_FEATURES))
+    ego_size = int(spec["ego"]["shape"][0])
+    signals = int(bev[0]) != len(BASE_BEV_CHANNELS)
+    junction = ego_size == len(SIGNAL_EGO_FEATURES if signals else BASE_EGO_FEATURES) + len(JUNCTION_FEATURES)
     config = ObservationConfig(bev_size_px=int(bev[1]), lidar_beams=int(spec["lidar"]["shape"][0]),
                                route_points=int(spec["route"]["shape"][0]), history_steps=int(history[1]),
                                history_vehicles=int(history[0]) - 1, traffic_signals=signals,
-                               history_range_m=history_range_of(spec))
+                               history_range_m=history_range_of(spec), junction_features=junction)
     mine = observation_spec(config)
     for name, entry in spec.items():
         if name not in mine or list(mine[name]["shape"]) != list(entry["shape"]):
@@ -153,8 +181,11 @@ def history_range_of(spec: dict) -> float:
 
 
 def observation_spec_version_of(spec: dict) -> int:
-    """The `OBSERVATION_SPEC_VERSION` whose defaults `spec` has (4: 150 m history; 3: signals; 2: 8-vehicle
-    history; 1)."""
-    if int(spec["ego"]["shape"][0]) == len(EGO_FEATURES) and int(spec["bev"]["shape"][0]) == len(BEV_CHANNELS):
-        return OBSERVATION_SPEC_VERSION if history_range_of(spec) == ObservationConfig.history_range_m else 3
+    """The `OBSERVATION_SPEC_VERSION` whose defaults `spec` has (5: junction features; 4: 150 m history;
+    3: signals; 2: 8-vehicle history; 1)."""
+    ego_size, bev_channels = int(spec["ego"]["shape"][0]), int(spec["bev"]["shape"][0])
+    if ego_size == len(EGO_FEATURES) and bev_channels == len(BEV_CHANNELS):
+        return OBSERVATION_SPEC_VERSION
+    if ego_size == len(SIGNAL_EGO_FEATURES) and bev_channels == len(BEV_CHANNELS):
+        return 4 if history_range_of(spec) == ObservationConfig.history_range_m else 3
     return 2 if int(spec["history"]["shape"][0]) == 1 + ObservationConfig.history_vehicles else 1

@@ -62,6 +62,26 @@ class FoeArrival:
     vehicle_id: str | None
 
 
+@dataclass(frozen=True)
+class JunctionAhead:
+    """What a driver approaching a give-way needs to know, as the world measures it (`JunctionModel.ahead`).
+
+    The policy observes it (`observations.spec.JUNCTION_FEATURES`): at the left turn the oncoming car it must
+    wait for is one of eight vehicles in the history, 60-140 m away, and the learned driver did not tell
+    "brake, it reaches the conflict area in 4 s" from "go, it is 9 s away" (docs/results/issue11). The
+    scripted expert decides on exactly this time, so the policy is given it as a number.
+    """
+
+    distance_m: float = math.inf
+    """Path metres from the ego's front to the first conflict area it has not cleared (0 inside one;
+    inf: no junction movement ahead on the ego's lane)."""
+    priority_arrival_s: float = math.inf
+    """Seconds until the first vehicle the ego must give way to (or one already clearing the junction)
+    reaches one of those areas at its current speed (0: in one now; inf: none within the world's view)."""
+    give_way: bool = False
+    """One of those areas is shared with a movement that has the right of way over the ego's now."""
+
+
 class JunctionModel:
     """The conflicts of one junction on the ego's lane path, and the foes approaching them."""
 
@@ -274,6 +294,23 @@ class JunctionModel:
                     if t < out[k].time_s:
                         out[k] = FoeArrival(t, traffic.ids[j])
         return out
+
+
+    def ahead(self, front_s: float, rear_s: float, traffic, yield_to: list[bool]) -> JunctionAhead:
+        """The junction as seen by an ego whose front and rear are at these arc lengths of its path.
+
+        Only the conflict areas the ego's rear has not left count. Foes keep their speed (no braking is
+        trusted: a policy should not bet on a foe stopping), as for `JunctionRecord.accepted_gap_s`;
+        `yield_to` per foe path (`yields_to()`), foes without the right of way only while clearing the junction.
+        """
+        remaining = [k for k, c in enumerate(self.conflicts) if rear_s <= c.ego_out_s]
+        if not remaining:
+            return JunctionAhead()
+        distance = max(0.0, min(self.conflicts[k].ego_in_s for k in remaining) - front_s)
+        arrivals = self.arrivals(traffic, accel=None, yield_to=yield_to)
+        arrival = min(arrivals[k].time_s for k in remaining)
+        give_way = any(yield_to[self.conflicts[k].foe] for k in remaining)
+        return JunctionAhead(distance, arrival, give_way)
 
 
 _AXIS_POINTS = np.array([-1.0, 0.0, 1.0])

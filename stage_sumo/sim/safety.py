@@ -38,7 +38,7 @@ import numpy as np
 
 from stage_sumo.sim.ego import EgoParams, EgoState
 from stage_sumo.sim.geometry import Polyline, box_corners, boxes_overlap, boxes_overlap_pairwise, wrap_angle
-from stage_sumo.sim.junction import JunctionModel
+from stage_sumo.sim.junction import JunctionAhead, JunctionModel
 from stage_sumo.sim.lanes import LanePath, project_points
 from stage_sumo.sim.roadmap import Lane, RoadMap
 from stage_sumo.sim.scenario import SafetySpec
@@ -103,6 +103,9 @@ class SafetyStep:
     wrong_way: SafetyEvent | None = None
     red_light: SafetyEvent | None = None
     """The ego's front crossed a stop line on red at this step (whether or not the episode ends on it)."""
+    junction: JunctionAhead = field(default_factory=JunctionAhead)
+    """The junction movement the ego is on or approaching (from its lane before the junction): how far
+    its next conflict area is and when a vehicle it must give way to gets there (the policy observes it)."""
 
 
 @dataclass
@@ -221,7 +224,8 @@ class SafetyMonitor:
                 j = int(close[np.argmin(ttc[close])])
                 conflict = SafetyEvent("conflict", t, "ttc_s", float(ttc[j]), vehicle_id=traffic.ids[j])
 
-        step = SafetyStep(pet_s=pet, conflict=conflict, wrong_way=wrong, red_light=red)
+        junction = self._junction_ahead(traffic)
+        step = SafetyStep(pet_s=pet, conflict=conflict, wrong_way=wrong, red_light=red, junction=junction)
         if len(traffic):
             k = int(np.argmin(ttc))
             in_path = np.flatnonzero(vehicle_in_path)
@@ -230,9 +234,17 @@ class SafetyMonitor:
                 min_ttc_s=float(ttc[k]), ttc_vehicle=traffic.ids[k] if math.isfinite(ttc[k]) else None,
                 max_drac_mps2=float(drac.max()), max_decel_caused=float(decel[d]) if d >= 0 else 0.0,
                 decel_vehicle=traffic.ids[d] if d >= 0 and decel[d] > 0 else None,
-                pet_s=pet, conflict=conflict, wrong_way=wrong, red_light=red)
+                pet_s=pet, conflict=conflict, wrong_way=wrong, red_light=red, junction=junction)
         self._tally_step(step, in_conflict)
         return step
+
+    def _junction_ahead(self, traffic) -> JunctionAhead:
+        """`JunctionModel.ahead` for the movement `_active_movement` tracks, at any distance before it."""
+        m = self._movement
+        if m is None:
+            return JunctionAhead()
+        half = self.params.length_m / 2
+        return m.model.ahead(self._s + half, self._s - half, traffic, m.model.yields_to(self.signal_state_of))
 
     def _tally_step(self, step: SafetyStep, in_conflict: set[str]) -> None:
         tl = self.tally

@@ -10,7 +10,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from stage_sumo.ui.panel import DIM, TEXT, draw_control_bars, format_gap, open_window
+from stage_sumo.ui.panel import DIM, TEXT, draw_control_bars, format_gap, format_junction, open_window
 from stage_sumo.ui.topdown import PLAN, TopDownView
 
 WINDOW_SIZE = (800, 480)
@@ -133,6 +133,7 @@ class DriveWindow:
             (self.big_font, f"{state.ego.speed * 3.6:5.1f} km/h"),
             (self.font, f"scenario {world.scenario.name}   t {state.t:5.1f} s"),
             (self.font, f"route {state.progress_fraction:4.0%}   gap {format_gap(state.gap, world.config.gap_range_m)}"),
+            (self.font, format_junction(state.safety.junction)),
             (self.font, f"outcome {state.outcome or 'driving'}"),
         ]
         y = 20

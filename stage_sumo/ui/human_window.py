@@ -10,7 +10,8 @@ from __future__ import annotations
 
 import time
 
-from stage_sumo.ui.panel import BAR_BG, BAR_WIDTH_PX, DIM, LABEL_WIDTH_PX, TEXT, draw_control_bars, format_gap, open_window
+from stage_sumo.ui.panel import (BAR_BG, BAR_WIDTH_PX, DIM, LABEL_WIDTH_PX, TEXT, draw_control_bars, format_gap,
+                                 format_junction, open_window)
 from stage_sumo.ui.topdown import TopDownView
 
 WINDOW_SIZE = (800, 480)
@@ -101,6 +102,7 @@ class HumanWindow:
             (self.font, f"limit {limit * 3.6:4.0f} km/h   gap {format_gap(state.gap, world.config.gap_range_m)}", DIM),
             (self.font, f"{world.scenario.name}   {self.label}", DIM),
             (self.font, f"t {state.t:5.1f} s   lane {state.lane_id or '-'}", DIM),
+            (self.font, format_junction(state.safety.junction), DIM),
         ]
         for font, text, colour in lines:
             self.screen.blit(font.render(text, True, colour), (x0, y))

@@ -37,6 +37,16 @@ def format_gap(gap_m: float, range_m: float | None = None) -> str:
     return f"none within {range_m:.0f} m" if range_m is not None else "none ahead"
 
 
+def format_junction(junction) -> str:
+    """The junction ahead (`WorldState.safety.junction`) in words: how far, and when the car to give way to arrives."""
+    if not math.isfinite(junction.distance_m):
+        return "no junction ahead"
+    kind = "give way" if junction.give_way else "junction"
+    t = junction.priority_arrival_s
+    who = "nobody to wait for" if not math.isfinite(t) else ("a car is in it" if t == 0.0 else f"next car in {t:4.1f} s")
+    return f"{kind} {junction.distance_m:3.0f} m: {who}"
+
+
 def draw_control_bars(surface, font, x: int, y: int, action, colour=DIM, row_px: int = 24) -> int:
     """steer (from the centre; + = left, drawn to the left), throttle and brake (from the left); returns the next y."""
     import pygame
