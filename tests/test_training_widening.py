@@ -1,4 +1,5 @@
-"""A warm start onto observations that gained elements (spec 4 -> 5: the ego vector [14] -> [17]).
+"""A warm start onto observations that gained elements (the bundled spec-2 model onto spec 5: the ego vector
+[9] -> [17], the BEV's channels 4 -> 5).
 
 The widened network must compute what the checkpoint computed (new inputs through zero weights, old inputs
 with their old normalisation), the new elements get this run's statistics, training then uses them, and a
@@ -27,24 +28,34 @@ from training.train import train
 EXTRA = 3
 
 
-def _grown_copy(src, dst, extra: int = EXTRA, feature: str = "ego", seed: int = 0):
-    """The dataset with `extra` elements appended to one vector observation (random values; negative: that
-    many cut off its end), as a new spec."""
+def _grown_copy(src, dst, grow: dict[str, int], seed: int = 0):
+    """The dataset with elements appended to observations (feature -> how many: vector elements of random
+    values, or image channels of random 0/255 pixels; negative: that many cut off a vector's end), as a new spec."""
     shutil.copytree(src, dst)
     manifest = json.loads((dst / "manifest.json").read_text())
-    entry = manifest["observation_spec"][feature]
-    old = int(entry["shape"][0])
-    entry["shape"] = [old + extra]
     rng = np.random.default_rng(seed)
     for episode in manifest["episodes"]:
         path = dst / episode["file"]
         table = pq.read_table(path)
-        values = np.stack(table.column(entry["column"]).to_pylist()).astype(np.float32)
-        wide = (values[:, :old + extra] if extra < 0 else
-                np.concatenate([values, rng.normal(5.0, 2.0, (len(values), extra)).astype(np.float32)], axis=1))
-        column = pa.FixedSizeListArray.from_arrays(pa.array(wide.reshape(-1), pa.float32()), old + extra)
-        table = table.set_column(table.schema.get_field_index(entry["column"]), entry["column"], column)
+        for feature, extra in grow.items():
+            entry = manifest["observation_spec"][feature]
+            shape = [int(v) for v in entry["shape"]]
+            image = entry["dtype"] == "uint8"
+            values = np.stack(table.column(entry["column"]).to_pylist()).reshape(-1, *shape)
+            if extra < 0:
+                wide = values[:, :shape[0] + extra]
+            elif image:
+                wide = np.concatenate([values, 255 * rng.integers(0, 2, (len(values), extra, *shape[1:]))], axis=1)
+            else:
+                wide = np.concatenate([values, rng.normal(5.0, 2.0, (len(values), extra))], axis=1)
+            wide = wide.astype(np.uint8 if image else np.float32)
+            flat = pa.array(wide.reshape(-1), pa.uint8() if image else pa.float32())
+            column = pa.FixedSizeListArray.from_arrays(flat, int(np.prod(wide.shape[1:])))
+            table = table.set_column(table.schema.get_field_index(entry["column"]), entry["column"], column)
         pq.write_table(table, path)
+    for feature, extra in grow.items():
+        entry = manifest["observation_spec"][feature]
+        entry["shape"] = [int(entry["shape"][0]) + extra, *entry["shape"][1:]]
     (dst / "manifest.json").write_text(json.dumps(manifest, indent=2))
     return dst
 
@@ -52,16 +63,16 @@ def _grown_copy(src, dst, extra: int = EXTRA, feature: str = "ego", seed: int = 
 def test_a_warm_start_widens_onto_appended_elements_and_keeps_the_function(synthetic_data, tmp_path):
     first = tmp_path / "spec4"
     train(synthetic_data.data_dir, synthetic_data.pairs_path, first, tiny_config(max_steps=10), progress=False)
-    grown = _grown_copy(synthetic_data.data_dir, tmp_path / "data17")
+    grown = _grown_copy(synthetic_data.data_dir, tmp_path / "data17", {"ego": EXTRA, "bev": 1})
     still = tmp_path / "still"
     train(grown, synthetic_data.pairs_path, still, tiny_config(max_steps=4, learning_rate=1e-12), progress=False,
           init_from=first / "last.pt")
 
     old, new = load_policy(first / "last.pt"), load_policy(still / "last.pt")
-    assert new.observation_spec["ego"]["shape"] == [9 + EXTRA]
+    assert new.observation_spec["ego"]["shape"] == [9 + EXTRA] and new.observation_spec["bev"]["shape"][0] == 5
     dataset = load_episode_dataset(grown)
     wide = {name: values[:32] for name, values in dataset.observations.items()}
-    narrow = dict(wide, ego=wide["ego"][:, :9])
+    narrow = dict(wide, ego=wide["ego"][:, :9], bev=wide["bev"][:, :4])
     for style in (-1.0, 0.0, 1.0):
         a, b = old.act_batch(narrow, style), new.act_batch(wide, style)
         for field in ("steer", "throttle", "brake"):
@@ -84,12 +95,14 @@ def test_a_warm_start_widens_onto_appended_elements_and_keeps_the_function(synth
     assert weight.shape[1] == 9 + EXTRA and float(weight[:, 9:].abs().max()) > 1e-4
     zero = load_checkpoint(still / "last.pt")["model_state"]["vector_projections.ego.0.weight"]
     assert float(zero[:, 9:].abs().max()) < 1e-6
+    conv = load_checkpoint(learnt / "last.pt")["model_state"]["image_encoder.body.0.weight"]
+    assert conv.shape[1] == 5 and float(conv[:, 4].abs().max()) > 1e-4  # the new channel is read too
 
 
 def test_a_dataset_that_differs_otherwise_is_refused_naming_the_checkpoint(synthetic_data, tmp_path):
     first = tmp_path / "spec4"
     train(synthetic_data.data_dir, synthetic_data.pairs_path, first, tiny_config(max_steps=2), progress=False)
-    other = _grown_copy(synthetic_data.data_dir, tmp_path / "shrunk", extra=-2)
+    other = _grown_copy(synthetic_data.data_dir, tmp_path / "shrunk", {"ego": -2})
     with pytest.raises(DatasetError, match="spec4/last.pt: trained on observations shaped"):
         train(other, synthetic_data.pairs_path, tmp_path / "out", tiny_config(max_steps=2), progress=False,
               init_from=first / "last.pt")

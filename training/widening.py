@@ -7,8 +7,10 @@ that it computes exactly the function it computed before (the new inputs enter t
 the old inputs keep their normalisation), and training then learns what the new inputs are worth. The new
 elements' statistics come from this run's training split, like any fresh normalisation.
 
-Only trailing growth of a 1-D vector is widened, and only where the input layout is known: the feature's
-own projection and the modality encoder's trunk (the vector features in spec order, then the action).
+Only trailing growth is widened, and only where the input layout is known: a 1-D vector's own projection
+and the modality encoder's trunk (the vector features in spec order, then the action); an image's appended
+channels (the BEV's `stop_line` of spec 3 onto a spec-2 checkpoint such as the bundled one) at the image
+encoder's first convolution.
 """
 
 from __future__ import annotations
@@ -23,8 +25,13 @@ from training.processing import Normalizer, is_image_feature
 
 
 def _names(entry: Mapping) -> list[str]:
-    """The element names a vector's description lists after its colon ("ego state: a, b, c (...)")."""
-    text = str(entry.get("description", "")).split(":", 1)[-1].split("(", 1)[0]
+    """The element names a vector's description lists after its colon ("ego state: a, b, c (...)"), or the
+    channel names an image's lists ("...; channels ['a', 'b']; ...")."""
+    text = str(entry.get("description", ""))
+    if is_image_feature(entry):
+        listed = text.split("channels [", 1)[-1].split("]", 1)[0] if "channels [" in text else ""
+        return [name.strip(" '\"") for name in listed.split(",") if name.strip(" '\"")]
+    text = text.split(":", 1)[-1].split("(", 1)[0]
     return [name.strip() for name in text.split(",") if name.strip()]
 
 
@@ -45,7 +52,9 @@ def grown_features(old_spec: Mapping[str, Mapping], new_spec: Mapping[str, Mappi
         new = new_shapes[name]
         if old == new:
             continue
-        if len(old) != 1 or len(new) != 1 or new[0] <= old[0] or is_image_feature(new_spec[name]):
+        vector = len(old) == len(new) == 1 and not is_image_feature(new_spec[name])
+        image = is_image_feature(new_spec[name]) and is_image_feature(old_spec[name]) and old[1:] == new[1:]
+        if not (vector or image) or new[0] <= old[0]:
             raise mismatch
         old_names, new_names = _names(old_spec[name]), _names(new_spec[name])
         if len(old_names) == old[0] and len(new_names) == new[0] and new_names[:old[0]] != old_names:
@@ -59,6 +68,8 @@ def widened_normalizer(initial: Normalizer, fitted: Normalizer, grown: Mapping[s
     """The initial checkpoint's statistics, with this run's (`fitted`) for the appended elements."""
     stats = dict(initial.observation_stats)
     for name, (old, _new) in grown.items():
+        if name in initial.image_features:
+            continue  # images are only scaled, they have no statistics
         (m0, s0), (m1, s1) = initial.observation_stats[name], fitted.observation_stats[name]
         stats[name] = (torch.cat([m0[:old], m1[old:]]), torch.cat([s0[:old], s1[old:]]))
     controls = None if not initial.normalizes_controls else (initial.control_mean, initial.control_std)
@@ -78,6 +89,14 @@ def widened_state(initial_state: Mapping[str, torch.Tensor], model: torch.nn.Mod
             out[key] = value
             continue
         layout = next((lay for prefix, lay in layouts.items() if key == prefix + "weight"), None)
+        if layout is not None and value.dim() == 4:  # a convolution's input channels: the same zero padding
+            wide = torch.zeros(tuple(want.shape), dtype=value.dtype)
+            old_channels = layout[0][1]
+            if tuple(want.shape[2:]) != tuple(value.shape[2:]) or value.shape[1] != old_channels:
+                raise DatasetError(f"cannot widen the checkpoint's {key} {tuple(value.shape)} to {tuple(want.shape)}")
+            wide[:, :old_channels] = value
+            out[key] = wide
+            continue
         if layout is None or value.dim() != 2 or value.shape[0] != want.shape[0]:
             raise DatasetError(f"cannot widen the checkpoint's {key} {tuple(value.shape)} to {tuple(want.shape)}")
         old_cols, new_cols = _column_map(layout)
@@ -94,8 +113,10 @@ def _input_layouts(model: torch.nn.Module, grown: Mapping[str, tuple[int, int]])
     shapes = model.vector_shapes
     layouts = {}
     for name in grown:
-        if name in getattr(model, "entity_features", ()):
-            continue  # multi-entity features are not 1-D; grown_features never lets one through
+        if name == model.image_feature:
+            first = next(n for n, m in model.image_encoder.named_modules() if isinstance(m, torch.nn.Conv2d))
+            layouts[f"image_encoder.{first}."] = [(name, *grown[name])]
+            continue
         layouts[f"vector_projections.{name}.0."] = [(name, *grown[name])]
     encoder = getattr(model, "modality_encoder", None)
     if encoder is not None:
