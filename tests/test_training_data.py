@@ -663,3 +663,18 @@ def test_an_episode_shorter_than_a_rule_window_takes_the_median_score_a_longer_o
     others[mine] = False
     assert np.array_equal(filled[others], full[others])
     assert np.all(filled[mine] == np.median(full[others]))
+
+
+def test_gathering_for_the_statistics_leaves_the_images_out_and_fits_the_same_normaliser(dataset):
+    from training.processing import Normalizer
+
+    rows = np.arange(0, dataset.num_samples, 3)
+    full, light = dataset.gather(rows), dataset.gather(rows, images=False)
+    assert "bev" in full["observation"] and "bev" not in light["observation"]
+    assert set(light["observation"]) == set(full["observation"]) - {"bev"}
+    fits = [Normalizer.fit(a["observation"], dataset.observation_spec, a["trajectory"], a["trajectory_valid"], 1e-2,
+                           controls=a["controls"]).state_dict() for a in (full, light)]
+    for name, stats in fits[0]["observation"].items():
+        assert np.array_equal(stats["mean"].numpy(), fits[1]["observation"][name]["mean"].numpy())
+        assert np.array_equal(stats["std"].numpy(), fits[1]["observation"][name]["std"].numpy())
+    assert fits[0]["image_features"] == fits[1]["image_features"] == ["bev"]

@@ -30,7 +30,7 @@ DEFAULT_STEPS = {"tiny": 30, "cpu": 20, "paper": 2}
 
 def _setup(dataset, pairs, config):
     split = split_dataset(dataset, config.val_fraction, config.seed, pairs)
-    arrays = dataset.gather(split.train_samples)
+    arrays = dataset.gather(split.train_samples, images=False)
     normalizer = Normalizer.fit(arrays["observation"], dataset.observation_spec, arrays["trajectory"],
                                 arrays["trajectory_valid"], config.min_std)
     torch.manual_seed(config.seed)

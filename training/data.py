@@ -30,6 +30,7 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 
 from training.errors import DatasetError
+from training.processing import is_image_feature
 
 EPISODES_FORMAT = "stage-sumo-episodes"
 """For messages; the manifest's format and version are checked by `scoring.load_manifest`."""
@@ -85,10 +86,15 @@ class EpisodeDataset:
         ok = known & np.isfinite(step) & (step >= 0) & (step < length) & (step == np.floor(step))
         return np.where(ok, self.episode_offsets[episode_index] + np.where(ok, step, 0).astype(np.int64), -1)
 
-    def gather(self, indices: np.ndarray) -> dict[str, object]:
-        """The raw arrays of some samples (numpy; converted to tensors by the caller)."""
+    def gather(self, indices: np.ndarray, images: bool = True) -> dict[str, object]:
+        """The raw arrays of some samples (numpy; converted to tensors by the caller).
+
+        `images=False` leaves the image observations out: the normaliser takes no statistics of them, and a
+        copy of every BEV of a training split is most of its memory (10 GB for 490,000 samples of spec 5,
+        next to the dataset's own 10 GB: the OOM killer ended such a run on a 24 GB machine)."""
         return {
-            "observation": {name: values[indices] for name, values in self.observations.items()},
+            "observation": {name: values[indices] for name, values in self.observations.items()
+                            if images or not is_image_feature(self.observation_spec[name])},
             "trajectory": self.trajectory[indices],
             "trajectory_valid": self.trajectory_valid[indices],
             "controls": self.controls[indices],

@@ -440,7 +440,7 @@ def _train(data_dir: Path, pairs_path: Path | None, scores_path: Path | None, ou
     # --- data: episodes, pairs, split, per-sample style classes, normalisation (training split only)
     data = _load_training_data(data_dir, pairs_path, scores_path, config, saved, preloaded)
     dataset, pairs, split, style_class = data.dataset, data.pairs, data.split, data.style_class
-    train_arrays = dataset.gather(split.train_samples)
+    train_arrays = dataset.gather(split.train_samples, images=False)
     normalizer = Normalizer.fit(train_arrays["observation"], dataset.observation_spec, train_arrays["trajectory"],
                                 train_arrays["trajectory_valid"], config.min_std,
                                 controls=train_arrays["controls"] if config.standardises_controls else None)

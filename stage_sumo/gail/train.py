@@ -118,7 +118,7 @@ def _network(data_dir: Path, dataset, out_dir: Path, config: GailConfig, network
     # dropout 0: PPO's probability ratios must compare the same function in rollouts and updates
     network = StageConfig.from_dict({**load_config(network_spec).to_dict(), "variant": "gail", "dropout": 0.0,
                                      "normalize_controls": False, "seed": config.seed}, source="network config")
-    arrays = dataset.gather(np.arange(dataset.num_samples))
+    arrays = dataset.gather(np.arange(dataset.num_samples), images=False)
     normalizer = Normalizer.fit(arrays["observation"], dataset.observation_spec, arrays["trajectory"],
                                 arrays["trajectory_valid"], network.min_std)
     return network, normalizer, None, None
