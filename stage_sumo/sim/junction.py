@@ -247,7 +247,8 @@ class JunctionModel:
 
     def arrivals(self, traffic, accel: np.ndarray | None = None, stopped_speed_mps: float = 1.0,
                  match_lateral_m: float = 1.6, match_heading_rad: float = math.radians(40.0),
-                 priority_only: bool = False, yield_to: list[bool] | None = None) -> list[FoeArrival]:
+                 priority_only: bool = False, yield_to: list[bool] | None = None,
+                 located: dict | None = None) -> list[FoeArrival]:
         """For each conflict (same order as `conflicts`), the foe that reaches it first.
 
         A vehicle on a lane that several movements start from (straight on, or
@@ -262,6 +263,7 @@ class JunctionModel:
         `yield_to` (per foe path, e.g. `yields_to()`) does so with the signals' say, except for vehicles
         already past their own stop line (inside the junction), which still count: having the right of
         way is no reason to drive into someone clearing the junction.
+        `located`: this step's `locate(traffic)` with the default matching, when the caller has it already.
         """
         out = [FoeArrival(math.inf, None) for _ in self.conflicts]
         if len(traffic) == 0 or not self.conflicts:
@@ -269,7 +271,8 @@ class JunctionModel:
         by_foe: dict[int, list[int]] = {}
         for k, c in enumerate(self.conflicts):
             by_foe.setdefault(c.foe, []).append(k)
-        located = self.locate(traffic, match_lateral_m, match_heading_rad)
+        if located is None:
+            located = self.locate(traffic, match_lateral_m, match_heading_rad)
         for foe_index, conflict_ids in by_foe.items():
             if priority_only and not self.foe_has_priority[foe_index]:
                 continue
@@ -296,18 +299,20 @@ class JunctionModel:
         return out
 
 
-    def ahead(self, front_s: float, rear_s: float, traffic, yield_to: list[bool]) -> JunctionAhead:
+    def ahead(self, front_s: float, rear_s: float, traffic, yield_to: list[bool],
+              located: dict | None = None) -> JunctionAhead:
         """The junction as seen by an ego whose front and rear are at these arc lengths of its path.
 
         Only the conflict areas the ego's rear has not left count. Foes keep their speed (no braking is
         trusted: a policy should not bet on a foe stopping), as for `JunctionRecord.accepted_gap_s`;
-        `yield_to` per foe path (`yields_to()`), foes without the right of way only while clearing the junction.
+        `yield_to` per foe path (`yields_to()`), foes without the right of way only while clearing the junction;
+        `located` as for `arrivals`.
         """
         remaining = [k for k, c in enumerate(self.conflicts) if rear_s <= c.ego_out_s]
         if not remaining:
             return JunctionAhead()
         distance = max(0.0, min(self.conflicts[k].ego_in_s for k in remaining) - front_s)
-        arrivals = self.arrivals(traffic, accel=None, yield_to=yield_to)
+        arrivals = self.arrivals(traffic, accel=None, yield_to=yield_to, located=located)
         arrival = min(arrivals[k].time_s for k in remaining)
         give_way = any(yield_to[self.conflicts[k].foe] for k in remaining)
         return JunctionAhead(distance, arrival, give_way)

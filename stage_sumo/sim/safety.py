@@ -224,7 +224,7 @@ class SafetyMonitor:
                 j = int(close[np.argmin(ttc[close])])
                 conflict = SafetyEvent("conflict", t, "ttc_s", float(ttc[j]), vehicle_id=traffic.ids[j])
 
-        junction = self._junction_ahead(traffic)
+        junction = self._junction_ahead(traffic, located if movement is not None and len(traffic) else None)
         step = SafetyStep(pet_s=pet, conflict=conflict, wrong_way=wrong, red_light=red, junction=junction)
         if len(traffic):
             k = int(np.argmin(ttc))
@@ -238,13 +238,14 @@ class SafetyMonitor:
         self._tally_step(step, in_conflict)
         return step
 
-    def _junction_ahead(self, traffic) -> JunctionAhead:
-        """`JunctionModel.ahead` for the movement `_active_movement` tracks, at any distance before it."""
+    def _junction_ahead(self, traffic, located: dict | None) -> JunctionAhead:
+        """`JunctionModel.ahead` for the movement `_active_movement` tracks, at any distance before it;
+        `located`: this step's foes on it where `measure` placed them already (within the watch distance)."""
         m = self._movement
         if m is None:
             return JunctionAhead()
         half = self.params.length_m / 2
-        return m.model.ahead(self._s + half, self._s - half, traffic, m.model.yields_to(self.signal_state_of))
+        return m.model.ahead(self._s + half, self._s - half, traffic, m.model.yields_to(self.signal_state_of), located)
 
     def _tally_step(self, step: SafetyStep, in_conflict: set[str]) -> None:
         tl = self.tally
