@@ -27,11 +27,13 @@ STRAIGHT_MAP_SEED = 301801
 
 
 def fields(step) -> tuple:
-    """A SafetyStep as a tuple that compares NaN equal to NaN (PET is NaN at most steps)."""
+    """A SafetyStep as a tuple that compares NaN equal to NaN (PET is NaN at most steps); the junction ahead
+    too, whose arrival times use the foes the monitor's (fast or reference) `_locate` placed."""
     def key(v):
         return "nan" if isinstance(v, float) and math.isnan(v) else v
     return tuple(key(getattr(step, f)) for f in ("min_ttc_s", "ttc_vehicle", "max_drac_mps2", "max_decel_caused",
-                                                 "decel_vehicle", "pet_s", "conflict", "wrong_way", "red_light"))
+                                                 "decel_vehicle", "pet_s", "conflict", "wrong_way", "red_light",
+                                                 "junction"))
 
 
 def crowded(frames: list, seed: int) -> list:
