@@ -90,8 +90,8 @@ class EpisodeDataset:
         """The raw arrays of some samples (numpy; converted to tensors by the caller).
 
         `images=False` leaves the image observations out: the normaliser takes no statistics of them, and a
-        copy of every BEV of a training split is most of its memory (10 GB for 490,000 samples of spec 5,
-        next to the dataset's own 10 GB: the OOM killer ended such a run on a 24 GB machine)."""
+        copy of every BEV of a training split is most of its memory (~9 GB for the split of 490,000 samples
+        of spec 5, next to the dataset's own 10 GB: the OOM killer ended such a run on a 24 GB machine)."""
         return {
             "observation": {name: values[indices] for name, values in self.observations.items()
                             if images or not is_image_feature(self.observation_spec[name])},
