@@ -315,7 +315,8 @@ def inherited_episodes(initial: dict, split) -> list[str]:
 
 def _check_initial(initial: dict, config: StageConfig, observation_spec: dict, path) -> dict[str, tuple[int, int]]:
     """`--init-from` needs the same network (every config field but the schedule and bookkeeping) and inputs,
-    or inputs whose vectors gained trailing elements (returned: name -> (old, new) size; `training.widening`)."""
+    or inputs that gained trailing elements or image channels (returned: name -> (old, new) size;
+    `training.widening`)."""
     saved = StageConfig.from_dict(checkpoint_config_values(initial), source=str(path))
     free = set(RESUMABLE_FIELDS) | {"learning_rate", "warmup_steps", "lr_schedule", "final_lr_fraction",
                                     "batch_size", "pair_fraction", "weight_decay", "seed", "eval_max_samples", "eval_max_pairs",

@@ -88,19 +88,12 @@ def widened_state(initial_state: Mapping[str, torch.Tensor], model: torch.nn.Mod
         if want is None or tuple(want.shape) == tuple(value.shape):
             out[key] = value
             continue
-        layout = next((lay for prefix, lay in layouts.items() if key == prefix + "weight"), None)
-        if layout is not None and value.dim() == 4:  # a convolution's input channels: the same zero padding
-            wide = torch.zeros(tuple(want.shape), dtype=value.dtype)
-            old_channels = layout[0][1]
-            if tuple(want.shape[2:]) != tuple(value.shape[2:]) or value.shape[1] != old_channels:
-                raise DatasetError(f"cannot widen the checkpoint's {key} {tuple(value.shape)} to {tuple(want.shape)}")
-            wide[:, :old_channels] = value
-            out[key] = wide
-            continue
-        if layout is None or value.dim() != 2 or value.shape[0] != want.shape[0]:
-            raise DatasetError(f"cannot widen the checkpoint's {key} {tuple(value.shape)} to {tuple(want.shape)}")
-        old_cols, new_cols = _column_map(layout)
-        if value.shape[1] != len(old_cols) or want.shape[1] != sum(n for _, _, n in layout):
+        layout = layouts.get(key.removesuffix("weight")) if key.endswith(".weight") else None
+        old_cols, new_cols = _column_map(layout or [])
+        # A linear layer's input columns or a convolution's input channels: dimension 1 either way.
+        if (layout is None or value.dim() != want.dim() or value.dim() < 2 or value.shape[0] != want.shape[0]
+                or tuple(value.shape[2:]) != tuple(want.shape[2:]) or value.shape[1] != len(old_cols)
+                or want.shape[1] != sum(n for _, _, n in layout)):
             raise DatasetError(f"cannot widen the checkpoint's {key} {tuple(value.shape)} to {tuple(want.shape)}")
         wide = torch.zeros(tuple(want.shape), dtype=value.dtype)
         wide[:, new_cols] = value[:, old_cols]

@@ -298,7 +298,6 @@ class JunctionModel:
                         out[k] = FoeArrival(t, traffic.ids[j])
         return out
 
-
     def ahead(self, front_s: float, rear_s: float, traffic, yield_to: list[bool],
               located: dict | None = None) -> JunctionAhead:
         """The junction as seen by an ego whose front and rear are at these arc lengths of its path.

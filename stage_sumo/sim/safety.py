@@ -205,7 +205,9 @@ class SafetyMonitor:
         movement = self._active_movement(ego, lane)
         ttc, drac = self._collision_course(ego, traffic, self._ego_path(ego, lane, movement), spec.ttc_horizon_s)
         located = self._locate(movement, traffic)
-        decel, counts, vehicle_in_path = self._forced_braking(ego, traffic, movement, located)
+        # Who the tracked movement gives way to now, once a step (the forced braking and the junction ahead).
+        yields = self._movement.model.yields_to(self.signal_state_of) if self._movement is not None else None
+        decel, counts, vehicle_in_path = self._forced_braking(ego, traffic, movement, located, yields)
         pet = self._post_encroachment(t, movement, located, traffic)
         if movement is not None and movement.first:
             self._junction_record(ego, movement, traffic)
@@ -224,7 +226,7 @@ class SafetyMonitor:
                 j = int(close[np.argmin(ttc[close])])
                 conflict = SafetyEvent("conflict", t, "ttc_s", float(ttc[j]), vehicle_id=traffic.ids[j])
 
-        junction = self._junction_ahead(traffic, located if movement is not None and len(traffic) else None)
+        junction = self._junction_ahead(traffic, yields, located if movement is not None else None)
         step = SafetyStep(pet_s=pet, conflict=conflict, wrong_way=wrong, red_light=red, junction=junction)
         if len(traffic):
             k = int(np.argmin(ttc))
@@ -238,14 +240,14 @@ class SafetyMonitor:
         self._tally_step(step, in_conflict)
         return step
 
-    def _junction_ahead(self, traffic, located: dict | None) -> JunctionAhead:
+    def _junction_ahead(self, traffic, yields: list[bool] | None, located: dict | None) -> JunctionAhead:
         """`JunctionModel.ahead` for the movement `_active_movement` tracks, at any distance before it;
         `located`: this step's foes on it where `measure` placed them already (within the watch distance)."""
         m = self._movement
         if m is None:
             return JunctionAhead()
         half = self.params.length_m / 2
-        return m.model.ahead(self._s + half, self._s - half, traffic, m.model.yields_to(self.signal_state_of), located)
+        return m.model.ahead(self._s + half, self._s - half, traffic, yields, located)
 
     def _tally_step(self, step: SafetyStep, in_conflict: set[str]) -> None:
         tl = self.tally
@@ -383,8 +385,10 @@ class SafetyMonitor:
                 return None
         return m
 
-    def _forced_braking(self, ego: EgoState, traffic, movement: _Movement | None, located: dict):
-        """Per vehicle: its braking (m/s², >= 0), whether it counts for a conflict, whether the ego is in its path."""
+    def _forced_braking(self, ego: EgoState, traffic, movement: _Movement | None, located: dict,
+                        yields: list[bool] | None):
+        """Per vehicle: its braking (m/s², >= 0), whether it counts for a conflict, whether the ego is in its path;
+        `yields`: `JunctionModel.yields_to` of the movement (given whenever `movement` is)."""
         n = len(traffic)
         if n == 0:
             z = np.zeros(0)
@@ -398,7 +402,6 @@ class SafetyMonitor:
             half = self.params.length_m / 2
             front, rear = self._s + half, self._s - half
             jm = movement.model
-            yields = jm.yields_to(self.signal_state_of)
             for c in jm.conflicts:
                 idx, s = located.get(c.foe, (np.zeros(0, dtype=int), np.zeros(0)))
                 if not len(idx):
