@@ -17,7 +17,10 @@
 #   7. (FRESH=1, the default) fresh data with today's scripted drivers (short overtake patience, a shadow expert
 #      that finishes a pull-out the policy has started): a warm start from the best round on it, one DAgger
 #      round of that, the best of those and the best round kept (`fresh_data` below); then the same again
-#      from that best with the history's range widened to 150 m (observation spec 4), whose best is bundled
+#      from that best with the history's range widened to 150 m (observation spec 4); then the junction stage
+#      (`fresh_data ... junction` below): the same recipe from that best on observation spec 5 (the time to the priority
+#      car as an input), with left-turn DAgger episodes and the decoder conditioned on each episode's style
+#      (StageConfig.style_condition "episode", the default since 2026-12-24), whose best is bundled
 # Every stage resumes (collect skips finished episodes, train/select skip what is done), so an
 # interrupted run is continued by running the same command again.
 # Usage: scripts/train_bundled_model.sh [RUN_DIR]
@@ -26,14 +29,17 @@
 #      MAP_ROUND, MAP_EPISODES, MAP_NOISY_EPISODES, MAP_DAGGER_EPISODES (per family),
 #      CORRECTION_WEIGHT (1: no corrections round), CORRECTION_THRESHOLD, HIDDEN_MOTION_ROUNDS (0: none),
 #      FRESH (0: no fresh-data rounds)
-# The bundled model is the 150 m stage's round 2 (RUN/fresh150/ckpt2), built on fresh round 2 (RUN/fresh/ckpt2,
-# bundled before it), built on the corrections round, round 5 (DAGGER_ROUNDS=4; its run named the folder ckpt5c),
+# The bundled model is the junction stage's round 2 at 1,000 steps (RUN/junction/ckpt2), built on the 150 m stage's
+# round 2 (RUN/fresh150/ckpt2, bundled before it), built on fresh round 2 (RUN/fresh/ckpt2), built on the corrections round, round 5 (DAGGER_ROUNDS=4; its run named the folder ckpt5c),
 # by FRESH=1; FRESH=0 stops at round 5 and bundles the best round.
 # Rounds 0-5 of the bundled model's run were collected with the scripted drivers before the overtake changes
 # (commits 0e0eda6, 66a012a: a 10-0.5 s patience, no lean adoption); a run today collects every stage with
 # today's drivers, so its rounds will not match the recorded ones exactly. Wall time on this 2-core CPU: rounds
 # 0-5 about 3 h 10 min (several sessions), the first fresh-data stage about 40 min (collection 12 + 4.5 min, training
-# 9 + 7.5 min, selection 4 min), the 150 m stage 42 min (collection 16 + 5.3 min, training 8.6 + 7.3, selection 4.4).
+# 9 + 7.5 min, selection 4 min), the 150 m stage 42 min (collection 16 + 5.3 min, training 8.6 + 7.3, selection 4.4),
+# the junction stage 29 min (collection 12.6 + 3.9 min, training 5.2 + 4.8 min, selection 2 min).
+# Every round before the junction stage was trained with the decoder conditioned on each sample's own style value
+# (style_condition "sample", the only way then); a run today trains them with today's default, "episode".
 # HIDDEN_MOTION_ROUNDS=2 adds rounds 6-7 (folders ckpt6m, ckpt7m in that run): compared, not better (88.9 / 82.2 %
 # vs 89.6 % on the validation episodes; docs/results/issue11/README.md), so the default leaves them out.
 set -euo pipefail
@@ -144,20 +150,21 @@ report = json.load(open(sys.argv[1]))
 print(int(re.search(r"step_(\d+)[.]pt$", report["best"]["checkpoint"]).group(1)))' "$RUN/final/selection.json")
 }
 
-fresh_data() {  # $1 = the model to start from, $2 = its folder under RUN, $3 = more flags for its first collect.
+fresh_data() {  # $1 = the model to start from, $2 = its folder under RUN, $3 = more flags for its first collect,
+    # $4 = round 2's steps (1500), $5 = 1 for DAgger episodes on both left turns in each round (0)
     # Fresh data, a warm start on $1, one DAgger round, and the best of them selected into $RUN/$2/ckpt2/best.pt
     # Data collected with today's scripted drivers (the short overtake patience and the lean-adopting shadow
     # expert, docs/collect.md), which the rounds above were not: C's mix of clean, DART and generated-map
     # episodes, DAgger episodes of $1 (more on the straight roads, where the overtake was lost), a warm start
     # on all of it (2,000 steps, cosine), then a DAgger round of that model's last snapshot, warm-started from
-    # it for 1,500 steps; the best of its snapshots, that model and $1 is kept (docs/results/issue11).
-    local init=$1 F="$RUN/$2" O
+    # it for $4 steps; the best of its snapshots, that model and $1 is kept (docs/results/issue11).
+    local init=$1 F="$RUN/$2" O steps=${4:-1500} left_turns=${5:-0}
     O="--workers $WORKERS --no-progress --out $F/data"
     mkdir -p "$F"
     printf 'preset: cpu\ncorrection_weight: %s\ncorrection_threshold: %s\nlr_schedule: cosine\n' "$CORRECTION_WEIGHT" \
         "$CORRECTION_THRESHOLD" > "$F/train.yaml"
     stamp "$2: clean, DART, generated maps, DAgger of $init"
-    stage-sumo collect --driver mixed --scenario all --episodes 80 --seed 0 --observations-like "$init" $3 $O
+    stage-sumo collect --driver mixed --scenario all --episodes 80 --seed 0 $3 $O
     stage-sumo collect --driver mixed --scenario all --episodes 50 --seed 1 $DART_NOISE $O
     stage-sumo collect --driver mixed --scenario "$MAPS" --episodes 100 --seed 20 $O
     stage-sumo collect --driver mixed --scenario "$MAPS" --episodes 50 --seed 21 $DART_NOISE $O
@@ -165,18 +172,33 @@ fresh_data() {  # $1 = the model to start from, $2 = its folder under RUN, $3 = 
     stage-sumo collect --driver policy --checkpoint "$init" --expert mixed --scenario "$MAPS" --episodes 40 --seed 26 $O
     stage-sumo collect --driver policy --checkpoint "$init" --expert mixed --scenario straight,straight:random \
         --episodes 40 --seed 7 $O
+    if [ "$left_turns" = 1 ]; then
+        stage-sumo collect --driver policy --checkpoint "$init" --expert mixed --scenario left_turn,left_turn:random \
+            --episodes 40 --seed 9 $O
+    fi
     fresh_train "$F" 1 "$init" 2000
     local first="$F/ckpt1/snapshots/step_002000.pt"
     stamp "$2: DAgger round of $first"
     stage-sumo collect --driver policy --checkpoint "$first" --expert mixed --scenario all --episodes 40 --seed 8 $O
     stage-sumo collect --driver policy --checkpoint "$first" --expert mixed --scenario "$MAPS" --episodes 40 --seed 28 $O
-    fresh_train "$F" 2 "$first" 1500
+    if [ "$left_turns" = 1 ]; then
+        stage-sumo collect --driver policy --checkpoint "$first" --expert mixed --scenario left_turn,left_turn:random \
+            --episodes 30 --seed 10 $O
+    fi
+    fresh_train "$F" 2 "$first" "$steps"
     cp "$init" "$F/ckpt2/snapshots/step_000000.pt"
     cp "$first" "$F/ckpt2/snapshots/step_000001.pt"
     stamp "$2: its snapshots, the warm start and the model it started from compared"
     stage-sumo select "$F/ckpt2" --seeds 3 --styles=-1,-0.5,0,0.5,1 --scenario "left_turn,right_turn,straight,$MAPS" \
         --workers "$WORKERS" --no-progress
 }
+
+# The junction stage: fresh_data on observation spec 5 (the collect default: no --observations-like; the first
+# warm start widens the model's inputs, training/widening.py), with DAgger episodes on both left turns and a
+# 2,000-step round 2; the decoder conditioned on the episode's style (style_condition "episode",
+# training/README.md). The recorded run compared its start, round 1 and round 2 at 1,000 / 1,500 / 2,000 steps
+# on 90 validation episodes, the close ones again on 180 (docs/results/issue11/README.md, eighth session); this
+# also drives round 2's 500-step snapshot, on the 90.
 
 fresh_train() {  # $1 = the fresh stage's folder, $2 = its round, $3 = init checkpoint, $4 = steps
     local F=$1 ckpt="$1/ckpt$2"
@@ -219,13 +241,15 @@ if [ "$BUNDLE" = 1 ]; then
         compare_rounds "$last"
     fi
     if [ "$FRESH" = 1 ]; then
-        # Two fresh-data stages: the first from the best round (its history sees 100 m, as that round was
+        # Three fresh-data stages: the first from the best round (its history sees 100 m, as that round was
         # trained), the second from the first's best with the history's range widened to the 150 m that the
-        # scripted drivers and the world see (observation spec 4); the second's best is bundled.
-        fresh_data "$RUN/ckpt$BEST/best.pt" fresh ""
-        fresh_data "$RUN/fresh/ckpt2/best.pt" fresh150 "--history-range-m 150"
-        stamp "bundling the second fresh-data stage's best"
-        python "$(dirname "$0")/bundle_model.py" "$RUN/fresh150" "$RUN/fresh150/ckpt2" "$RUN/fresh150/pairs2"
+        # scripted drivers and the world see (observation spec 4); the junction stage from the second's best is
+        # bundled.
+        fresh_data "$RUN/ckpt$BEST/best.pt" fresh "--observations-like $RUN/ckpt$BEST/best.pt"
+        fresh_data "$RUN/fresh/ckpt2/best.pt" fresh150 "--observations-like $RUN/fresh/ckpt2/best.pt --history-range-m 150"
+        fresh_data "$RUN/fresh150/ckpt2/best.pt" junction "" 2000 1
+        stamp "bundling the junction stage's best"
+        python "$(dirname "$0")/bundle_model.py" "$RUN/junction" "$RUN/junction/ckpt2" "$RUN/junction/pairs2"
     else
         stamp "bundling round $BEST"
         python "$(dirname "$0")/bundle_model.py" "$RUN" "$RUN/ckpt$BEST" "$RUN/pairs$BEST"

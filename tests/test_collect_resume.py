@@ -197,11 +197,13 @@ def test_workers_drive_the_preset_and_aggressiveness_asked_for(tmp_path):
 
 
 def test_observations_like_a_checkpoint_start_a_dataset_in_its_spec(tmp_path):
-    """`--observations-like CKPT`: a new folder records the spec the checkpoint was trained on (the bundled
-    model's shapes are version 2's, with the 150 m history of spec 4), so a DAgger round of it can start a
-    fresh dataset its next round can train on; a checkpoint from before the history recorded its range
-    (a copy of the bundled model without `history.range_m`) keeps the 100 m it was trained with."""
-    from training.checkpoint import DIGEST_KEY, load_checkpoint, save_checkpoint
+    """`--observations-like CKPT`: a new folder records the spec the checkpoint was trained on, so a DAgger
+    round of it can start a fresh dataset its next round can train on. The bundled model is today's spec; an
+    older checkpoint (a tiny model trained on the synthetic dataset: spec 1's shapes, ego [9], 4 BEV channels,
+    4 history vehicles, no `history.range_m`) gets its own shapes and the 100 m history it was trained with."""
+    from training.synthetic import write_synthetic_data
+    from training.train import train
+    from training_fixtures import tiny_config
 
     bundled = str(REPO / "stage_sumo" / "models" / "stage_cpu.pt")
     out = tmp_path / "bundled_spec"
@@ -209,20 +211,23 @@ def test_observations_like_a_checkpoint_start_a_dataset_in_its_spec(tmp_path):
                 "--observations-like", bundled, "--no-progress")
     assert r.returncode == 0, r.stderr
     m = manifest(out)
-    assert m["observation_spec_version"] == 2 and m["observation_spec"]["ego"]["shape"] == [9]
-    table = pq.read_table(episode_files(out)[0], columns=["obs_ego", "obs_bev"]).to_pandas()
-    assert len(table.obs_ego.iloc[0]) == 9 and len(table.obs_bev.iloc[0]) == 4 * 64 * 64
+    assert m["observation_spec_version"] == 5 and m["observation_spec"]["ego"]["shape"] == [17]
     assert m["observation_spec"]["history"]["range_m"] == 150.0  # the bundled model's view
 
-    payload = load_checkpoint(bundled)
-    payload.pop(DIGEST_KEY)
-    del payload["observation_spec"]["history"]["range_m"]
-    legacy = str(save_checkpoint(tmp_path / "before_range.pt", payload))
+    synthetic = write_synthetic_data(tmp_path / "synthetic", episodes=4, steps=30, pairs=50)
+    train(synthetic.data_dir, synthetic.pairs_path, tmp_path / "old_run", tiny_config(max_steps=2, eval_interval=2),
+          progress=False)
+    legacy = str(tmp_path / "old_run" / "last.pt")
     old = tmp_path / "old"
     r = run_cli("collect", "--driver", "normal", "--scenario", "straight", "--episodes", "1", "--out", str(old),
                 "--observations-like", legacy, "--no-progress")
     assert r.returncode == 0, r.stderr
-    assert manifest(old)["observation_spec"]["history"]["range_m"] == 100.0  # it recorded none: 100 m
+    m = manifest(old)
+    assert m["observation_spec_version"] == 1 and m["observation_spec"]["ego"]["shape"] == [9]
+    table = pq.read_table(episode_files(old)[0], columns=["obs_ego", "obs_bev", "obs_history"]).to_pandas()
+    assert len(table.obs_ego.iloc[0]) == 9 and len(table.obs_bev.iloc[0]) == 4 * 64 * 64
+    assert len(table.obs_history.iloc[0]) == 5 * 10 * 4
+    assert m["observation_spec"]["history"]["range_m"] == 100.0  # it recorded none: 100 m
 
     # Its shapes with today's 150 m history (a warm start that sees what the expert decides on); the dataset
     # then goes on in that spec, and another range for it is a one-line error.
@@ -244,7 +249,7 @@ def test_observations_like_a_checkpoint_start_a_dataset_in_its_spec(tmp_path):
                    str(current), "--no-progress").returncode == 0
     before = {p.name: p.read_bytes() for p in sorted(current.rglob("*")) if p.is_file()}
     r = run_cli("collect", "--driver", "normal", "--scenario", "straight", "--episodes", "2", "--out", str(current),
-                "--observations-like", bundled, "--no-progress")
+                "--observations-like", legacy, "--no-progress")
     assert r.returncode != 0 and "--observations-like" in r.stderr and str(current) in r.stderr
     assert r.stderr.strip().count("\n") == 0 and "Traceback" not in r.stderr
     assert {p.name: p.read_bytes() for p in sorted(current.rglob("*")) if p.is_file()} == before

@@ -48,6 +48,12 @@ def test_two_gloo_processes_agree_with_one_process(synthetic_data, tmp_path):
         # cancellation moves it by a few 1e-5 (measured 3.8e-5 on steer). Every other weight, and
         # the controls the policy outputs (below), must agree at the tight tolerance.
         atol = 1e-4 if name == "control_head.bias" else 1e-5
+        if name == "modality_encoder.style_head.bias":
+            # With the decoder conditioned on the episode's style (style_condition "episode"), V learns
+            # from the preference loss alone, which depends on V(a) - V(b): a shift of V (this bias) gets
+            # no gradient but rounding noise, which Adam turns into steps of up to the learning rate.
+            atol = 4 * 1e-3  # 4 steps at the tiny preset's learning rate
+
         torch.testing.assert_close(other, weight, rtol=1e-4, atol=atol, msg=name)
     dataset = load_episode_dataset(synthetic_data.data_dir)
     observation = {name: values[:16] for name, values in dataset.observations.items()}

@@ -86,9 +86,11 @@ def test_checkpoint_round_trip_gives_identical_outputs_without_the_dataset(synth
 
 
 def test_resume_continues_bit_for_bit(synthetic_data, tmp_path):
-    config = tiny_config(max_steps=12, eval_interval=4, log_interval=2, dropout=0.1)  # dropout: RNG state matters
+    # dropout: RNG state matters; the episode styles refresh at 0, 5 and 10: the resumed run (from step 6) must
+    # condition steps 6-9 on the table of step 5 that its checkpoint kept
+    config = tiny_config(max_steps=12, eval_interval=4, log_interval=2, dropout=0.1, style_refresh_interval=5)
     train(synthetic_data.data_dir, synthetic_data.pairs_path, tmp_path / "straight", config, progress=False)
-    half = tiny_config(max_steps=6, eval_interval=4, log_interval=2, dropout=0.1)
+    half = tiny_config(max_steps=6, eval_interval=4, log_interval=2, dropout=0.1, style_refresh_interval=5)
     train(synthetic_data.data_dir, synthetic_data.pairs_path, tmp_path / "resumed", half, progress=False)
     train(synthetic_data.data_dir, synthetic_data.pairs_path, tmp_path / "resumed", config, resume=True,
           progress=False)

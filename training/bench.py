@@ -23,7 +23,8 @@ from training.inference import Policy
 from training.modeling import StagePolicyModel
 from training.processing import Normalizer
 from training.synthetic import write_synthetic_data
-from training.train import batch_tensors, forward_and_loss, learning_rate_factor, style_calibration
+from training.train import (batch_tensors, episode_style_values, forward_and_loss, learning_rate_factor,
+                            style_calibration)
 
 DEFAULT_STEPS = {"tiny": 30, "cpu": 20, "paper": 2}
 
@@ -42,7 +43,12 @@ def _setup(dataset, pairs, config):
 
 def bench_training(dataset, pairs, preset: str, steps: int) -> dict:
     config = StageConfig.preset(preset)
-    _, normalizer, model, sampler = _setup(dataset, pairs, config)
+    split, normalizer, model, sampler = _setup(dataset, pairs, config)
+    sample_episode = torch.from_numpy(dataset.sample_episode())
+    refresh_start = time.perf_counter()  # the episode-style table, as train() refreshes it (style_condition)
+    table = torch.from_numpy(episode_style_values(model, normalizer, dataset, split.train_samples,
+                                                  config.style_episode_samples, torch.device("cpu"))).float()
+    refresh_s = time.perf_counter() - refresh_start
     optimizer = torch.optim.AdamW(model.parameters(), lr=config.learning_rate, weight_decay=config.weight_decay)
     scheduler = torch.optim.lr_scheduler.LambdaLR(optimizer, learning_rate_factor(config))
     model.train()
@@ -51,7 +57,8 @@ def bench_training(dataset, pairs, preset: str, steps: int) -> dict:
         start = time.perf_counter()
         plan = sampler.plan(step)
         batch = batch_tensors(dataset, plan.samples, torch.device("cpu"))
-        terms = forward_and_loss(model, normalizer, batch, plan, config)
+        condition = table[sample_episode[torch.from_numpy(plan.samples)]] if config.conditions_on_episode_style else None
+        terms = forward_and_loss(model, normalizer, batch, plan, config, condition)
         optimizer.zero_grad(set_to_none=True)
         terms.total.backward()
         torch.nn.utils.clip_grad_norm_(model.parameters(), config.grad_clip_norm)
@@ -60,7 +67,9 @@ def bench_training(dataset, pairs, preset: str, steps: int) -> dict:
         times.append(time.perf_counter() - start)
     step_s = statistics.median(times[1:])
     return {"preset": preset, "parameters": sum(p.numel() for p in model.parameters()),
-            "batch_size": config.batch_size, "step_s": step_s, "samples_per_s": config.batch_size / step_s}
+            "batch_size": config.batch_size, "step_s": step_s, "samples_per_s": config.batch_size / step_s,
+            "style_refresh_s": refresh_s,
+            "style_refresh_interval": config.style_refresh_interval}
 
 
 def bench_inference(dataset, pairs, preset: str, calls: int) -> dict:
@@ -100,7 +109,9 @@ def main(argv: list[str] | None = None) -> int:
             steps = args.train_steps or DEFAULT_STEPS.get(preset, 5)
             result = bench_training(dataset, pairs, preset, steps)
             print(f"train {preset:>5}: {result['samples_per_s']:8.1f} samples/s  (batch {result['batch_size']}, "
-                  f"{result['step_s'] * 1e3:.0f} ms/step median of {steps}, {result['parameters'] / 1e6:.2f} M params)")
+                  f"{result['step_s'] * 1e3:.0f} ms/step median of {steps}, {result['parameters'] / 1e6:.2f} M params); "
+                  f"episode styles {result['style_refresh_s'] * 1e3:.0f} ms for {len(dataset.episode_ids)} episodes "
+                  f"every {result['style_refresh_interval']} steps")
         threads = torch.get_num_threads()
         for count in sorted({1, threads}):
             torch.set_num_threads(count)

@@ -134,9 +134,11 @@ def load_checkpoint(path: str | Path) -> dict[str, Any]:
 
 
 def checkpoint_config_values(payload: dict[str, Any]) -> dict[str, Any]:
-    """The checkpoint's config fields; one written before `normalize_controls` existed emits bounded controls."""
+    """The checkpoint's config fields; one written before `normalize_controls` existed emits bounded controls,
+    one written before `style_condition` existed was conditioned on each sample's own style value."""
     values = dict(payload["config"])
     values.setdefault("normalize_controls", "controls" in payload.get("normalization", {}))
+    values.setdefault("style_condition", "sample")
     return values
 
 

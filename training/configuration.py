@@ -130,6 +130,17 @@ class StageConfig:
     eval_max_samples / eval_max_pairs: cap on the validation samples / pairs evaluated.
     calibration_max_samples: training samples whose style values give the calibration.
     calibration_percentiles: the raw style values at these percentiles map to -1 and +1.
+    style_condition: what style value the decoder is conditioned on in training. "episode" (default):
+        the mean of the style encoder's V(x, a) over the sample's episode (`train.episode_style_values`,
+        refreshed every style_refresh_interval steps from up to style_episode_samples rows per episode,
+        not differentiated: V then learns from the preference pairs alone). "sample": V(x, a) of the sample
+        itself, as the paper writes it. Why: V(x, a) reads the action it is asked to reproduce, so a
+        per-sample V tells the decoder whether this row brakes; measured on the bundled model at the left
+        turn (junction within 30 m, a priority car under 4 s away), its brake prediction correlates 0.80
+        with the expert's label given the row's own V and 0.15 given the driver's style, the input it gets
+        at inference: it never learnt to read the oncoming car. An episode's mean is what the user's knob
+        stands for (a driver's style, `calibration_unit` "episode"), and it cannot say which row brakes.
+    style_refresh_interval / style_episode_samples: see style_condition ("episode" only).
     calibration_unit: "episode" (default): percentiles of the per-episode mean style value, so
         -1 / +1 are the most conservative / aggressive recorded *drivers* and 0 a typical one;
         "sample": percentiles over single samples (the extremes are then moments, e.g. waiting
@@ -187,6 +198,9 @@ class StageConfig:
     calibration_max_samples: int = 20000
     calibration_percentiles: tuple[float, float] = (5.0, 95.0)
     calibration_unit: str = "episode"
+    style_condition: str = "episode"
+    style_refresh_interval: int = 100
+    style_episode_samples: int = 64
     seed: int = 0
     device: str = "auto"
     num_threads: int = 0
@@ -196,6 +210,12 @@ class StageConfig:
         self.calibration_percentiles = tuple(self.calibration_percentiles)
         _check(self.calibration_unit in ("episode", "sample"), "calibration_unit",
                f"must be 'episode' or 'sample', got {self.calibration_unit!r}")
+        _check(self.style_condition in ("episode", "sample"), "style_condition",
+               f"must be 'episode' or 'sample', got {self.style_condition!r}")
+        for name in ("style_refresh_interval", "style_episode_samples"):
+            value = getattr(self, name)
+            _check(isinstance(value, int) and not isinstance(value, bool) and value >= 1, name,
+                   f"must be an integer >= 1, got {value!r}")
         _check(self.variant in VARIANTS, "variant", f"must be one of {', '.join(VARIANTS)}, got {self.variant!r}")
         _check(self.image_encoder in IMAGE_ENCODERS, "image_encoder",
                f"must be one of {', '.join(IMAGE_ENCODERS)}, got {self.image_encoder!r}")
@@ -275,6 +295,11 @@ class StageConfig:
     def uses_modality(self) -> bool:
         """Whether the action-modality module (and its encoder token) exists at all (not bc, gail)."""
         return self.variant not in ("bc", "gail")
+
+    @property
+    def conditions_on_episode_style(self) -> bool:
+        """Whether training gives the decoder the episode's mean style value (`style_condition`)."""
+        return self.uses_style_value and self.style_condition == "episode"
 
     @property
     def needs_pairs(self) -> bool:

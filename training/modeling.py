@@ -317,6 +317,8 @@ class StagePolicyModel(nn.Module):
         Inference mode when `action` is None: the encoder is not run; z = 0 and the token gets the
         caller's raw `style_value` [B] (stage, bc-pref) or `style_class` [B] in {0, 1, 2} (cvae-discrete).
         `style_class` is also required in training mode for cvae-discrete (the score tercile).
+        A `style_value` given in training mode replaces V(x, a) in the token (the episode's style,
+        `StageConfig.style_condition`); the output still carries V(x, a) for the preference loss.
         """
         image = observation[self.image_feature]
         batch = image.shape[0]
@@ -326,7 +328,7 @@ class StagePolicyModel(nn.Module):
         if self.modality_projection is not None:
             if action is not None:
                 posterior = self.modality_encoder(observation, action)
-            value = posterior.style_value if action is not None else style_value
+            value = style_value if style_value is not None else posterior.style_value
             z = None
             if self.config.uses_latent:
                 if action is None:

@@ -105,9 +105,10 @@ def setup_process_group(config: StageConfig) -> ProcessGroup:
 
 
 def batch_tensors(dataset: EpisodeDataset, samples: np.ndarray, device: torch.device,
-                  style_class: np.ndarray | None = None) -> dict[str, Any]:
-    """Raw tensors of some samples (observations as stored, trajectory in metres)."""
-    arrays = dataset.gather(samples)
+                  style_class: np.ndarray | None = None, images: bool = True) -> dict[str, Any]:
+    """Raw tensors of some samples (observations as stored, trajectory in metres; `images=False`: no BEV,
+    for the style encoder, which reads the vectors alone)."""
+    arrays = dataset.gather(samples, images=images)
     batch = {
         "observation": {name: torch.from_numpy(values).to(device) for name, values in arrays["observation"].items()},
         "trajectory": torch.from_numpy(arrays["trajectory"]).to(device),
@@ -121,8 +122,11 @@ def batch_tensors(dataset: EpisodeDataset, samples: np.ndarray, device: torch.de
 
 
 def forward_and_loss(model: torch.nn.Module, normalizer: Normalizer, batch: dict[str, Any], plan: BatchPlan,
-                     config: StageConfig) -> LossTerms:
-    """One training forward pass (modality encoder on the recorded action) and its loss terms."""
+                     config: StageConfig, style_value: torch.Tensor | None = None) -> LossTerms:
+    """One training forward pass (modality encoder on the recorded action) and its loss terms.
+
+    `style_value` [B]: the style the decoder is conditioned on instead of V(x, a) (the episode's,
+    `StageConfig.style_condition`); V(x, a) still takes the preference loss."""
     observation = normalizer.normalize_observation(batch["observation"])
     target_trajectory = normalizer.normalize_trajectory(batch["trajectory"])
     action = {"trajectory": target_trajectory, "controls": normalizer.normalize_controls(batch["control_window"])}
@@ -130,7 +134,7 @@ def forward_and_loss(model: torch.nn.Module, normalizer: Normalizer, batch: dict
     if config.uses_latent:
         latent_noise = torch.from_numpy(plan.latent_noise).to(target_trajectory.device)
     output = model(observation, action=action if config.uses_modality else None,
-                   latent_noise=latent_noise, style_class=batch.get("style_class"))
+                   latent_noise=latent_noise, style_class=batch.get("style_class"), style_value=style_value)
     targets = LossTargets(
         trajectory=target_trajectory, trajectory_valid=batch["trajectory_valid"],
         controls=normalizer.normalize_controls(batch["controls"]), global_samples=plan.global_samples,
@@ -169,7 +173,7 @@ def raw_style_values(model: StagePolicyModel, normalizer: Normalizer, dataset: E
     """(style value V [N] or None, discrete-style logits [N, 3] or None) of the modality encoder."""
     values, logits = [], []
     for start in range(0, len(samples), EVAL_BATCH):
-        batch = batch_tensors(dataset, samples[start: start + EVAL_BATCH], device)
+        batch = batch_tensors(dataset, samples[start: start + EVAL_BATCH], device, images=False)
         observation = normalizer.normalize_observation(batch["observation"])
         action = {"trajectory": normalizer.normalize_trajectory(batch["trajectory"]),
                   "controls": normalizer.normalize_controls(batch["control_window"])}
@@ -181,6 +185,36 @@ def raw_style_values(model: StagePolicyModel, normalizer: Normalizer, dataset: E
     return (np.concatenate(values) if values else None, np.concatenate(logits) if logits else None)
 
 
+def episode_style_values(model: StagePolicyModel, normalizer: Normalizer, dataset: EpisodeDataset,
+                         samples: np.ndarray, per_episode: int, device: torch.device) -> np.ndarray:
+    """[E] float64: each episode's mean style value V(x, a) over up to `per_episode` of its rows among
+    `samples`, spread evenly over the episode (NaN for an episode with none): the style of the driver
+    who drove it, which `StageConfig.style_condition` "episode" conditions the decoder on and the
+    "episode" calibration maps the user's -1 / +1 to. Run in eval mode, without gradient."""
+    samples = np.sort(np.asarray(samples, dtype=np.int64))
+    episode = dataset.sample_episode()[samples]
+    starts = np.searchsorted(episode, np.arange(len(dataset.episode_ids) + 1))
+    chosen = []
+    for first, end in zip(starts[:-1], starts[1:]):
+        if end > first:
+            count = min(per_episode, end - first)
+            chosen.append(samples[first + np.round(np.linspace(0, end - first - 1, count)).astype(np.int64)])
+    out = np.full(len(dataset.episode_ids), np.nan)
+    if not chosen:
+        return out
+    rows = np.concatenate(chosen)
+    was_training = model.training
+    model.eval()
+    values, _ = raw_style_values(model, normalizer, dataset, rows, device)
+    model.train(was_training)
+    row_episode = dataset.sample_episode()[rows]
+    counts = np.bincount(row_episode, minlength=len(out))
+    sums = np.bincount(row_episode, weights=values.astype(np.float64), minlength=len(out))
+    seen = counts > 0
+    out[seen] = sums[seen] / counts[seen]
+    return out
+
+
 def style_calibration(model: StagePolicyModel, normalizer: Normalizer, dataset: EpisodeDataset,
                       train_samples: np.ndarray, config: StageConfig,
                       score_thresholds: tuple[float, float] | None, device: torch.device) -> dict[str, Any]:
@@ -189,18 +223,19 @@ def style_calibration(model: StagePolicyModel, normalizer: Normalizer, dataset: 
         was_training = model.training
         model.eval()
         samples = _subset(train_samples, config.calibration_max_samples, config.seed, 17)
-        values, _ = raw_style_values(model, normalizer, dataset, samples, device)
-        model.train(was_training)
         unit = config.calibration_unit
+        episode_means = np.array([])
         if unit == "episode":
-            episode = dataset.sample_episode()[samples]
-            counts = np.bincount(episode, minlength=len(dataset.episode_ids))
-            sums = np.bincount(episode, weights=values, minlength=len(dataset.episode_ids))
-            episode_means = sums[counts > 0] / counts[counts > 0]
-            if len(episode_means) >= 2:
-                values = episode_means
-            else:  # one episode: its samples are all there is
-                unit = "sample"
+            # the same per-episode means as the decoder's condition (style_condition "episode")
+            episode_means = episode_style_values(model, normalizer, dataset, train_samples,
+                                                 config.style_episode_samples, device)
+            episode_means = episode_means[np.isfinite(episode_means)]
+        if len(episode_means) >= 2:
+            values = episode_means
+        else:  # a sample calibration, or one episode: its samples are all there is
+            unit = "sample"
+            values, _ = raw_style_values(model, normalizer, dataset, samples, device)
+        model.train(was_training)
         low, high = (float(v) for v in np.percentile(values, config.calibration_percentiles))
         if not high - low > 1e-6:  # a style encoder that has not separated anything yet
             high = low + 1e-6
@@ -216,12 +251,18 @@ def style_calibration(model: StagePolicyModel, normalizer: Normalizer, dataset: 
 def evaluate(model: StagePolicyModel, normalizer: Normalizer, dataset: EpisodeDataset, split: DatasetSplit,
              config: StageConfig, style_class: np.ndarray | None, device: torch.device) -> dict[str, Any]:
     """Validation metrics, with the policy as it runs at inference (z = 0) and the style the
-    encoder gives the recorded action (the true tercile for cvae-discrete); pref_accuracy is the
+    decoder is trained with: the encoder's for the recorded action, or its mean over the validation
+    episode (style_condition "episode"; the true tercile for cvae-discrete); pref_accuracy is the
     share of validation pairs the style encoder orders as labelled (cvae-discrete: by the
     expected class value -1/0/+1)."""
     was_training = model.training
     model.eval()
     samples = _subset(split.val_samples, config.eval_max_samples, config.seed, 19)
+    val_episode_style = None
+    if config.conditions_on_episode_style:  # as in training: the style of the validation episode's driver
+        val_episode_style = torch.from_numpy(episode_style_values(
+            model, normalizer, dataset, split.val_samples, config.style_episode_samples, device)).float().to(device)
+    sample_episode = dataset.sample_episode()
     sums = {"trajectory": 0.0, "trajectory_m": 0.0, "points": 0, "controls": 0.0, "kl": 0.0,
             "controls_raw": np.zeros(len(CONTROL_COLUMNS)), "controls_normalised": np.zeros(len(CONTROL_COLUMNS))}
     for start in range(0, len(samples), EVAL_BATCH):
@@ -233,6 +274,9 @@ def evaluate(model: StagePolicyModel, normalizer: Normalizer, dataset: EpisodeDa
             posterior = model.encode_modality(observation, {
                 "trajectory": target, "controls": normalizer.normalize_controls(batch["control_window"])})
             style_value = posterior.style_value
+            if val_episode_style is not None:
+                style_value = val_episode_style[torch.from_numpy(
+                    sample_episode[samples[start: start + EVAL_BATCH]]).to(device)]
             if posterior.latent_mean is not None:
                 sums["kl"] += float(kl_to_standard_normal(posterior.latent_mean, posterior.latent_logvar).sum())
         output = model(observation, style_value=style_value, style_class=batch.get("style_class"))
@@ -322,7 +366,8 @@ def _check_initial(initial: dict, config: StageConfig, observation_spec: dict, p
                                     "batch_size", "pair_fraction", "weight_decay", "seed", "eval_max_samples", "eval_max_pairs",
                                     "calibration_max_samples", "val_fraction", "pref_weight", "kl_weight", "dropout",
                                     "correction_weight", "correction_threshold", "hide_ego_motion",
-                                    "onset_weight", "onset_threshold", "onset_window_steps", "brake_correction_weight"}
+                                    "onset_weight", "onset_threshold", "onset_window_steps", "brake_correction_weight",
+                                    "style_condition", "style_refresh_interval", "style_episode_samples"}
     for field in dataclasses.fields(StageConfig):
         if field.name not in free and getattr(saved, field.name) != getattr(config, field.name):
             raise ConfigError(f"{path}: field {field.name!r} is {getattr(saved, field.name)!r} in the checkpoint but "
@@ -478,6 +523,18 @@ def _train(data_dir: Path, pairs_path: Path | None, scores_path: Path | None, ou
                                                          config.onset_threshold, config.onset_window_steps,
                                                          config.brake_correction_weight))
 
+    # style_condition "episode": the decoder's style input, one value per episode, refreshed from the
+    # current encoder every style_refresh_interval steps (restored on resume, so a resumed run is the same)
+    sample_episode = torch.from_numpy(dataset.sample_episode()).to(device)
+    episode_style: torch.Tensor | None = None
+    if config.conditions_on_episode_style and saved is not None and "episode_style" in saved["training_state"]:
+        episode_style = saved["training_state"]["episode_style"].to(device)
+
+    def refreshed_episode_style() -> torch.Tensor:
+        values = episode_style_values(model, normalizer, dataset, split.train_samples, config.style_episode_samples,
+                                      device)
+        return torch.from_numpy(np.nan_to_num(values)).float().to(device)
+
     metrics_path = out_dir / METRICS_FILE
     if group.is_main:
         out_dir.mkdir(parents=True, exist_ok=True)
@@ -505,12 +562,15 @@ def _train(data_dir: Path, pairs_path: Path | None, scores_path: Path | None, ou
         (list(saved["training_state"].get("inherited_episodes", [])) if saved is not None else []),
     }
 
+    def run_state() -> dict[str, Any]:
+        return {**provenance, **({"episode_style": episode_style.cpu()} if episode_style is not None else {})}
+
     def checkpoint_payload(step: int, val_metrics: dict[str, Any]) -> dict[str, Any]:
         calibration = style_calibration(model, normalizer, dataset, split.train_samples, config,
                                         data.score_thresholds, device)
         return training_payload(config=config, observation_spec=dataset.observation_spec, normalizer=normalizer,
                                 style_calibration=calibration, model=model, optimizer=optimizer, scheduler=scheduler,
-                                step=step, best_val_loss=best_val_loss, device=device, provenance=provenance,
+                                step=step, best_val_loss=best_val_loss, device=device, provenance=run_state(),
                                 metrics=val_metrics)
 
     # --- the loop
@@ -523,7 +583,12 @@ def _train(data_dir: Path, pairs_path: Path | None, scores_path: Path | None, ou
         step_start = time.perf_counter()
         plan = sampler.plan(step)
         batch = batch_tensors(dataset, plan.samples, device, style_class)
-        terms = forward_and_loss(trained_model, normalizer, batch, plan, config)
+        condition = None
+        if config.conditions_on_episode_style:
+            if episode_style is None or step % config.style_refresh_interval == 0:
+                episode_style = refreshed_episode_style()
+            condition = episode_style[sample_episode[torch.from_numpy(plan.samples).to(device)]]
+        terms = forward_and_loss(trained_model, normalizer, batch, plan, config, condition)
         optimizer.zero_grad(set_to_none=True)
         # Each term is this process's share of the global mean; DDP averages gradients over
         # processes, so scaling by the process count makes the update that of the global mean.
