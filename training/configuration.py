@@ -128,7 +128,8 @@ class StageConfig:
         candidates of closed-loop model selection (`stage-sumo select`); best.pt is by validation
         loss until `select` replaces it.
     eval_max_samples / eval_max_pairs: cap on the validation samples / pairs evaluated.
-    calibration_max_samples: training samples whose style values give the calibration.
+    calibration_max_samples: training samples whose style values give a "sample" calibration (an "episode"
+        one takes up to style_episode_samples rows of every training episode, `train.episode_style_values`).
     calibration_percentiles: the raw style values at these percentiles map to -1 and +1.
     style_condition: what style value the decoder is conditioned on in training. "episode" (default):
         the mean of the style encoder's V(x, a) over the sample's episode (`train.episode_style_values`,
