@@ -6,14 +6,9 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from training_fixtures import synthetic_data  # noqa: F401  (pytest fixture)
+from training_fixtures import dataset, synthetic_data  # noqa: F401  (pytest fixtures)
 
 from training.data import BatchSampler, load_episode_dataset, load_pairs
-
-
-@pytest.fixture(scope="module")
-def dataset(synthetic_data):
-    return load_episode_dataset(synthetic_data.data_dir)
 
 
 def _write_pairs(path, rows):

@@ -8,26 +8,16 @@ import numpy as np
 import pytest
 import torch
 
-from training_fixtures import synthetic_data, tiny_config  # noqa: F401  (pytest fixture)
+from training_fixtures import dataset, pairs, synthetic_data, tiny_config  # noqa: F401  (pytest fixtures)
 
 from training.configuration import VARIANTS, StageConfig, load_config
-from training.data import BatchSampler, load_episode_dataset, load_pairs, split_dataset
+from training.data import BatchSampler, load_episode_dataset, split_dataset
 from training.errors import ConfigError
 from training.inference import Policy
 from training.losses import kl_to_standard_normal, preference_correct, preference_loss_sum
 from training.modeling import StagePolicyModel
 from training.processing import Normalizer
 from training.train import batch_tensors, forward_and_loss, style_calibration
-
-
-@pytest.fixture(scope="module")
-def dataset(synthetic_data):
-    return load_episode_dataset(synthetic_data.data_dir)
-
-
-@pytest.fixture(scope="module")
-def pairs(synthetic_data, dataset):
-    return load_pairs(synthetic_data.pairs_path, dataset)
 
 
 def _normalizer(dataset, config):

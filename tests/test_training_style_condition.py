@@ -6,25 +6,15 @@ import numpy as np
 import pytest
 import torch
 
-from training_fixtures import synthetic_data, tiny_config  # noqa: F401  (pytest fixture)
+from training_fixtures import dataset, pairs, synthetic_data, tiny_config  # noqa: F401  (pytest fixtures)
 
 from training.checkpoint import checkpoint_config_values, load_checkpoint
-from training.data import BatchSampler, load_episode_dataset, load_pairs, split_dataset
+from training.data import BatchSampler, split_dataset
 from training.modeling import StagePolicyModel
 from training.processing import Normalizer
 from training.train import batch_tensors, episode_style_values, forward_and_loss, raw_style_values, train
 
 CPU = torch.device("cpu")
-
-
-@pytest.fixture(scope="module")
-def dataset(synthetic_data):
-    return load_episode_dataset(synthetic_data.data_dir)
-
-
-@pytest.fixture(scope="module")
-def pairs(synthetic_data, dataset):
-    return load_pairs(synthetic_data.pairs_path, dataset)
 
 
 def _setup(dataset, pairs, **overrides):

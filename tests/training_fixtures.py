@@ -18,6 +18,7 @@ if str(REPO_ROOT) not in sys.path:  # run from a checkout without `pip install -
 import torch  # noqa: E402
 
 from training.configuration import StageConfig  # noqa: E402
+from training.data import EpisodeDataset, PreferencePairs, load_episode_dataset, load_pairs  # noqa: E402
 from training.synthetic import SyntheticData, write_synthetic_data  # noqa: E402
 
 torch.set_num_threads(1)
@@ -30,6 +31,17 @@ TEST_BEV_SHAPE = (4, 32, 32)
 def synthetic_data(tmp_path_factory) -> SyntheticData:
     return write_synthetic_data(tmp_path_factory.mktemp("synthetic"), episodes=6, steps=40,
                                 bev_shape=TEST_BEV_SHAPE, pairs=400, seed=0)
+
+
+@pytest.fixture(scope="module")
+def dataset(synthetic_data) -> EpisodeDataset:
+    """The synthetic dataset in memory (one copy per test module: a module may not change another's)."""
+    return load_episode_dataset(synthetic_data.data_dir)
+
+
+@pytest.fixture(scope="module")
+def pairs(synthetic_data, dataset) -> PreferencePairs:
+    return load_pairs(synthetic_data.pairs_path, dataset)
 
 
 def tiny_config(**overrides) -> StageConfig:
