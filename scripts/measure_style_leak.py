@@ -28,24 +28,22 @@ from stage_sumo.checkpoints import load_policy_or_fail
 from stage_sumo.drivers.recovery import style_for_aggressiveness
 from stage_sumo.errors import UserError
 from stage_sumo.files import write_json_atomic
-from stage_sumo.observations.spec import JUNCTION_FEATURES
+from stage_sumo.observations.spec import JUNCTION_FEATURES, observation_config_for
 from training.data import read_episode_samples, read_manifest
 from training.errors import DatasetError
 
 BRAKE_LABEL = 0.3
 
 
-def _ego_index(spec: dict) -> dict[str, int]:
-    listed = str(spec["ego"].get("description", "")).split(":", 1)[-1].split(" (", 1)[0]  # before the notes
-    names = [n.strip() for n in listed.split(",")]
-    missing = [f for f in JUNCTION_FEATURES if f not in names]
-    if missing:
-        raise DatasetError(f"the dataset's ego vector has no {', '.join(missing)} (collect with observation spec 5)")
+def _ego_index(spec: dict, data: Path) -> dict[str, int]:
+    """Where the junction features sit in the dataset's ego vector (its `ObservationConfig`, rebuilt from the shapes)."""
+    names = observation_config_for(spec, owner=str(data)).ego_features
+    if not set(JUNCTION_FEATURES) <= set(names):
+        raise DatasetError(f"{data}: the ego vector has no {', '.join(JUNCTION_FEATURES)} (collect with observation spec 5)")
     return {f: names.index(f) for f in JUNCTION_FEATURES}
 
 
-def _rows(files: list[Path], spec: dict, shapes: dict, junction_m: float, arrival_s: float):
-    index = _ego_index(spec)
+def _rows(files: list[Path], spec: dict, index: dict[str, int], shapes: dict, junction_m: float, arrival_s: float):
     observations, actions, styles, labels = [], [], [], []
     for path in files:
         table = pq.read_table(path, columns=["aggressiveness", "brake"]).to_pandas()
@@ -75,21 +73,16 @@ def _predicted_brake(policy, observation, action, style) -> dict[str, np.ndarray
     o = normalizer.normalize_observation({k: torch.from_numpy(np.ascontiguousarray(v)) for k, v in observation.items()})
     a = {"trajectory": normalizer.normalize_trajectory(torch.from_numpy(action["trajectory"])),
          "controls": normalizer.normalize_controls(torch.from_numpy(action["controls"]))}
-    posterior = model.encode_modality(o, a)
-    size = len(style)
     user_v = torch.from_numpy(policy.raw_style_value(style).astype(np.float32))
-    prior_z = torch.zeros(size, model.config.latent_dim) if model.config.uses_latent else None
-    row_z = posterior.latent_mean
-    tokens = model.observation_tokens(o)
+    row_v = model.encode_modality(o, a).style_value
 
-    def brake(v, z):
-        _, controls = model.heads(model.decode(tokens + [model.modality_token(size, torch.float32, v, None, z)]))
-        return normalizer.denormalize_controls(controls)[:, 2].clamp(0.0, 1.0).numpy()
+    def brake(**inputs):  # the model's own forward: with `action`, z is the row's posterior mean, else 0
+        return normalizer.denormalize_controls(model(o, **inputs).controls)[:, 2].clamp(0.0, 1.0).numpy()
 
-    return {"inference: driver style, z = 0": brake(user_v, prior_z),
-            "row's own V and z": brake(posterior.style_value, row_z),
-            "row's own V, z = 0": brake(posterior.style_value, prior_z),
-            "driver style, row's own z": brake(user_v, row_z)}
+    return {"inference: driver style, z = 0": brake(style_value=user_v),
+            "row's own V and z": brake(action=a),
+            "row's own V, z = 0": brake(style_value=row_v),
+            "driver style, row's own z": brake(action=a, style_value=user_v)}
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -112,7 +105,7 @@ def main(argv: list[str] | None = None) -> int:
         files = [f for pattern in args.episodes.split(",")
                  for f in sorted((data / "episodes").glob(f"{pattern}.parquet"))[: args.max_files]]
         shapes = {k: tuple(v["shape"]) for k, v in policy.observation_spec.items()}
-        found = _rows(files, spec, shapes, args.junction_m, args.arrival_s)
+        found = _rows(files, spec, _ego_index(spec, data), shapes, args.junction_m, args.arrival_s)
     except (UserError, DatasetError) as error:
         print(f"measure_style_leak.py: {error}", file=sys.stderr)
         return 2

@@ -137,8 +137,8 @@ class StageConfig:
         not differentiated: V then learns from the preference pairs alone). "sample": V(x, a) of the sample
         itself, as the paper writes it. Why: V(x, a) reads the action it is asked to reproduce, so a
         per-sample V tells the decoder whether this row brakes; measured on the bundled model at the left
-        turn (junction within 30 m, a priority car under 4 s away), its brake prediction correlates 0.80
-        with the expert's label given the row's own V and 0.15 given the driver's style, the input it gets
+        turn (junction within 30 m, a priority car under 4 s away), its brake prediction correlates 0.78
+        with the expert's label given the row's own V and 0.10 given the driver's style, the input it gets
         at inference: it never learnt to read the oncoming car. An episode's mean is what the user's knob
         stands for (a driver's style, `calibration_unit` "episode"), and it cannot say which row brakes.
     style_refresh_interval / style_episode_samples: see style_condition ("episode" only).

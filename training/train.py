@@ -194,20 +194,17 @@ def episode_style_values(model: StagePolicyModel, normalizer: Normalizer, datase
     samples = np.sort(np.asarray(samples, dtype=np.int64))
     episode = dataset.sample_episode()[samples]
     starts = np.searchsorted(episode, np.arange(len(dataset.episode_ids) + 1))
-    chosen = []
-    for first, end in zip(starts[:-1], starts[1:]):
-        if end > first:
-            count = min(per_episode, end - first)
-            chosen.append(samples[first + np.round(np.linspace(0, end - first - 1, count)).astype(np.int64)])
+    positions = [first + np.round(np.linspace(0, end - first - 1, min(per_episode, end - first))).astype(np.int64)
+                 for first, end in zip(starts[:-1], starts[1:]) if end > first]  # into `samples`
     out = np.full(len(dataset.episode_ids), np.nan)
-    if not chosen:
+    if not positions:
         return out
-    rows = np.concatenate(chosen)
+    chosen = np.concatenate(positions)
     was_training = model.training
     model.eval()
-    values, _ = raw_style_values(model, normalizer, dataset, rows, device)
+    values, _ = raw_style_values(model, normalizer, dataset, samples[chosen], device)
     model.train(was_training)
-    row_episode = dataset.sample_episode()[rows]
+    row_episode = episode[chosen]
     counts = np.bincount(row_episode, minlength=len(out))
     sums = np.bincount(row_episode, weights=values.astype(np.float64), minlength=len(out))
     seen = counts > 0
@@ -222,7 +219,6 @@ def style_calibration(model: StagePolicyModel, normalizer: Normalizer, dataset: 
     if config.uses_style_value:
         was_training = model.training
         model.eval()
-        samples = _subset(train_samples, config.calibration_max_samples, config.seed, 17)
         unit = config.calibration_unit
         episode_means = np.array([])
         if unit == "episode":
@@ -234,6 +230,7 @@ def style_calibration(model: StagePolicyModel, normalizer: Normalizer, dataset: 
             values = episode_means
         else:  # a sample calibration, or one episode: its samples are all there is
             unit = "sample"
+            samples = _subset(train_samples, config.calibration_max_samples, config.seed, 17)
             values, _ = raw_style_values(model, normalizer, dataset, samples, device)
         model.train(was_training)
         low, high = (float(v) for v in np.percentile(values, config.calibration_percentiles))
@@ -258,11 +255,11 @@ def evaluate(model: StagePolicyModel, normalizer: Normalizer, dataset: EpisodeDa
     was_training = model.training
     model.eval()
     samples = _subset(split.val_samples, config.eval_max_samples, config.seed, 19)
-    val_episode_style = None
+    val_episode_style = sample_episode = None
     if config.conditions_on_episode_style:  # as in training: the style of the validation episode's driver
         val_episode_style = torch.from_numpy(episode_style_values(
             model, normalizer, dataset, split.val_samples, config.style_episode_samples, device)).float().to(device)
-    sample_episode = dataset.sample_episode()
+        sample_episode = dataset.sample_episode()
     sums = {"trajectory": 0.0, "trajectory_m": 0.0, "points": 0, "controls": 0.0, "kl": 0.0,
             "controls_raw": np.zeros(len(CONTROL_COLUMNS)), "controls_normalised": np.zeros(len(CONTROL_COLUMNS))}
     for start in range(0, len(samples), EVAL_BATCH):
