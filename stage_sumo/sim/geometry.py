@@ -13,6 +13,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from stage_sumo.sim.kernels import project_onto_window
+
 
 def wrap_angle(a):
     """Wrap to [-pi, pi)."""
@@ -111,24 +113,23 @@ class Polyline:
         self.length = float(self.cum_s[-1])
         self._cum_s_list = self.cum_s.tolist()  # scalar queries: bisect on a list beats numpy's call overhead
         self._seg_heading_list = self.seg_heading.tolist()
+        self.seg_cos, self.seg_sin = np.cos(self.seg_heading), np.sin(self.seg_heading)
+        self.point_arrays = (np.ascontiguousarray(self.points[:, 0]), np.ascontiguousarray(self.points[:, 1]))
+        self.segment_arrays = tuple(np.ascontiguousarray(a) for a in (
+            self.points[:-1, 0], self.points[:-1, 1], self.seg_dir[:, 0], self.seg_dir[:, 1], self.seg_len,
+            self.cum_s, self.seg_heading))
+        """Segment starts (x, y), directions (x, y), lengths, arc lengths and headings as contiguous arrays:
+        the arguments of the compiled projections (`sim.kernels`); `point_arrays` the vertices' x and y,
+        `seg_cos` / `seg_sin` numpy's cos / sin of the segment headings (the compiled `safety._along`)."""
 
     def project(self, x: float, y: float, s_min: float = -np.inf, s_max: float = np.inf) -> Projection:
-        """Closest point on the polyline, optionally only among segments overlapping [s_min, s_max]."""
-        a = self.points[:-1]
-        rel_x, rel_y = x - a[:, 0], y - a[:, 1]
-        # minimum/maximum, not np.clip: the same values at a fraction of the call overhead.
-        t = np.minimum(np.maximum(rel_x * self.seg_dir[:, 0] + rel_y * self.seg_dir[:, 1], 0.0), self.seg_len)
-        fx = a[:, 0] + t * self.seg_dir[:, 0]
-        fy = a[:, 1] + t * self.seg_dir[:, 1]
-        dist2 = (x - fx) ** 2 + (y - fy) ** 2
-        if np.isfinite(s_min) or np.isfinite(s_max):
-            outside = (self.cum_s[1:] < s_min) | (self.cum_s[:-1] > s_max)
-            if not outside.all():
-                dist2 = np.where(outside, np.inf, dist2)
-        i = int(np.argmin(dist2))
-        lateral = self.seg_dir[i, 0] * rel_y[i] - self.seg_dir[i, 1] * rel_x[i]
-        return Projection(s=float(self.cum_s[i] + t[i]), lateral=float(lateral),
-                          direction=float(self.seg_heading[i]), distance=float(math.sqrt(dist2[i])))
+        """Closest point on the polyline, optionally only among segments overlapping [s_min, s_max] (all of
+        them if none does); the first segment wins a tie. One compiled loop (`kernels.project_onto_window`)."""
+        windowed = bool(np.isfinite(s_min) or np.isfinite(s_max))
+        i, t, lateral, dist2 = project_onto_window(float(x), float(y), float(s_min), float(s_max), windowed,
+                                                   *self.segment_arrays)
+        return Projection(s=float(self.cum_s[i] + t), lateral=float(lateral),
+                          direction=self._seg_heading_list[i], distance=math.sqrt(dist2))
 
     def sample(self, s: np.ndarray) -> np.ndarray:
         """Points [len(s), 2] at arc lengths s (clamped to the ends)."""

@@ -23,7 +23,8 @@ from functools import lru_cache
 
 import numpy as np
 
-from stage_sumo.sim.geometry import Polyline, wrap_angle
+from stage_sumo.sim.geometry import Polyline
+from stage_sumo.sim.kernels import nearest_axis_point, on_path
 from stage_sumo.sim.lanes import LanePath, project_points
 from stage_sumo.sim.roadmap import RoadMap
 
@@ -53,13 +54,17 @@ class Conflict:
     """The foe ends in the ego's outgoing lane (it will become a leader or a follower)."""
 
 
-@dataclass
+@dataclass(frozen=True)
 class FoeArrival:
     """The most urgent foe of a conflict right now."""
 
     time_s: float
     """Time until its front reaches the conflict zone (0 = inside it, inf = none coming)."""
     vehicle_id: str | None
+
+
+NO_ARRIVAL = FoeArrival(math.inf, None)
+"""Nobody coming to a conflict (shared: a FoeArrival is immutable)."""
 
 
 @dataclass(frozen=True)
@@ -143,8 +148,13 @@ class JunctionModel:
         self.ego_line = path.line
         self.area_reach_m = threshold
         """A vehicle whose axis comes this close to the ego's path inside a conflict's interval is in that area."""
-        self._area_points: dict[int, tuple[np.ndarray, np.ndarray]] = {}
+        self._area_points: dict[int, tuple[np.ndarray, np.ndarray, np.ndarray]] = {}
+        """Conflict k -> arc lengths of the ego path's points sampled across it, their x and their y (made once)."""
         self._conflict_foes = sorted({c.foe for c in self.conflicts})
+        self._conflicts_by_foe: dict[int, list[int]] = {}
+        """Foe path -> its conflicts' indices, in the order of `conflicts` (`arrivals`)."""
+        for k, c in enumerate(self.conflicts):
+            self._conflicts_by_foe.setdefault(c.foe, []).append(k)
         self._foes_of_lane: dict[str, list[int]] = {}
         """Lane id -> the conflicting foe paths that run on it (`locate` looks each vehicle's lane up once)."""
         for f in self._conflict_foes:
@@ -168,20 +178,14 @@ class JunctionModel:
             return on_foe, np.zeros(len(idx))
         if k not in self._area_points:
             area_s = np.arange(c.ego_in_s, c.ego_out_s + SAMPLE_STEP_M, SAMPLE_STEP_M)
-            self._area_points[k] = (area_s, self.ego_line.sample(area_s))
-        area_s, area = self._area_points[k]
-        cos_h, sin_h = np.cos(traffic.heading[idx]), np.sin(traffic.heading[idx])
-        # Rear, centre and front of each vehicle [3, n] at once; the nearest of the three wins (the first on a tie).
-        along = _AXIS_POINTS[:, None] * half[None, :]
-        px = traffic.x[idx][None, :] + along * cos_h[None, :]
-        py = traffic.y[idx][None, :] + along * sin_h[None, :]
-        d = np.hypot(px[..., None] - area[None, None, :, 0], py[..., None] - area[None, None, :, 1])  # [3, n, P]
-        i = d.argmin(axis=2)
-        d_min = np.take_along_axis(d, i[..., None], axis=2)[..., 0]
-        point = d_min.argmin(axis=0)
-        vehicles = np.arange(len(idx))
-        best = d_min[point, vehicles]
-        where = area_s[i[point, vehicles]]
+            area = self.ego_line.sample(area_s)
+            self._area_points[k] = (area_s, np.ascontiguousarray(area[:, 0]), np.ascontiguousarray(area[:, 1]))
+        area_s, area_x, area_y = self._area_points[k]
+        heading = traffic.heading[idx]
+        # Rear, centre and front of each vehicle; the nearest of the three wins (the first on a tie).
+        best, nearest = nearest_axis_point(traffic.x[idx], traffic.y[idx], np.cos(heading), np.sin(heading), half,
+                                           area_x, area_y)
+        where = area_s[nearest]
         return on_foe & (best <= self.area_reach_m), where
 
     def signal_state(self, state_of) -> str:
@@ -239,9 +243,8 @@ class JunctionModel:
             if not len(pick):
                 out[foe_index] = (pick, np.zeros(0))
                 continue
-            s, lateral, direction, _ = project_points(foe.line, traffic.x[pick], traffic.y[pick])
-            ok = (np.abs(lateral) < match_lateral_m) & (np.abs(wrap_angle(traffic.heading[pick] - direction)) < match_heading_rad)
-            ok &= (s > 1e-3) & (s < foe.length - 1e-3)
+            ok, s = on_path(traffic.x, traffic.y, traffic.heading, pick, match_lateral_m, match_heading_rad, foe.length,
+                            *foe.line.segment_arrays)
             out[foe_index] = (pick[ok], s[ok])
         return out
 
@@ -265,24 +268,25 @@ class JunctionModel:
         way is no reason to drive into someone clearing the junction.
         `located`: this step's `locate(traffic)` with the default matching, when the caller has it already.
         """
-        out = [FoeArrival(math.inf, None) for _ in self.conflicts]
+        out = [NO_ARRIVAL] * len(self.conflicts)
         if len(traffic) == 0 or not self.conflicts:
             return out
-        by_foe: dict[int, list[int]] = {}
-        for k, c in enumerate(self.conflicts):
-            by_foe.setdefault(c.foe, []).append(k)
         if located is None:
             located = self.locate(traffic, match_lateral_m, match_heading_rad)
-        for foe_index, conflict_ids in by_foe.items():
+        # Python floats, converted once: the loop below visits a handful of scalars, and numpy's scalar
+        # indexing cost more than the arithmetic (the values and their IEEE arithmetic are the same).
+        lengths, speeds = traffic.length.tolist(), traffic.speed.tolist()
+        for foe_index, conflict_ids in self._conflicts_by_foe.items():
             if priority_only and not self.foe_has_priority[foe_index]:
                 continue
             clearing_only = yield_to is not None and not yield_to[foe_index]
             foe_entry = self.foe_paths[foe_index].junctions[0][0] if self.foe_paths[foe_index].junctions else 0.0
             trust_braking = self.foe_yields[foe_index] and accel is not None
-            for j, s_j in zip(*located[foe_index]):
-                front = s_j + traffic.length[j] / 2
-                rear = s_j - traffic.length[j] / 2
-                v = float(traffic.speed[j])
+            idx, s_on = located[foe_index]
+            for j, s_j in zip(idx.tolist(), s_on.tolist()):
+                front = s_j + lengths[j] / 2
+                rear = s_j - lengths[j] / 2
+                v = speeds[j]
                 a = min(float(accel[j]), 0.0) if trust_braking else 0.0
                 for k in conflict_ids:
                     c = self.conflicts[k]
@@ -315,10 +319,6 @@ class JunctionModel:
         arrival = min(arrivals[k].time_s for k in remaining)
         give_way = any(yield_to[self.conflicts[k].foe] for k in remaining)
         return JunctionAhead(distance, arrival, give_way)
-
-
-_AXIS_POINTS = np.array([-1.0, 0.0, 1.0])
-"""Rear, centre and front of a vehicle, in half lengths along its heading (`JunctionModel.in_area`)."""
 
 
 def watched_junctions(roadmap: RoadMap, path: LanePath, ego_width_m: float) -> list[JunctionModel]:

@@ -14,6 +14,7 @@ from functools import cached_property
 import numpy as np
 
 from stage_sumo.sim.geometry import Polyline, wrap_angle
+from stage_sumo.sim.kernels import project_onto_polyline
 from stage_sumo.sim.roadmap import RoadMap
 
 
@@ -87,7 +88,17 @@ class LanePath:
 
 
 def project_points(line: Polyline, x: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """Vectorised `Polyline.project` for many points: (s, lateral, direction, distance)."""
+    """Vectorised `Polyline.project` for many points: (s, lateral, direction, distance).
+
+    The compiled loop (`kernels.project_onto_polyline`), bit-equal to `project_points_reference`
+    (tests/test_kernels.py): with the handful of vehicles a step projects, numpy's calls were the cost.
+    """
+    return project_onto_polyline(np.asarray(x, dtype=np.float64), np.asarray(y, dtype=np.float64),
+                                 *line.segment_arrays)
+
+
+def project_points_reference(line: Polyline, x: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Vectorised `Polyline.project` for many points: (s, lateral, direction, distance), in numpy (the definition)."""
     a = line.points[:-1]
     rel_x = x[:, None] - a[None, :, 0]
     rel_y = y[:, None] - a[None, :, 1]

@@ -17,7 +17,8 @@ from PIL import Image, ImageDraw
 from scipy.spatial import cKDTree
 
 from stage_sumo.errors import UserError
-from stage_sumo.sim.geometry import Polyline, wrap_angle
+from stage_sumo.sim.geometry import Polyline
+from stage_sumo.sim.kernels import match_segment, opposing_segment
 from stage_sumo.sim.netfiles import check_route_file, read_net
 from stage_sumo.sim.scenario import Scenario
 
@@ -309,24 +310,22 @@ class RoadMap:
         self._seg_half_width = np.array([self._lane_list[k].width / 2 for k in self._seg_owner])
         self._seg_on_route = np.array([self._lane_list[k].id in self.route_lane_ids for k in self._seg_owner])
         self._seg_match_width = self._seg_half_width + 0.25  # a point this close to a centre line is in the lane
+        self._seg_internal = np.array([self._lane_list[k].internal for k in self._seg_owner], dtype=bool)
+        self._segment_arrays = tuple(np.ascontiguousarray(a) for a in (
+            self._seg_a[:, 0], self._seg_a[:, 1], self._seg_dir[:, 0], self._seg_dir[:, 1], self._seg_len))
+        """Segment starts (x, y), directions (x, y) and lengths: the compiled scans' arguments."""
 
     def match_lane(self, x: float, y: float, heading: float) -> LaneMatch:
-        """The lane containing (x, y) whose direction agrees with the heading; route lanes win ties."""
-        rel_x = x - self._seg_a[:, 0]
-        rel_y = y - self._seg_a[:, 1]
-        t = np.minimum(np.maximum(rel_x * self._seg_dir[:, 0] + rel_y * self._seg_dir[:, 1], 0.0), self._seg_len)
-        dx = rel_x - t * self._seg_dir[:, 0]
-        dy = rel_y - t * self._seg_dir[:, 1]
-        dist = np.hypot(dx, dy)
-        herr = (heading - self._seg_heading + np.pi) % (2 * np.pi) - np.pi  # wrap_angle, inlined
-        ok = (dist <= self._seg_match_width) & (np.abs(herr) < math.pi / 2)
-        if not ok.any():
+        """The lane containing (x, y) whose direction agrees with the heading; route lanes win ties.
+
+        One compiled scan over every lane segment (`kernels.match_segment`): within a segment's half width
+        + 0.25 m of its centre line and within 90° of its direction; route lanes first, then the nearest
+        centre line."""
+        i, lateral, error = match_segment(float(x), float(y), float(heading), *self._segment_arrays,
+                                          self._seg_heading, self._seg_match_width, self._seg_on_route)
+        if i < 0:
             return LaneMatch(None)
-        # Route lanes first, then the nearest centre line.
-        cost = np.where(ok, dist - 100.0 * self._seg_on_route, np.inf)
-        i = int(np.argmin(cost))
-        lateral = self._seg_dir[i, 0] * rel_y[i] - self._seg_dir[i, 1] * rel_x[i]
-        return LaneMatch(self._lane_list[self._seg_owner[i]], float(lateral), float(herr[i]))
+        return LaneMatch(self._lane_list[self._seg_owner[i]], float(lateral), float(error))
 
     def opposing_lane(self, x: float, y: float, heading: float, max_angle_rad: float) -> tuple[Lane, float] | None:
         """The normal lane under (x, y) that runs against the heading (more than `max_angle_rad` apart), if any.
@@ -334,22 +333,13 @@ class RoadMap:
         None when the point is on no normal lane, or when some lane under it (a junction's
         internal lanes included) agrees with the heading: inside a junction many lanes
         cross, and only the one being driven counts. Returns the lane and the angle (rad).
+        (One compiled scan, `kernels.opposing_segment`.)
         """
-        rel_x = x - self._seg_a[:, 0]
-        rel_y = y - self._seg_a[:, 1]
-        t = np.clip(rel_x * self._seg_dir[:, 0] + rel_y * self._seg_dir[:, 1], 0.0, self._seg_len)
-        dist = np.hypot(rel_x - t * self._seg_dir[:, 0], rel_y - t * self._seg_dir[:, 1])
-        under = np.flatnonzero(dist <= self._seg_half_width)
-        if not len(under):
+        i, angle = opposing_segment(float(x), float(y), float(heading), float(max_angle_rad), *self._segment_arrays,
+                                    self._seg_heading, self._seg_half_width, self._seg_internal)
+        if i < 0:
             return None
-        angle = np.abs(wrap_angle(heading - self._seg_heading[under]))
-        if np.any(angle <= max_angle_rad):
-            return None
-        normal = [k for k in range(len(under)) if not self._lane_list[self._seg_owner[under[k]]].internal]
-        if not normal:
-            return None
-        k = min(normal, key=lambda i: dist[under[i]])
-        return self._lane_list[self._seg_owner[under[k]]], float(angle[k])
+        return self._lane_list[self._seg_owner[i]], float(angle)
 
     def lanes_of_edge(self, edge_id: str) -> list[Lane]:
         """Car lanes of an edge, rightmost first (a sidewalk is not one of them)."""

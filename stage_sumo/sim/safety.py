@@ -37,8 +37,9 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from stage_sumo.sim.ego import EgoParams, EgoState
-from stage_sumo.sim.geometry import Polyline, box_corners, boxes_overlap, boxes_overlap_pairwise, wrap_angle
+from stage_sumo.sim.geometry import Polyline, box_corners, boxes_overlap, wrap_angle
 from stage_sumo.sim.junction import JunctionAhead, JunctionModel
+from stage_sumo.sim.kernels import along_into, ego_in_corridors, first_contacts, straight_on_into
 from stage_sumo.sim.lanes import LanePath, project_points
 from stage_sumo.sim.roadmap import Lane, RoadMap
 from stage_sumo.sim.scenario import SafetySpec
@@ -551,31 +552,29 @@ def time_to_collision(ego: EgoState, params: EgoParams, traffic, horizon_s: floa
         ex, ey, eh = ego_path.poses(times)
     else:
         ex, ey, eh = _ctrv(ego.x, ego.y, ego.heading, ego.speed, ego.yaw_rate, times)   # [T]
+    # Every candidate's pose [T, C] (centre, cos and sin of its heading), written column by column.
     shape = (len(times), len(cand))
-    ox, oy, oh = np.empty(shape), np.empty(shape), np.empty(shape)
+    ox, oy, oh, oc, os = (np.empty(shape) for _ in range(5))
     off_lane = np.ones(len(cand), dtype=bool)
     if paths:
         column = np.full(n, -1)
         column[cand] = np.arange(len(cand))
         for line, idx, s0 in paths.values():
             cols = column[idx]
-            ox[:, cols], oy[:, cols], oh[:, cols] = _along(line, s0, traffic.speed[idx], times)
+            along_into(ox, oy, oh, oc, os, cols, s0, traffic.speed[idx], times, line.cum_s, *line.point_arrays,
+                       line.seg_heading, line.seg_cos, line.seg_sin)
             off_lane[cols] = False
     if off_lane.any():  # off every lane: straight on
-        j = cand[off_lane]
-        ox[:, off_lane], oy[:, off_lane], oh[:, off_lane] = _ctrv(
-            traffic.x[j], traffic.y[j], traffic.heading[j], traffic.speed[j], 0.0, times[:, None])
-    near = np.hypot(ox - ex[:, None], oy - ey[:, None]) <= reach[None, :]
-    ti, ci = np.nonzero(near)
-    if len(ti):
-        ego_boxes = box_corners(ex, ey, eh, np.full(len(ex), params.length_m), np.full(len(ex), params.width_m))[ti]
-        j = cand[ci]
-        other = box_corners(ox[ti, ci], oy[ti, ci], oh[ti, ci], traffic.length[j], traffic.width[j])
-        hit = boxes_overlap_pairwise(ego_boxes, other)
-        if hit.any():
-            # np.nonzero is row-major (time first): a vehicle's first hit is its TTC.
-            hit_cols, first = np.unique(ci[hit], return_index=True)
-            ttc[cand[hit_cols]] = times[ti[hit][first]]
+        cols = np.flatnonzero(off_lane)
+        j = cand[cols]
+        heading = traffic.heading[j]
+        straight_on_into(ox, oy, oh, oc, os, cols, traffic.x[j], traffic.y[j], heading, np.cos(heading),
+                         np.sin(heading), traffic.speed[j], times)
+    # The box tests, each vehicle up to its first contact (`kernels.first_contacts`: numpy's own cos/sin).
+    first = first_contacts(ex, ey, np.cos(eh), np.sin(eh), params.length_m / 2, params.width_m / 2,
+                           ox, oy, oc, os, traffic.length[cand] / 2, traffic.width[cand] / 2, reach)
+    hit = first >= 0
+    ttc[cand[hit]] = times[first[hit]]
     finite = np.isfinite(ttc) & (ttc > 0)
     if finite.any():
         vx = traffic.speed * np.cos(traffic.heading) - ego.speed * math.cos(ego.heading)
@@ -604,15 +603,13 @@ def _reachable(ego: EgoState, params: EgoParams, traffic, horizon_s: float) -> n
 
 
 def _along(line, s0: np.ndarray, speed: np.ndarray, times: np.ndarray):
-    """Poses [T, N] along a polyline from arc lengths s0 [N] at constant speeds [N], straight on past its end."""
-    s = s0[None, :] + speed[None, :] * times[:, None]
-    inside = np.minimum(s, line.length)
-    x = np.interp(inside, line.cum_s, line.points[:, 0])
-    y = np.interp(inside, line.cum_s, line.points[:, 1])
-    seg = np.minimum(np.maximum(np.searchsorted(line.cum_s, inside, side="right") - 1, 0), len(line.seg_len) - 1)
-    heading = line.seg_heading[seg]
-    beyond = s - inside
-    return x + beyond * np.cos(heading), y + beyond * np.sin(heading), heading
+    """Poses [T, N] along a polyline from arc lengths s0 [N] at constant speeds [N], straight on past its end
+    (compiled: `kernels.along_into`; `safety_reference.along` is the numpy definition)."""
+    shape = (len(times), len(s0))
+    x, y, h, c, s = (np.empty(shape) for _ in range(5))
+    along_into(x, y, h, c, s, np.arange(len(s0)), np.asarray(s0, dtype=np.float64), np.asarray(speed, dtype=np.float64),
+               times, line.cum_s, *line.point_arrays, line.seg_heading, line.seg_cos, line.seg_sin)
+    return x, y, h
 
 
 def _ctrv(x, y, heading, speed, turn_rate, t):
@@ -627,39 +624,18 @@ def _ctrv(x, y, heading, speed, turn_rate, t):
 
 
 def _ego_in_corridor(ego: EgoState, params: EgoParams, traffic) -> np.ndarray:
-    """Per vehicle: the ego's box is in the corridor ahead of it, with no other vehicle nearer in that corridor."""
-    n = len(traffic)
-    hit = np.zeros(n, dtype=bool)
-    look = np.maximum(PATH_MIN_LOOKAHEAD_M, traffic.speed * PATH_LOOKAHEAD_S)
-    cos_h, sin_h = np.cos(traffic.heading), np.sin(traffic.heading)
-    start = traffic.length / 2
-    # Cheap bound first: the ego's centre near the corridor (its half diagonal around it).
-    dx, dy = ego.x - traffic.x, ego.y - traffic.y
-    ahead, across = dx * cos_h + dy * sin_h, -dx * sin_h + dy * cos_h
-    ego_reach = math.hypot(params.length_m, params.width_m) / 2
-    maybe = ((ahead > start - ego_reach) & (ahead < start + look + ego_reach)
-             & (np.abs(across) < traffic.width / 2 + PATH_MARGIN_M + ego_reach)).nonzero()[0]
-    if not len(maybe):
-        return hit
-    cx = traffic.x[maybe] + (start[maybe] + look[maybe] / 2) * cos_h[maybe]
-    cy = traffic.y[maybe] + (start[maybe] + look[maybe] / 2) * sin_h[maybe]
-    corridors = box_corners(cx, cy, traffic.heading[maybe], look[maybe], traffic.width[maybe] + 2 * PATH_MARGIN_M)
-    ego_box = box_corners(ego.x, ego.y, ego.heading, params.length_m, params.width_m)[0]
-    hit[maybe] = boxes_overlap(ego_box, corridors)
-    js = hit.nonzero()[0]
-    if len(js):
-        # Someone between the vehicle and the ego is the one it brakes for: everyone in each such
-        # vehicle's frame at once [hits, N] (the same arithmetic as `to_ego_frame`).
-        heading = traffic.heading[js].tolist()  # math.cos/sin, as `to_ego_frame`: the same bits
-        c = np.array([math.cos(h) for h in heading])[:, None]
-        s = np.array([math.sin(h) for h in heading])[:, None]
-        dx, dy = traffic.x[None, :] - traffic.x[js, None], traffic.y[None, :] - traffic.y[js, None]
-        forward, left = dx * c + dy * s, dy * c - dx * s
-        ego_ahead = (ego.x - traffic.x[js]) * c[:, 0] + (ego.y - traffic.y[js]) * s[:, 0]
-        between = (forward > 0) & (forward < ego_ahead[:, None]) & (np.abs(left) < traffic.width[js, None] / 2 + 1.0)
-        between[np.arange(len(js)), js] = False
-        hit[js[between.any(axis=1)]] = False
-    return hit
+    """Per vehicle: the ego's box is in the corridor ahead of it, with no other vehicle nearer in that corridor
+    (compiled: `kernels.ego_in_corridors`; `safety_reference.ego_in_corridor` is the numpy definition)."""
+    if len(traffic) == 0:
+        return np.zeros(0, dtype=bool)
+    heading = traffic.heading.tolist()  # math.cos/sin for the vehicle frames, as `to_ego_frame`: the same bits
+    ego_heading = np.array([ego.heading])
+    return ego_in_corridors(ego.x, ego.y, float(np.cos(ego_heading)[0]), float(np.sin(ego_heading)[0]),
+                            params.length_m / 2, params.width_m / 2, math.hypot(params.length_m, params.width_m) / 2,
+                            traffic.x, traffic.y, np.cos(traffic.heading), np.sin(traffic.heading),
+                            np.array([math.cos(h) for h in heading]), np.array([math.sin(h) for h in heading]),
+                            traffic.length, traffic.width, traffic.speed,
+                            PATH_MIN_LOOKAHEAD_M, PATH_LOOKAHEAD_S, PATH_MARGIN_M)
 
 
 def _lane_index(lane_id: str) -> int:

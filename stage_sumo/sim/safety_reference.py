@@ -18,9 +18,9 @@ import numpy as np
 from stage_sumo.sim.ego import EgoParams, EgoState
 from stage_sumo.sim.geometry import box_corners, boxes_overlap, boxes_overlap_pairwise, to_ego_frame, wrap_angle
 from stage_sumo.sim.junction import SAMPLE_STEP_M, JunctionModel
-from stage_sumo.sim.lanes import project_points
+from stage_sumo.sim.lanes import project_points_reference as project_points
 from stage_sumo.sim.safety import (PATH_LOOKAHEAD_S, PATH_MARGIN_M, PATH_MIN_LOOKAHEAD_M, TTC_STEP_S, EgoPath,
-                                   SafetyMonitor, _along, _ctrv, _reachable)
+                                   SafetyMonitor, _ctrv, _reachable)
 
 
 class ReferenceSafetyMonitor(SafetyMonitor):
@@ -70,7 +70,7 @@ def time_to_collision(ego: EgoState, params: EgoParams, traffic, horizon_s: floa
         return ttc, drac
     times = np.arange(0.0, horizon_s + 1e-9, TTC_STEP_S)
     if ego_path is not None:
-        ex, ey, eh = ego_path.poses(times)
+        ex, ey, eh = ego_path_poses(ego_path, times)
     else:
         ex, ey, eh = _ctrv(ego.x, ego.y, ego.heading, ego.speed, ego.yaw_rate, times)   # [T]
     # Everyone straight on first; those on a known lane then follow it.
@@ -79,7 +79,7 @@ def time_to_collision(ego: EgoState, params: EgoParams, traffic, horizon_s: floa
     column = {int(j): c for c, j in enumerate(cand)}
     for line, idx, s0 in (paths or {}).values():
         cols = [column[int(j)] for j in idx]
-        ox[:, cols], oy[:, cols], oh[:, cols] = _along(line, s0, traffic.speed[idx], times)
+        ox[:, cols], oy[:, cols], oh[:, cols] = along(line, s0, traffic.speed[idx], times)
     near = np.hypot(ox - ex[:, None], oy - ey[:, None]) <= reach[cand][None, :]
     ti, ci = np.nonzero(near)
     if len(ti):
@@ -97,6 +97,29 @@ def time_to_collision(ego: EgoState, params: EgoParams, traffic, horizon_s: floa
         vy = traffic.speed * np.sin(traffic.heading) - ego.speed * math.sin(ego.heading)
         drac[finite] = np.hypot(vx, vy)[finite] / (2.0 * ttc[finite])
     return ttc, drac
+
+
+def along(line, s0: np.ndarray, speed: np.ndarray, times: np.ndarray):
+    """`safety._along` in numpy: poses [T, N] along a polyline from arc lengths s0 [N] at constant speeds [N],
+    straight on past its end."""
+    s = s0[None, :] + speed[None, :] * times[:, None]
+    inside = np.minimum(s, line.length)
+    x = np.interp(inside, line.cum_s, line.points[:, 0])
+    y = np.interp(inside, line.cum_s, line.points[:, 1])
+    seg = np.minimum(np.maximum(np.searchsorted(line.cum_s, inside, side="right") - 1, 0), len(line.seg_len) - 1)
+    heading = line.seg_heading[seg]
+    beyond = s - inside
+    return x + beyond * np.cos(heading), y + beyond * np.sin(heading), heading
+
+
+def ego_path_poses(path: EgoPath, times: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """`EgoPath.poses` on `along`."""
+    x, y, h = (a[:, 0] for a in along(path.line, np.array([path.s0_m]), np.array([path.along_mps]), times))
+    if path.across_mps == 0.0:
+        return x, y, h
+    moving = times < (path.stop_m - path.lateral_m) / path.across_mps
+    lateral = np.where(moving, path.lateral_m + path.across_mps * times, path.stop_m)
+    return x - lateral * np.sin(h), y + lateral * np.cos(h), h + np.where(moving, math.atan2(path.across_mps, path.along_mps), 0.0)
 
 
 def ego_in_corridor(ego: EgoState, params: EgoParams, traffic) -> np.ndarray:

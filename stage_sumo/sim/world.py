@@ -25,7 +25,8 @@ import traci.constants as tc
 
 from stage_sumo.errors import UserError
 from stage_sumo.sim.ego import Action, EgoParams, EgoState, step_bicycle
-from stage_sumo.sim.geometry import box_corners, boxes_overlap, heading_to_sumo_angle
+from stage_sumo.sim.kernels import gap_and_contact
+from stage_sumo.sim.geometry import heading_to_sumo_angle
 from stage_sumo.sim.netbuild import build_network
 from stage_sumo.sim.roadmap import RoadMap
 from stage_sumo.sim.safety import SafetyEvent, SafetyMonitor, SafetyStep
@@ -477,19 +478,11 @@ class World:
     def _gap_and_collision(self, traffic: TrafficSnapshot) -> tuple[float, str | None]:
         if len(traffic) == 0:
             return math.inf, None
-        ego = self.ego
-        dx, dy = traffic.x - ego.x, traffic.y - ego.y
-        dist = np.hypot(dx, dy)
-        ahead = dx * math.cos(ego.heading) + dy * math.sin(ego.heading) >= 0.0
-        cand = ahead & (dist <= self.config.gap_range_m)
-        gap = float(dist[cand].min()) if cand.any() else math.inf
-        near = np.flatnonzero(dist < (self.params.length_m + traffic.length) / 2 + 3.0)
-        collided = None
-        if len(near):
-            ego_box = box_corners(ego.x, ego.y, ego.heading, self.params.length_m, self.params.width_m)[0]
-            others = box_corners(traffic.x[near], traffic.y[near], traffic.heading[near],
-                                 traffic.length[near], traffic.width[near])
-            hit = boxes_overlap(ego_box, others)
-            if hit.any():
-                collided = traffic.ids[int(near[np.flatnonzero(hit)[0]])]
+        ego, p = self.ego, self.params
+        heading = np.array([ego.heading])
+        gap, contact = gap_and_contact(ego.x, ego.y, math.cos(ego.heading), math.sin(ego.heading),
+                                       float(np.cos(heading)[0]), float(np.sin(heading)[0]), p.length_m / 2,
+                                       p.width_m / 2, p.length_m, self.config.gap_range_m, traffic.x, traffic.y,
+                                       np.cos(traffic.heading), np.sin(traffic.heading), traffic.length, traffic.width)
+        collided = traffic.ids[contact] if contact >= 0 else None
         return gap, collided

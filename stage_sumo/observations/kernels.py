@@ -1,0 +1,137 @@
+"""Compiled inner loops of the fast observation builder (numba): the BEV gather and box raster, the lidar march.
+
+Why compiled, and why the numbers do not change: as `sim/kernels.py` says for the safety measures. Each
+kernel does, per pixel or per sample, the arithmetic the vectorised numpy expressions it replaced did, in
+the same order, with the trigonometry computed outside (Python's math, as before), so the BEV is bit-equal
+to the reference (tests/test_observation_equivalence.py) and the lidar is the same march.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numba import njit
+
+
+@njit(cache=True)
+def bev_map_layers(layers, fwd_rows, left_cols, cos_k, sin_k, col_offset, row_offset, drivable_bit,
+                   marking_shift, route_shift, out):
+    """The static road layers of the BEV: out[0..2, n * n] (0/1) from the world raster `layers` [H, W].
+
+    Pixel (r, c) samples raster column int(fwd[r] cos_k + col_offset + left[c] (-sin_k)) and row
+    int(fwd[r] (-sin_k) + row_offset + left[c] (-cos_k)) (cos_k, sin_k: the ego heading's cos and sin over
+    the raster resolution; offsets in raster pixels), clipped into the raster as np.take(mode="clip") does.
+    """
+    height, width = layers.shape
+    last = height * width - 1
+    flat = layers.reshape(-1)
+    n = len(fwd_rows)
+    for r in range(n):
+        col_base = fwd_rows[r] * cos_k + col_offset
+        row_base = fwd_rows[r] * -sin_k + row_offset
+        for c in range(n):
+            col = np.int64(col_base + left_cols[c] * -sin_k)
+            row = np.int64(row_base + left_cols[c] * -cos_k)
+            index = min(max(row * width + col, 0), last)
+            bits = flat[index]
+            p = r * n + c
+            out[0, p] = bits & drivable_bit
+            out[1, p] = (bits >> marking_shift) & 1
+            out[2, p] = (bits >> route_shift) & 1
+
+
+@njit(cache=True)
+def rasterise_boxes(fwd_rows, left_cols, ego_row, res, rel_f, rel_l, radius, cos_rel, sin_rel, half_length,
+                    half_width, layer):
+    """Set layer [n, n] (bool) where a pixel centre lies inside an oriented box.
+
+    Box i: centre (rel_f, rel_l) in the ego frame, heading relative to the ego (cos_rel, sin_rel), half
+    sizes; only the pixels of the square window around its bounding circle (`radius`) are tested.
+    """
+    n = len(fwd_rows)
+    half_n = n // 2
+    for i in range(len(rel_f)):
+        r0 = np.int64(np.floor(ego_row - (rel_f[i] + radius[i]) / res))
+        r1 = np.int64(np.ceil(ego_row - (rel_f[i] - radius[i]) / res)) + 1
+        c0 = np.int64(np.floor(half_n - (rel_l[i] + radius[i]) / res))
+        c1 = np.int64(np.ceil(half_n - (rel_l[i] - radius[i]) / res)) + 1
+        if r1 <= 0 or r0 >= n or c1 <= 0 or c0 >= n:
+            continue
+        for r in range(max(r0, 0), min(r1, n)):
+            du = fwd_rows[r] - rel_f[i]
+            for c in range(max(c0, 0), min(c1, n)):
+                dv = left_cols[c] - rel_l[i]
+                u = du * cos_rel[i] + dv * sin_rel[i]
+                v = -du * sin_rel[i] + dv * cos_rel[i]
+                if abs(u) <= half_length[i] and abs(v) <= half_width[i]:
+                    layer[r, c] = True
+
+
+@njit(cache=True)
+def road_edge_distances(layers, ray_x, ray_y, march, k, row_offset, col_offset, drivable_bit, range_m):
+    """Per beam: the march distance of its first off-road sample (`range_m` if none).
+
+    Sample (b, m) sits at raster row int(ray_y[b] (-k) march[m] + row_offset) and column
+    int(ray_x[b] k march[m] + col_offset) (k = 1 / resolution), clipped into the raster.
+    """
+    height, width = layers.shape
+    last = height * width - 1
+    flat = layers.reshape(-1)
+    out = np.full(len(ray_x), range_m)
+    for b in range(len(ray_x)):
+        dr = ray_y[b] * -k
+        dc = ray_x[b] * k
+        for m in range(len(march)):
+            row = np.int64(dr * march[m] + row_offset)
+            col = np.int64(dc * march[m] + col_offset)
+            if flat[min(max(row * width + col, 0), last)] & drivable_bit == 0:
+                out[b] = march[m]
+                break
+    return out
+
+
+@njit(cache=True, inline="always")
+def _minimum(a, b):
+    """np.minimum of two floats (NaN propagates)."""
+    if a != a or b != b:
+        return np.nan
+    return a if a <= b else b
+
+
+@njit(cache=True, inline="always")
+def _maximum(a, b):
+    """np.maximum of two floats (NaN propagates)."""
+    if a != a or b != b:
+        return np.nan
+    return a if a >= b else b
+
+
+@njit(cache=True)
+def ray_box_distances(ox, oy, ray_x, ray_y, box_x, box_y, cos_h, sin_h, half_length, half_width):
+    """Per ray from (ox, oy): the distance to the nearest oriented box it hits (inf: none), by the slab test
+    in each box's frame, as `ReferenceObservationBuilder._ray_boxes` writes it (cos_h / sin_h: numpy's)."""
+    out = np.full(len(ray_x), np.inf)
+    for k in range(len(box_x)):
+        ch, sh = cos_h[k], sin_h[k]
+        o_u = (ox - box_x[k]) * ch + (oy - box_y[k]) * sh
+        o_v = -(ox - box_x[k]) * sh + (oy - box_y[k]) * ch
+        for b in range(len(ray_x)):
+            d_u = ray_x[b] * ch + ray_y[b] * sh
+            d_v = -ray_x[b] * sh + ray_y[b] * ch
+            t1u, t2u = _divide(-half_length[k] - o_u, d_u), _divide(half_length[k] - o_u, d_u)
+            t1v, t2v = _divide(-half_width[k] - o_v, d_v), _divide(half_width[k] - o_v, d_v)
+            t_near = _maximum(_minimum(t1u, t2u), _minimum(t1v, t2v))
+            t_far = _minimum(_maximum(t1u, t2u), _maximum(t1v, t2v))
+            front = _maximum(t_near, 0.0)
+            if t_far >= front and np.isfinite(t_near) and front < out[b]:
+                out[b] = front
+    return out
+
+
+@njit(cache=True, inline="always")
+def _divide(a, b):
+    """a / b as numpy divides floats: ±inf for a non-zero over zero, NaN for zero over zero."""
+    if b == 0.0:
+        if a == 0.0 or a != a:
+            return np.nan
+        return np.inf if (a > 0) == (np.copysign(1.0, b) > 0) else -np.inf
+    return a / b
