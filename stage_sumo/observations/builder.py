@@ -6,10 +6,11 @@ that a step costs a fixed, small number of calls whatever the traffic:
   pixel centres (the pixels of `WorldRaster.lookup`) and unpacked, in one compiled pass
   (`observations.kernels`: with a few vehicles around, numpy's per-call cost was the cost).
 - BEV vehicles: every box inside the image rasterised over its pixel window, compiled too.
-- lidar: the beam march through the drivable raster (the spec's road edge; compiled, stopping
-  at each beam's first off-road sample) and the ray/box slab test, compiled.
-- route and history: interpolation and one ego-frame transform; the history gathers the past
-  rows of the chosen vehicles through each snapshot's id index.
+- lidar: the beam march through the drivable raster (the spec's road edge, stopping at each
+  beam's first off-road sample) and the ray/box slab test, one compiled call.
+- route: interpolation and the ego-frame transform, compiled; history: the past rows of the
+  chosen vehicles gathered in Python through each snapshot's id index (converted to floats once
+  per snapshot), then transformed into the ego frame by a compiled loop.
 Everything is sized by the `ObservationConfig`, nothing by constants.
 """
 
@@ -19,16 +20,14 @@ import math
 
 import numpy as np
 
-from stage_sumo.observations.kernels import (bev_map_layers, rasterise_boxes, ray_box_distances,
-                                             road_edge_distances)
+from stage_sumo.observations.kernels import bev_map_layers, history_cells, lidar_scan, rasterise_boxes, route_points
 from stage_sumo.observations.reference import ReferenceObservationBuilder, stop_line_boxes
 from stage_sumo.observations.spec import BEV_CHANNELS, ObservationConfig
-from stage_sumo.sim.roadmap import DRIVABLE_BIT, MARKING_BIT, ROUTE_BIT, WorldRaster
+from stage_sumo.sim.roadmap import DRIVABLE_BIT, MARKING_BIT, ROUTE_BIT
 from stage_sumo.sim.world import TrafficSnapshot, World, WorldState
 
 _VEHICLES = BEV_CHANNELS.index("vehicles")
 _STOP_LINE = BEV_CHANNELS.index("stop_line")
-_TWO_PI = 2 * math.pi
 
 
 class ObservationBuilder(ReferenceObservationBuilder):
@@ -72,41 +71,31 @@ class ObservationBuilder(ReferenceObservationBuilder):
         layer = np.zeros((n, n), dtype=bool)
         if len(traffic) == 0:
             return layer.reshape(-1)
-        dx, dy = traffic.x - ego.x, traffic.y - ego.y
-        ch, sh = math.cos(ego.heading), math.sin(ego.heading)
-        rel_f, rel_l = dx * ch + dy * sh, dy * ch - dx * sh  # to_ego_frame's arithmetic
         rh = (traffic.heading - ego.heading).tolist()
         # math's cos/sin, as the reference: numpy's vectorised ones may differ in the last bit.
-        rasterise_boxes(self._fwd_rows, self._left_cols, self._ego_row, self.config.bev_resolution_m, rel_f, rel_l,
-                        np.hypot(traffic.length, traffic.width) / 2, np.array([math.cos(a) for a in rh]),
-                        np.array([math.sin(a) for a in rh]), traffic.length / 2, traffic.width / 2, layer)
+        rasterise_boxes(self._fwd_rows, self._left_cols, self._ego_row, self.config.bev_resolution_m, ego.x, ego.y,
+                        math.cos(ego.heading), math.sin(ego.heading), traffic.x, traffic.y,
+                        np.array([math.cos(a) for a in rh]), np.array([math.sin(a) for a in rh]), traffic.length,
+                        traffic.width, layer)
         return layer.reshape(-1)
 
-    def _road_edges(self, raster: WorldRaster, ego, ray_x: np.ndarray, ray_y: np.ndarray) -> np.ndarray:
-        """The reference's march, as one gather: the first off-road sample of each beam is its edge."""
+    def lidar(self, world: World, s: WorldState) -> np.ndarray:
+        """The reference's march through the drivable raster and its ray/box slabs, in one compiled call."""
+        c = self.config
+        ego, t = s.ego, s.traffic
+        raster = world.roadmap.raster
         k = 1.0 / raster.resolution
-        return road_edge_distances(raster.layers, ray_x, ray_y, self._march, k, (raster.y1 - ego.y) * k,
-                                   (ego.x - raster.x0) * k, DRIVABLE_BIT, float(self.config.lidar_range_m))
-
-    @staticmethod
-    def _ray_boxes(ox, oy, ray_x, ray_y, t: TrafficSnapshot, near: np.ndarray) -> np.ndarray:
-        """Distance along each ray to the nearest box (the reference's slab test, compiled): [B]."""
-        heading = t.heading[near]
-        return ray_box_distances(ox, oy, ray_x, ray_y, t.x[near], t.y[near], np.cos(heading), np.sin(heading),
-                                 t.length[near] / 2, t.width[near] / 2)
+        return lidar_scan(raster.layers, self._beam_cos, self._beam_sin, math.cos(ego.heading), math.sin(ego.heading),
+                          self._march, k, (raster.y1 - ego.y) * k, (ego.x - raster.x0) * k, DRIVABLE_BIT,
+                          float(c.lidar_range_m), ego.x, ego.y, t.x, t.y, np.cos(t.heading), np.sin(t.heading),
+                          t.length, t.width)
 
     def route(self, world: World, s: WorldState) -> np.ndarray:
         rm = world.roadmap
         line = rm.reference
-        along = np.minimum(np.maximum(rm.start_s + s.progress_m + self._route_offsets, 0.0), line.length)
         ego = s.ego
-        dx = np.interp(along, line.cum_s, line.points[:, 0]) - ego.x
-        dy = np.interp(along, line.cum_s, line.points[:, 1]) - ego.y
-        c, sn = math.cos(ego.heading), math.sin(ego.heading)
-        out = np.empty((len(along), 2), dtype=np.float32)
-        out[:, 0] = dx * c + dy * sn
-        out[:, 1] = dy * c - dx * sn
-        return out
+        return route_points(rm.start_s + s.progress_m, self._route_offsets, line.cum_s, *line.point_arrays, ego.x,
+                            ego.y, math.cos(ego.heading), math.sin(ego.heading))
 
     def _snapshot_rows(self, past: list[WorldState]) -> list[list[tuple]]:
         """(x, y, heading, speed) per vehicle of each past snapshot, as Python floats, converted once.
@@ -156,11 +145,7 @@ class ObservationBuilder(ReferenceObservationBuilder):
         out = np.zeros(((1 + c.history_vehicles) * steps, 4), dtype=np.float32)
         if not values:
             return out.reshape(1 + c.history_vehicles, steps, 4)
-        v = np.fromiter(values, dtype=np.float64, count=len(values)).reshape(-1, 4)
-        dx, dy = v[:, 0] - ego.x, v[:, 1] - ego.y
-        cos_h, sin_h = math.cos(ego.heading), math.sin(ego.heading)
-        v[:, 0] = dx * cos_h + dy * sin_h
-        v[:, 1] = dy * cos_h - dx * sin_h
-        v[:, 2] = (v[:, 2] - ego.heading + np.pi) % _TWO_PI - np.pi  # wrap_angle
-        out[cells] = v
+        history_cells(np.fromiter(values, dtype=np.float64, count=len(values)).reshape(-1, 4),
+                      np.fromiter(cells, dtype=np.int64, count=len(cells)), ego.x, ego.y, math.cos(ego.heading),
+                      math.sin(ego.heading), ego.heading, out)
         return out.reshape(1 + c.history_vehicles, steps, 4)

@@ -11,6 +11,8 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
+from stage_sumo.sim.kernels import interp_one
+
 
 @njit(cache=True)
 def bev_map_layers(layers, fwd_rows, left_cols, cos_k, sin_k, col_offset, row_offset, drivable_bit,
@@ -40,29 +42,34 @@ def bev_map_layers(layers, fwd_rows, left_cols, cos_k, sin_k, col_offset, row_of
 
 
 @njit(cache=True)
-def rasterise_boxes(fwd_rows, left_cols, ego_row, res, rel_f, rel_l, radius, cos_rel, sin_rel, half_length,
-                    half_width, layer):
+def rasterise_boxes(fwd_rows, left_cols, ego_row, res, ego_x, ego_y, ego_cos, ego_sin, x, y, cos_rel, sin_rel,
+                    length, width, layer):
     """Set layer [n, n] (bool) where a pixel centre lies inside an oriented box.
 
-    Box i: centre (rel_f, rel_l) in the ego frame, heading relative to the ego (cos_rel, sin_rel), half
-    sizes; only the pixels of the square window around its bounding circle (`radius`) are tested.
+    Box i: centre (x, y) in the world, taken into the ego frame by the ego pose (ego_cos, ego_sin: math's cos
+    and sin of its heading, as `to_ego_frame`), heading relative to the ego (cos_rel, sin_rel: math's), its
+    length and width; only the pixels of the square window around its bounding circle are tested.
     """
     n = len(fwd_rows)
     half_n = n // 2
-    for i in range(len(rel_f)):
-        r0 = np.int64(np.floor(ego_row - (rel_f[i] + radius[i]) / res))
-        r1 = np.int64(np.ceil(ego_row - (rel_f[i] - radius[i]) / res)) + 1
-        c0 = np.int64(np.floor(half_n - (rel_l[i] + radius[i]) / res))
-        c1 = np.int64(np.ceil(half_n - (rel_l[i] - radius[i]) / res)) + 1
+    for i in range(len(x)):
+        dx, dy = x[i] - ego_x, y[i] - ego_y
+        rel_f, rel_l = dx * ego_cos + dy * ego_sin, dy * ego_cos - dx * ego_sin
+        radius = np.hypot(length[i], width[i]) / 2
+        half_length, half_width = length[i] / 2, width[i] / 2
+        r0 = np.int64(np.floor(ego_row - (rel_f + radius) / res))
+        r1 = np.int64(np.ceil(ego_row - (rel_f - radius) / res)) + 1
+        c0 = np.int64(np.floor(half_n - (rel_l + radius) / res))
+        c1 = np.int64(np.ceil(half_n - (rel_l - radius) / res)) + 1
         if r1 <= 0 or r0 >= n or c1 <= 0 or c0 >= n:
             continue
         for r in range(max(r0, 0), min(r1, n)):
-            du = fwd_rows[r] - rel_f[i]
+            du = fwd_rows[r] - rel_f
             for c in range(max(c0, 0), min(c1, n)):
-                dv = left_cols[c] - rel_l[i]
+                dv = left_cols[c] - rel_l
                 u = du * cos_rel[i] + dv * sin_rel[i]
                 v = -du * sin_rel[i] + dv * cos_rel[i]
-                if abs(u) <= half_length[i] and abs(v) <= half_width[i]:
+                if abs(u) <= half_length and abs(v) <= half_width:
                     layer[r, c] = True
 
 
@@ -135,3 +142,57 @@ def _divide(a, b):
             return np.nan
         return np.inf if (a > 0) == (np.copysign(1.0, b) > 0) else -np.inf
     return a / b
+
+
+@njit(cache=True)
+def history_cells(values, cells, ego_x, ego_y, cos_h, sin_h, ego_heading, out):
+    """Write (x, y, heading, speed) world rows `values` [K, 4] into the cells `cells` [K] of out [cells, 4]
+    (float32) in the current ego frame: position rotated by (cos_h, sin_h) (math's), heading relative to the
+    ego wrapped to [-pi, pi) as `geometry.wrap_angle`, speed as it is."""
+    two_pi = 2 * np.pi
+    for k in range(len(cells)):
+        dx = values[k, 0] - ego_x
+        dy = values[k, 1] - ego_y
+        row = cells[k]
+        out[row, 0] = dx * cos_h + dy * sin_h
+        out[row, 1] = dy * cos_h - dx * sin_h
+        out[row, 2] = (values[k, 2] - ego_heading + np.pi) % two_pi - np.pi
+        out[row, 3] = values[k, 3]
+
+
+@njit(cache=True)
+def route_points(s_now, offsets, cum_s, point_x, point_y, ego_x, ego_y, cos_h, sin_h):
+    """The route ahead in the ego frame, float32 [P, 2]: the reference line's points at arc lengths
+    s_now + offsets (clamped to the line), interpolated as np.interp, rotated by (cos_h, sin_h) (math's)."""
+    length = cum_s[len(cum_s) - 1]
+    out = np.empty((len(offsets), 2), dtype=np.float32)
+    for k in range(len(offsets)):
+        along = min(max(s_now + offsets[k], 0.0), length)
+        dx = interp_one(along, cum_s, point_x) - ego_x
+        dy = interp_one(along, cum_s, point_y) - ego_y
+        out[k, 0] = dx * cos_h + dy * sin_h
+        out[k, 1] = dy * cos_h - dx * sin_h
+    return out
+
+
+@njit(cache=True)
+def lidar_scan(layers, beam_cos, beam_sin, cos_h, sin_h, march, k, row_offset, col_offset, drivable_bit, range_m,
+               ego_x, ego_y, x, y, box_cos, box_sin, length, width):
+    """The lidar, float32 [B]: per beam (rotated into the world by the ego heading's cos_h, sin_h: math's)
+    the nearer of its road edge (`road_edge_distances`) and the vehicle boxes it hits (`ray_box_distances`,
+    the vehicles whose centres are nearer than the range + their length), capped at the range."""
+    ray_x = beam_cos * cos_h - beam_sin * sin_h
+    ray_y = beam_cos * sin_h + beam_sin * cos_h
+    dist = road_edge_distances(layers, ray_x, ray_y, march, k, row_offset, col_offset, drivable_bit, range_m)
+    near = np.zeros(len(x), dtype=np.bool_)
+    for j in range(len(x)):
+        near[j] = np.hypot(x[j] - ego_x, y[j] - ego_y) < range_m + length[j]
+    if near.any():
+        boxes = ray_box_distances(ego_x, ego_y, ray_x, ray_y, x[near], y[near], box_cos[near], box_sin[near],
+                                  length[near] / 2, width[near] / 2)
+        for b in range(len(dist)):
+            dist[b] = _minimum(dist[b], boxes[b])
+    out = np.empty(len(dist), dtype=np.float32)
+    for b in range(len(dist)):
+        out[b] = _minimum(dist[b], range_m)
+    return out

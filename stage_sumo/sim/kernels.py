@@ -112,7 +112,7 @@ def project_onto_polyline(x, y, start_x, start_y, dir_x, dir_y, seg_len, cum_s, 
 
 
 @njit(cache=True, inline="always")
-def _interp(v, xp, fp):
+def interp_one(v, xp, fp):
     """np.interp(v, xp, fp) for one value, NumPy's own steps (its edge cases and the slope it forms)."""
     last = len(xp) - 1
     if v > xp[last]:
@@ -145,8 +145,8 @@ def along_into(ox, oy, oh, oc, os, cols, s0, speed, times, cum_s, point_x, point
             inside = min(s, length)
             seg = min(max(np.searchsorted(cum_s, inside, side="right") - 1, 0), n_seg - 1)
             beyond = s - inside
-            ox[t, j] = _interp(inside, cum_s, point_x) + beyond * seg_cos[seg]
-            oy[t, j] = _interp(inside, cum_s, point_y) + beyond * seg_sin[seg]
+            ox[t, j] = interp_one(inside, cum_s, point_x) + beyond * seg_cos[seg]
+            oy[t, j] = interp_one(inside, cum_s, point_y) + beyond * seg_sin[seg]
             oh[t, j] = seg_heading[seg]
             oc[t, j] = seg_cos[seg]
             os[t, j] = seg_sin[seg]

@@ -410,18 +410,16 @@ class World:
         ids = [vid for vid in results if vid != EGO_ID]
         if not ids:
             return TrafficSnapshot.empty()
-        n = len(ids)
-        data = np.empty((n, 7))
-        for i, vid in enumerate(ids):
-            r = results[vid]
-            pos = r[tc.VAR_POSITION]
-            data[i] = (pos[0], pos[1], r[tc.VAR_ANGLE], r[tc.VAR_SPEED], r[tc.VAR_LENGTH], r[tc.VAR_WIDTH],
-                       r[tc.VAR_ACCELERATION])
-        heading = np.radians(90.0 - data[:, 2])
-        half = data[:, 4] / 2
-        return TrafficSnapshot(ids=ids, x=data[:, 0] - half * np.cos(heading), y=data[:, 1] - half * np.sin(heading),
-                               heading=heading, speed=data[:, 3], length=data[:, 4], width=data[:, 5],
-                               accel=data[:, 6], lane_ids=[results[vid][tc.VAR_LANE_ID] for vid in ids])
+        rows = [results[vid] for vid in ids]
+        # One array from a list of tuples (a row assignment per vehicle cost more than the reading), one
+        # contiguous row per quantity (what the compiled kernels read).
+        data = np.array([(*r[tc.VAR_POSITION][:2], r[tc.VAR_ANGLE], r[tc.VAR_SPEED], r[tc.VAR_LENGTH], r[tc.VAR_WIDTH],
+                          r[tc.VAR_ACCELERATION]) for r in rows], dtype=np.float64).T.copy()
+        heading = np.radians(90.0 - data[2])
+        half = data[4] / 2
+        return TrafficSnapshot(ids=ids, x=data[0] - half * np.cos(heading), y=data[1] - half * np.sin(heading),
+                               heading=heading, speed=data[3], length=data[4], width=data[5], accel=data[6],
+                               lane_ids=[r[tc.VAR_LANE_ID] for r in rows])
 
     def _observe(self, action: Action, outcome: str | None) -> WorldState:
         ego = self.ego
