@@ -260,3 +260,21 @@ def test_lane_matching_equals_numpy(left_turn_roadmap):
             assert got == (rm._lane_list[rm._seg_owner[under[k]]], float(angle[k]))
             opposing += 1
     assert matched > 150 and opposing > 30
+
+
+def test_kernels_compile_without_a_writable_cache(monkeypatch):
+    """Where numba finds no place to cache (a read-only install and home) it refuses `cache=True`; `compiled`
+    then compiles per process instead of failing at import."""
+    from numba.core import caching
+
+    from stage_sumo.sim.kernels import compiled
+
+    monkeypatch.setattr(caching.CacheImpl, "_locator_classes", [])
+
+    def add_one(x):
+        return x + 1
+
+    with pytest.raises(RuntimeError, match="no locator"):
+        from numba import njit
+        njit(cache=True)(add_one)
+    assert compiled()(add_one)(1) == 2

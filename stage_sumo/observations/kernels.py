@@ -9,12 +9,11 @@ to the reference (tests/test_observation_equivalence.py) and the lidar is the sa
 from __future__ import annotations
 
 import numpy as np
-from numba import njit
 
-from stage_sumo.sim.kernels import interp_one
+from stage_sumo.sim.kernels import compiled, interp_one
 
 
-@njit(cache=True)
+@compiled()
 def bev_map_layers(layers, fwd_rows, left_cols, cos_k, sin_k, col_offset, row_offset, drivable_bit,
                    marking_shift, route_shift, out):
     """The static road layers of the BEV: out[0..2, n * n] (0/1) from the world raster `layers` [H, W].
@@ -41,7 +40,7 @@ def bev_map_layers(layers, fwd_rows, left_cols, cos_k, sin_k, col_offset, row_of
             out[2, p] = (bits >> route_shift) & 1
 
 
-@njit(cache=True)
+@compiled()
 def rasterise_boxes(fwd_rows, left_cols, ego_row, res, ego_x, ego_y, ego_cos, ego_sin, x, y, cos_rel, sin_rel,
                     length, width, layer):
     """Set layer [n, n] (bool) where a pixel centre lies inside an oriented box.
@@ -73,7 +72,7 @@ def rasterise_boxes(fwd_rows, left_cols, ego_row, res, ego_x, ego_y, ego_cos, eg
                     layer[r, c] = True
 
 
-@njit(cache=True)
+@compiled()
 def road_edge_distances(layers, ray_x, ray_y, march, k, row_offset, col_offset, drivable_bit, range_m):
     """Per beam: the march distance of its first off-road sample (`range_m` if none).
 
@@ -96,7 +95,7 @@ def road_edge_distances(layers, ray_x, ray_y, march, k, row_offset, col_offset, 
     return out
 
 
-@njit(cache=True, inline="always")
+@compiled(inline="always")
 def _minimum(a, b):
     """np.minimum of two floats (NaN propagates)."""
     if a != a or b != b:
@@ -104,7 +103,7 @@ def _minimum(a, b):
     return a if a <= b else b
 
 
-@njit(cache=True, inline="always")
+@compiled(inline="always")
 def _maximum(a, b):
     """np.maximum of two floats (NaN propagates)."""
     if a != a or b != b:
@@ -112,7 +111,7 @@ def _maximum(a, b):
     return a if a >= b else b
 
 
-@njit(cache=True)
+@compiled()
 def ray_box_distances(ox, oy, ray_x, ray_y, box_x, box_y, cos_h, sin_h, half_length, half_width):
     """Per ray from (ox, oy): the distance to the nearest oriented box it hits (inf: none), by the slab test
     in each box's frame, as `ReferenceObservationBuilder._ray_boxes` writes it (cos_h / sin_h: numpy's)."""
@@ -134,7 +133,7 @@ def ray_box_distances(ox, oy, ray_x, ray_y, box_x, box_y, cos_h, sin_h, half_len
     return out
 
 
-@njit(cache=True, inline="always")
+@compiled(inline="always")
 def _divide(a, b):
     """a / b as numpy divides floats: ±inf for a non-zero over zero, NaN for zero over zero."""
     if b == 0.0:
@@ -144,7 +143,7 @@ def _divide(a, b):
     return a / b
 
 
-@njit(cache=True)
+@compiled()
 def history_cells(values, cells, ego_x, ego_y, cos_h, sin_h, ego_heading, out):
     """Write (x, y, heading, speed) world rows `values` [K, 4] into the cells `cells` [K] of out [cells, 4]
     (float32) in the current ego frame: position rotated by (cos_h, sin_h) (math's), heading relative to the
@@ -160,7 +159,7 @@ def history_cells(values, cells, ego_x, ego_y, cos_h, sin_h, ego_heading, out):
         out[row, 3] = values[k, 3]
 
 
-@njit(cache=True)
+@compiled()
 def route_points(s_now, offsets, cum_s, point_x, point_y, ego_x, ego_y, cos_h, sin_h):
     """The route ahead in the ego frame, float32 [P, 2]: the reference line's points at arc lengths
     s_now + offsets (clamped to the line), interpolated as np.interp, rotated by (cos_h, sin_h) (math's)."""
@@ -175,7 +174,7 @@ def route_points(s_now, offsets, cum_s, point_x, point_y, ego_x, ego_y, cos_h, s
     return out
 
 
-@njit(cache=True)
+@compiled()
 def lidar_scan(layers, beam_cos, beam_sin, cos_h, sin_h, march, k, row_offset, col_offset, drivable_bit, range_m,
                ego_x, ego_y, x, y, box_cos, box_sin, length, width):
     """The lidar, float32 [B]: per beam (rotated into the world by the ego heading's cos_h, sin_h: math's)

@@ -14,7 +14,8 @@ reference (`sim/safety_reference.py`) on recorded SUMO episodes; tests/test_kern
 against its numpy expression on random inputs.
 
 Compiled on first use and cached on disk beside this file (numba's `cache=True`; a read-only install
-falls back to numba's user cache directory), so a process pays the compilation once per install.
+falls back to numba's user cache directory, and with no writable place at all each process compiles for
+itself: `compiled`), so a process pays the compilation (~6 s for all kernels) once per install.
 """
 
 from __future__ import annotations
@@ -22,12 +23,24 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
+
+def compiled(**options):
+    """numba's njit with its on-disk cache where numba finds a writable place for one (beside the source, or
+    the user's cache directory); where it finds none (a read-only install and home) numba refuses `cache=True`
+    outright, and the kernel is compiled in each process instead."""
+    def decorate(function):
+        try:
+            return njit(cache=True, **options)(function)
+        except RuntimeError:  # "cannot cache function ...: no locator available"
+            return njit(**options)(function)
+    return decorate
+
 # Corner signs (length, width) counter-clockwise from front-left, as `geometry._CORNER_SIGNS`.
 _SL = (1.0, -1.0, -1.0, 1.0)
 _SW = (1.0, 1.0, -1.0, -1.0)
 
 
-@njit(cache=True, inline="always")
+@compiled(inline="always")
 def _corners(x, y, c, s, half_length, half_width, out):
     """`geometry.box_corners` of one box into out[4, 2], with cos/sin given."""
     for k in range(4):
@@ -37,7 +50,7 @@ def _corners(x, y, c, s, half_length, half_width, out):
         out[k, 1] = lx * s + ly * c + y
 
 
-@njit(cache=True, inline="always")
+@compiled(inline="always")
 def _separated_on(ax, ay, a, b) -> bool:
     """Do boxes a and b [4, 2] project apart on the axis (ax, ay)? (`boxes_overlap_pairwise`'s test)"""
     a_min = a_max = ax * a[0, 0] + ay * a[0, 1]
@@ -50,7 +63,7 @@ def _separated_on(ax, ay, a, b) -> bool:
     return a_max < b_min or b_max < a_min
 
 
-@njit(cache=True)
+@compiled()
 def boxes_touch(a, b) -> bool:
     """Separating-axis test of two boxes [4, 2] (`geometry.boxes_overlap_pairwise` for one pair)."""
     for box in (a, b):
@@ -62,7 +75,7 @@ def boxes_touch(a, b) -> bool:
     return True
 
 
-@njit(cache=True)
+@compiled()
 def first_contacts(ex, ey, ec, es, ego_half_length, ego_half_width,
                    ox, oy, oc, os, half_length, half_width, reach):
     """Per vehicle, the first time index at which its box touches the ego's (-1: never).
@@ -86,7 +99,7 @@ def first_contacts(ex, ey, ec, es, ego_half_length, ego_half_width,
     return first
 
 
-@njit(cache=True)
+@compiled()
 def project_onto_polyline(x, y, start_x, start_y, dir_x, dir_y, seg_len, cum_s, seg_heading):
     """`lanes.project_points_reference` point by point: (s, lateral, direction, distance) [N] of each point's
     nearest foot on the polyline (segments from (start_x, start_y) along (dir_x, dir_y), `seg_len` long;
@@ -111,7 +124,7 @@ def project_onto_polyline(x, y, start_x, start_y, dir_x, dir_y, seg_len, cum_s, 
     return s, lateral, direction, distance
 
 
-@njit(cache=True, inline="always")
+@compiled(inline="always")
 def interp_one(v, xp, fp):
     """np.interp(v, xp, fp) for one value, NumPy's own steps (its edge cases and the slope it forms)."""
     last = len(xp) - 1
@@ -131,7 +144,7 @@ def interp_one(v, xp, fp):
     return out
 
 
-@njit(cache=True)
+@compiled()
 def along_into(ox, oy, oh, oc, os, cols, s0, speed, times, cum_s, point_x, point_y, seg_heading, seg_cos, seg_sin):
     """Poses along a polyline from arc lengths s0 [K] at constant speeds [K], straight on past its end
     (`safety_reference.along`'s definition), written into the columns `cols` of ox, oy, oh [T, N] (centre,
@@ -152,7 +165,7 @@ def along_into(ox, oy, oh, oc, os, cols, s0, speed, times, cum_s, point_x, point
             os[t, j] = seg_sin[seg]
 
 
-@njit(cache=True)
+@compiled()
 def straight_on_into(ox, oy, oh, oc, os, cols, x, y, heading, cos_h, sin_h, speed, times):
     """Vehicles off every lane keep their heading (`safety._ctrv` at zero turn rate): columns `cols` of ox, oy,
     oh, oc, os [T, N] from their position, heading, numpy's cos / sin of it and speed [len(cols)]."""
@@ -166,7 +179,7 @@ def straight_on_into(ox, oy, oh, oc, os, cols, x, y, heading, cos_h, sin_h, spee
             os[t, j] = sin_h[k]
 
 
-@njit(cache=True)
+@compiled()
 def ego_in_corridors(ego_x, ego_y, ego_cos, ego_sin, ego_half_length, ego_half_width, ego_reach,
                      x, y, cos_h, sin_h, math_cos, math_sin, length, width, speed,
                      min_lookahead_m, lookahead_s, margin_m):
@@ -208,7 +221,7 @@ def ego_in_corridors(ego_x, ego_y, ego_cos, ego_sin, ego_half_length, ego_half_w
     return hit
 
 
-@njit(cache=True)
+@compiled()
 def nearest_axis_point(x, y, cos_h, sin_h, half_length, area_x, area_y):
     """Per vehicle: the smallest distance from its rear, centre or front (in that order; the first wins a tie)
     to the sampled points (area_x, area_y) [P] and the index of that point (`JunctionModel.in_area`)."""
@@ -230,7 +243,7 @@ def nearest_axis_point(x, y, cos_h, sin_h, half_length, area_x, area_y):
     return best, where
 
 
-@njit(cache=True)
+@compiled()
 def on_path(x, y, heading, pick, match_lateral_m, match_heading_rad, path_length,
             start_x, start_y, dir_x, dir_y, seg_len, cum_s, seg_heading):
     """Which vehicles `pick` drive on a path (`JunctionModel.locate`): projected within `match_lateral_m` of it,
@@ -246,7 +259,7 @@ def on_path(x, y, heading, pick, match_lateral_m, match_heading_rad, path_length
     return ok, s
 
 
-@njit(cache=True)
+@compiled()
 def gap_and_contact(ego_x, ego_y, fwd_cos, fwd_sin, box_cos, box_sin, ego_half_length, ego_half_width, ego_length,
                     gap_range_m, x, y, cos_h, sin_h, length, width):
     """`World._gap_and_collision`'s definition: (the nearest centre distance among the vehicles ahead within
@@ -269,7 +282,7 @@ def gap_and_contact(ego_x, ego_y, fwd_cos, fwd_sin, box_cos, box_sin, ego_half_l
     return gap, contact
 
 
-@njit(cache=True)
+@compiled()
 def project_onto_window(x, y, s_min, s_max, windowed, start_x, start_y, dir_x, dir_y, seg_len, cum_s, seg_heading):
     """`Polyline.project` of one point: (segment, foot's t along it, lateral, distance²); with `windowed`, only
     among the segments that overlap [s_min, s_max] (all of them if none does)."""
@@ -297,7 +310,7 @@ def project_onto_window(x, y, s_min, s_max, windowed, start_x, start_y, dir_x, d
     return best_i, best_t, best_lat, best
 
 
-@njit(cache=True)
+@compiled()
 def match_segment(x, y, heading, start_x, start_y, dir_x, dir_y, seg_len, seg_heading, match_width, on_route):
     """`RoadMap.match_lane`'s scan over every lane segment: the segment whose centre line is within its match
     width of (x, y) and whose direction is within 90° of the heading, route lanes first, then the nearest
@@ -316,7 +329,7 @@ def match_segment(x, y, heading, start_x, start_y, dir_x, dir_y, seg_len, seg_he
     return best_i, best_lat, best_err
 
 
-@njit(cache=True)
+@compiled()
 def opposing_segment(x, y, heading, max_angle_rad, start_x, start_y, dir_x, dir_y, seg_len, seg_heading, half_width,
                      internal):
     """`RoadMap.opposing_lane`'s scan: the nearest normal-lane segment under (x, y) running against the heading
