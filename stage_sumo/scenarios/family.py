@@ -87,7 +87,7 @@ class Family:
 
 
 def family_names() -> list[str]:
-    from stage_sumo.scenarios.generators import GENERATORS, generator
+    from stage_sumo.scenarios.generators import GENERATORS
 
     return sorted(GENERATORS)
 

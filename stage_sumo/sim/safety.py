@@ -37,7 +37,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from stage_sumo.sim.ego import EgoParams, EgoState
-from stage_sumo.sim.geometry import Polyline, box_corners, boxes_overlap, wrap_angle
+from stage_sumo.sim.geometry import Polyline, wrap_angle
 from stage_sumo.sim.junction import JunctionAhead, JunctionModel
 from stage_sumo.sim.kernels import along_into, ego_in_corridors, first_contacts, straight_on_into
 from stage_sumo.sim.lanes import LanePath, project_points

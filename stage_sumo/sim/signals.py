@@ -25,7 +25,7 @@ episodes and the same seed meets the same one.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 
