@@ -17,11 +17,12 @@ import pytest
 from stage_sumo.observations.kernels import ray_box_distances
 from stage_sumo.observations.reference import ReferenceObservationBuilder
 from stage_sumo.sim.ego import EgoParams, EgoState
-from stage_sumo.sim.geometry import Polyline, box_corners, boxes_overlap, boxes_overlap_pairwise
-from stage_sumo.sim.kernels import first_contacts, gap_and_contact, nearest_axis_point
+from stage_sumo.sim.geometry import Polyline, PolylineStack, box_corners, boxes_overlap
+from stage_sumo.sim.kernels import area_occupancy, gap_and_contact
 from stage_sumo.sim.lanes import project_points, project_points_reference
-from stage_sumo.sim.safety import _along, _ego_in_corridor
+from stage_sumo.sim.safety import EgoPath, _along, _ego_in_corridor, _reachable, time_to_collision
 from stage_sumo.sim.safety_reference import along, ego_in_corridor
+from stage_sumo.sim.safety_reference import time_to_collision as reference_time_to_collision
 from stage_sumo.sim.world import TrafficSnapshot
 
 
@@ -66,36 +67,33 @@ def test_poses_along_a_line_equal_numpy():
         assert_same(_along(line, s0, speed, times), along(line, s0, speed, times))
 
 
-def numpy_first_contacts(ex, ey, eh, length, width, ox, oy, oh, lengths, widths, reach):
-    """The vectorised search `safety.time_to_collision` ran before the kernel."""
-    first = np.full(ox.shape[1], -1)
-    near = np.hypot(ox - ex[:, None], oy - ey[:, None]) <= reach[None, :]
-    ti, ci = np.nonzero(near)
-    if len(ti):
-        ego = box_corners(ex, ey, eh, np.full(len(ex), length), np.full(len(ex), width))[ti]
-        other = box_corners(ox[ti, ci], oy[ti, ci], oh[ti, ci], lengths[ci], widths[ci])
-        hit = boxes_overlap_pairwise(ego, other)
-        cols, idx = np.unique(ci[hit], return_index=True)
-        first[cols] = ti[hit][idx]
-    return first
-
-
-def test_first_contacts_equal_numpy():
+def test_time_to_collision_equals_the_reference():
+    """The compiled TTC (poses along stacked lane lines or straight on, first contact, DRAC) against
+    `safety_reference.time_to_collision`, on random lanes and traffic around an ego that follows a path."""
     rng = np.random.default_rng(2)
+    params = EgoParams()
     hits = 0
-    for _ in range(200):
-        t, n = 41, int(rng.integers(1, 10))
-        ex, ey = np.cumsum(rng.normal(0, 1.0, (2, t)), axis=1)
-        eh = rng.uniform(-math.pi, math.pi, t)
-        ox, oy = ex[:, None] + rng.normal(0, 6, (t, n)), ey[:, None] + rng.normal(0, 6, (t, n))
-        oh = rng.uniform(-math.pi, math.pi, (t, n))
-        lengths, widths = rng.uniform(3, 12, n), rng.uniform(1.5, 2.6, n)
-        reach = math.hypot(4.5, 1.8) / 2 + np.hypot(lengths, widths) / 2
-        got = first_contacts(ex, ey, np.cos(eh), np.sin(eh), 4.5 / 2, 1.8 / 2, ox, oy, np.cos(oh), np.sin(oh),
-                             lengths / 2, widths / 2, reach)
-        np.testing.assert_array_equal(got, numpy_first_contacts(ex, ey, eh, 4.5, 1.8, ox, oy, oh, lengths, widths, reach))
-        hits += int((got >= 0).sum())
-    assert hits > 100  # the inputs do collide
+    for _ in range(150):
+        ego_line = random_line(rng)
+        s0 = float(rng.uniform(0, ego_line.length))
+        x0, y0 = ego_line.sample([s0])[0]
+        ego = EgoState(x=float(x0), y=float(y0), heading=ego_line.heading_at(s0), speed=float(rng.uniform(0, 15)))
+        path = EgoPath(ego_line, s0, ego.speed, float(rng.normal(0, 0.5)), float(rng.choice([0.0, rng.normal(0, 1)])),
+                       float(rng.normal(0, 1.5)))
+        traffic = random_traffic(rng, int(rng.integers(1, 12)), around=(ego.x, ego.y), spread=float(rng.uniform(5, 40)))
+        lines = [Polyline(np.stack([traffic.x[j] + np.cumsum(rng.normal(1, 3, 8)), traffic.y[j] + np.cumsum(rng.normal(0, 3, 8))], 1))
+                 for j in range(len(traffic))]
+        on_lane = rng.random(len(traffic)) < 0.7
+        cand = _reachable(ego, params, traffic, 4.0)
+        stack = PolylineStack()
+        line_of = np.array([stack.index(lines[j]) if on_lane[j] else -1 for j in cand], dtype=np.int64)
+        paths = {f"lane{j}": (lines[j], np.array([j]), project_points_reference(lines[j], traffic.x[[j]], traffic.y[[j]])[0])
+                 for j in cand if on_lane[j]}
+        got = time_to_collision(ego, params, traffic, 4.0, path, cand, line_of, stack)
+        want = reference_time_to_collision(ego, params, traffic, 4.0, path, paths)
+        assert_same(got, want)
+        hits += int(np.isfinite(got[0]).sum())
+    assert hits > 50  # the inputs do collide
 
 
 def numpy_gap_and_collision(ego: EgoState, params: EgoParams, traffic, gap_range_m: float):
@@ -146,25 +144,39 @@ def test_corridors_equal_the_reference_in_crowds():
     assert found > 50
 
 
-def test_nearest_axis_point_equals_numpy():
+def test_area_occupancy_equals_numpy():
     rng = np.random.default_rng(5)
-    for _ in range(200):
-        n, p = int(rng.integers(1, 8)), int(rng.integers(1, 30))
-        x, y, heading = rng.uniform(-20, 20, n), rng.uniform(-20, 20, n), rng.uniform(-math.pi, math.pi, n)
-        half = rng.uniform(1.5, 6, n)
+    occupied = 0
+    for _ in range(300):
+        n, k, p = int(rng.integers(1, 10)), int(rng.integers(1, 6)), int(rng.integers(1, 30))
+        traffic = random_traffic(rng, n, spread=20.0)
+        idx = np.sort(rng.choice(n, size=min(k, n), replace=False)).astype(np.int64)
+        s = rng.uniform(0, 40, len(idx))
+        foe_in, foe_out = sorted(rng.uniform(5, 35, 2))
         area = rng.uniform(-20, 20, (p + 1, 2))
         area[-1] = area[0]  # a point sampled twice: the first of equals wins, as np.argmin
-        best, where = nearest_axis_point(x, y, np.cos(heading), np.sin(heading), half, area[:, 0].copy(), area[:, 1].copy())
+        area_s = np.sort(rng.uniform(0, 30, p + 1))
+        got = area_occupancy(idx, s, traffic.x, traffic.y, traffic.heading_cos, traffic.heading_sin, traffic.length,
+                             foe_in, foe_out, area_s, area[:, 0].copy(), area[:, 1].copy(), 2.5)
         # JunctionModel.in_area's numpy, as written before the kernel: rear, centre, front at once [3, n, P].
-        along_axis = np.array([-1.0, 0.0, 1.0])[:, None] * half[None, :]
-        px = x[None, :] + along_axis * np.cos(heading)[None, :]
-        py = y[None, :] + along_axis * np.sin(heading)[None, :]
-        d = np.hypot(px[..., None] - area[None, None, :, 0], py[..., None] - area[None, None, :, 1])
-        i = d.argmin(axis=2)
-        d_min = np.take_along_axis(d, i[..., None], axis=2)[..., 0]
-        point = d_min.argmin(axis=0)
-        np.testing.assert_array_equal(best, d_min[point, np.arange(n)])
-        np.testing.assert_array_equal(where, i[point, np.arange(n)])
+        half = traffic.length[idx] / 2
+        on_foe = (s + half >= foe_in) & (s - half <= foe_out)
+        if not on_foe.any():
+            want = on_foe, np.zeros(len(idx))
+        else:
+            heading = traffic.heading[idx]
+            along_axis = np.array([-1.0, 0.0, 1.0])[:, None] * half[None, :]
+            px = traffic.x[idx][None, :] + along_axis * np.cos(heading)[None, :]
+            py = traffic.y[idx][None, :] + along_axis * np.sin(heading)[None, :]
+            d = np.hypot(px[..., None] - area[None, None, :, 0], py[..., None] - area[None, None, :, 1])
+            i = d.argmin(axis=2)
+            d_min = np.take_along_axis(d, i[..., None], axis=2)[..., 0]
+            point = d_min.argmin(axis=0)
+            vehicles = np.arange(len(idx))
+            want = on_foe & (d_min[point, vehicles] <= 2.5), area_s[i[point, vehicles]]
+        assert_same(got, want)
+        occupied += int(got[0].sum())
+    assert occupied > 20
 
 
 @pytest.mark.parametrize("parallel", [False, True])

@@ -87,7 +87,7 @@ class ObservationBuilder(ReferenceObservationBuilder):
         k = 1.0 / raster.resolution
         return lidar_scan(raster.layers, self._beam_cos, self._beam_sin, math.cos(ego.heading), math.sin(ego.heading),
                           self._march, k, (raster.y1 - ego.y) * k, (ego.x - raster.x0) * k, DRIVABLE_BIT,
-                          float(c.lidar_range_m), ego.x, ego.y, t.x, t.y, np.cos(t.heading), np.sin(t.heading),
+                          float(c.lidar_range_m), ego.x, ego.y, t.x, t.y, t.heading_cos, t.heading_sin,
                           t.length, t.width)
 
     def route(self, world: World, s: WorldState) -> np.ndarray:

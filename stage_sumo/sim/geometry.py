@@ -159,3 +159,36 @@ class Polyline:
             cos_half = np.maximum((avg * normals[1:]).sum(axis=1, keepdims=True), 0.3)
             vertex_n[1:-1] = avg / cos_half
         return self.points + distance * vertex_n
+
+
+class PolylineStack:
+    """Many polylines' arrays end to end, so one compiled call can follow vehicles on different lanes
+    (`kernels.collision_course`); a polyline added once keeps its index, and the arrays are rebuilt only
+    when a new one arrives (a lane seen for the first time)."""
+
+    def __init__(self):
+        self._index: dict[int, int] = {}
+        self._lines: list[Polyline] = []
+        self.arrays: tuple[np.ndarray, ...] = ()
+
+    def index(self, line: Polyline) -> int:
+        """The stack position of `line`, added if new."""
+        k = self._index.get(id(line))
+        if k is None or self._lines[k] is not line:
+            k = self._index[id(line)] = len(self._lines)
+            self._lines.append(line)
+            self._pack()
+        return k
+
+    def _pack(self) -> None:
+        lines = self._lines
+        seg_count = np.array([len(line.seg_len) for line in lines], dtype=np.int64)
+        seg_start = np.concatenate([[0], np.cumsum(seg_count)[:-1]]).astype(np.int64)
+        point_start = seg_start + np.arange(len(lines), dtype=np.int64)  # a line has one point more than segments
+        segments = [np.concatenate([line.segment_arrays[i] for line in lines]) for i in (0, 1, 2, 3, 4)]
+        per_segment = [np.concatenate([getattr(line, name) for line in lines]) for name in ("seg_heading", "seg_cos", "seg_sin")]
+        points = [np.concatenate([line.cum_s for line in lines])] + [
+            np.concatenate([line.point_arrays[i] for line in lines]) for i in (0, 1)]
+        self.arrays = (seg_start, seg_count, point_start, *segments, *per_segment, *points)
+        """seg_start, seg_count, point_start [lines]; start_x, start_y, dir_x, dir_y, seg_len, seg_heading, seg_cos,
+        seg_sin [segments]; cum_s, point_x, point_y [points]."""

@@ -24,7 +24,7 @@ from functools import lru_cache
 import numpy as np
 
 from stage_sumo.sim.geometry import Polyline
-from stage_sumo.sim.kernels import nearest_axis_point, on_path
+from stage_sumo.sim.kernels import area_occupancy, on_path
 from stage_sumo.sim.lanes import LanePath, project_points
 from stage_sumo.sim.roadmap import RoadMap
 
@@ -172,21 +172,13 @@ class JunctionModel:
         c = self.conflicts[k]
         if not len(idx):
             return np.zeros(0, dtype=bool), np.zeros(0)
-        half = traffic.length[idx] / 2
-        on_foe = (s + half >= c.foe_in_s) & (s - half <= c.foe_out_s)
-        if not on_foe.any():
-            return on_foe, np.zeros(len(idx))
         if k not in self._area_points:
             area_s = np.arange(c.ego_in_s, c.ego_out_s + SAMPLE_STEP_M, SAMPLE_STEP_M)
             area = self.ego_line.sample(area_s)
             self._area_points[k] = (area_s, np.ascontiguousarray(area[:, 0]), np.ascontiguousarray(area[:, 1]))
-        area_s, area_x, area_y = self._area_points[k]
-        heading = traffic.heading[idx]
-        # Rear, centre and front of each vehicle; the nearest of the three wins (the first on a tie).
-        best, nearest = nearest_axis_point(traffic.x[idx], traffic.y[idx], np.cos(heading), np.sin(heading), half,
-                                           area_x, area_y)
-        where = area_s[nearest]
-        return on_foe & (best <= self.area_reach_m), where
+        return area_occupancy(np.asarray(idx, dtype=np.int64), np.asarray(s, dtype=np.float64), traffic.x, traffic.y,
+                              traffic.heading_cos, traffic.heading_sin, traffic.length, c.foe_in_s, c.foe_out_s,
+                              *self._area_points[k], self.area_reach_m)
 
     def signal_state(self, state_of) -> str:
         """The ego movement's signal state now ('' unsignalised); `state_of(tls_id, link_index) -> str`."""

@@ -76,30 +76,6 @@ def boxes_touch(a, b) -> bool:
 
 
 @compiled()
-def first_contacts(ex, ey, ec, es, ego_half_length, ego_half_width,
-                   ox, oy, oc, os, half_length, half_width, reach):
-    """Per vehicle, the first time index at which its box touches the ego's (-1: never).
-
-    ex, ey, ec, es [T]: the ego's centre and cos/sin of its heading at each time; ox, oy, oc, os [T, N]:
-    the vehicles'; half_length, half_width, reach [N]: their half sizes and the centre distance within
-    which a box test is worth doing (`safety.time_to_collision`: the half diagonals' sum).
-    """
-    n_t, n = ox.shape
-    first = np.full(n, -1, dtype=np.int64)
-    ego = np.empty((4, 2))
-    other = np.empty((4, 2))
-    for j in range(n):
-        for t in range(n_t):
-            if np.hypot(ox[t, j] - ex[t], oy[t, j] - ey[t]) <= reach[j]:
-                _corners(ex[t], ey[t], ec[t], es[t], ego_half_length, ego_half_width, ego)
-                _corners(ox[t, j], oy[t, j], oc[t, j], os[t, j], half_length[j], half_width[j], other)
-                if boxes_touch(ego, other):
-                    first[j] = t
-                    break
-    return first
-
-
-@compiled()
 def project_onto_polyline(x, y, start_x, start_y, dir_x, dir_y, seg_len, cum_s, seg_heading):
     """`lanes.project_points_reference` point by point: (s, lateral, direction, distance) [N] of each point's
     nearest foot on the polyline (segments from (start_x, start_y) along (dir_x, dir_y), `seg_len` long;
@@ -166,20 +142,6 @@ def along_into(ox, oy, oh, oc, os, cols, s0, speed, times, cum_s, point_x, point
 
 
 @compiled()
-def straight_on_into(ox, oy, oh, oc, os, cols, x, y, heading, cos_h, sin_h, speed, times):
-    """Vehicles off every lane keep their heading (`safety._ctrv` at zero turn rate): columns `cols` of ox, oy,
-    oh, oc, os [T, N] from their position, heading, numpy's cos / sin of it and speed [len(cols)]."""
-    for t in range(len(times)):
-        for k in range(len(cols)):
-            j = cols[k]
-            ox[t, j] = x[k] + speed[k] * times[t] * cos_h[k]
-            oy[t, j] = y[k] + speed[k] * times[t] * sin_h[k]
-            oh[t, j] = heading[k]
-            oc[t, j] = cos_h[k]
-            os[t, j] = sin_h[k]
-
-
-@compiled()
 def ego_in_corridors(ego_x, ego_y, ego_cos, ego_sin, ego_half_length, ego_half_width, ego_reach,
                      x, y, cos_h, sin_h, math_cos, math_sin, length, width, speed,
                      min_lookahead_m, lookahead_s, margin_m):
@@ -222,25 +184,39 @@ def ego_in_corridors(ego_x, ego_y, ego_cos, ego_sin, ego_half_length, ego_half_w
 
 
 @compiled()
-def nearest_axis_point(x, y, cos_h, sin_h, half_length, area_x, area_y):
-    """Per vehicle: the smallest distance from its rear, centre or front (in that order; the first wins a tie)
-    to the sampled points (area_x, area_y) [P] and the index of that point (`JunctionModel.in_area`)."""
-    n, n_p = len(x), len(area_x)
-    best = np.full(n, np.inf)
-    where = np.zeros(n, dtype=np.int64)
-    for j in range(n):
-        for along in (-1.0, 0.0, 1.0):
-            a = along * half_length[j]
+def area_occupancy(idx, s, x, y, cos_h, sin_h, length, foe_in_s, foe_out_s, area_s, area_x, area_y, reach_m):
+    """`JunctionModel.in_area` for the located vehicles idx [K] at arc lengths s [K] of the foe path: which
+    occupy the conflict area (on the foe path within [foe_in_s, foe_out_s] and with their rear, centre or
+    front within reach_m of the ego path's sampled points) and the arc length of the nearest sampled point
+    (zeros if none is on the foe path's interval). cos_h / sin_h: numpy's, of every vehicle's heading."""
+    n, n_p = len(idx), len(area_x)
+    inside = np.zeros(n, dtype=np.bool_)
+    where = np.zeros(n)
+    any_on = False
+    for i in range(n):
+        half = length[idx[i]] / 2
+        inside[i] = s[i] + half >= foe_in_s and s[i] - half <= foe_out_s
+        any_on = any_on or inside[i]
+    if not any_on:
+        return inside, where
+    for i in range(n):
+        j = idx[i]
+        half = length[j] / 2
+        best, best_p = np.inf, 0
+        for along in (-1.0, 0.0, 1.0):  # rear, centre, front; the first wins a tie
+            a = along * half
             px = x[j] + a * cos_h[j]
             py = y[j] + a * sin_h[j]
-            d_min, i_min = np.inf, 0
+            d_min, p_min = np.inf, 0
             for p in range(n_p):
                 d = np.hypot(px - area_x[p], py - area_y[p])
                 if d < d_min:
-                    d_min, i_min = d, p
-            if d_min < best[j]:
-                best[j], where[j] = d_min, i_min
-    return best, where
+                    d_min, p_min = d, p
+            if d_min < best:
+                best, best_p = d_min, p_min
+        where[i] = area_s[best_p]
+        inside[i] = inside[i] and best <= reach_m
+    return inside, where
 
 
 @compiled()
@@ -348,3 +324,67 @@ def opposing_segment(x, y, heading, max_angle_rad, start_x, start_y, dir_x, dir_
             if not internal[i] and dist < best:
                 best, best_i, best_angle = dist, i, angle
     return best_i, best_angle
+
+
+@compiled()
+def collision_course(times, ex, ey, ec, es, ego_half_length, ego_half_width, ego_reach, ego_speed, ego_cos, ego_sin,
+                     x, y, cos_h, sin_h, speed, length, width, cand, line_of,
+                     seg_start, seg_count, point_start, start_x, start_y, dir_x, dir_y, seg_len, seg_heading, seg_cos,
+                     seg_sin, cum_s, point_x, point_y):
+    """`safety.time_to_collision` for the candidates `cand` in one pass: (TTC [N] s, inf if none; DRAC [N]).
+
+    The ego is at (ex, ey) with numpy's cos / sin (ec, es) of its heading at each of `times` [T]. Candidate
+    cand[k] follows stacked polyline line_of[k] (`geometry.PolylineStack.arrays`) from its projection onto it
+    at its speed, straight on past its end (as `along_into`), or keeps its heading where line_of[k] < 0
+    (`safety._ctrv` at zero turn rate); its box is tested against the ego's at each time within touching distance
+    (the half diagonals' sum), the first contact being its TTC. DRAC for a TTC > 0: the relative speed (numpy's cos /
+    sin of the vehicles' headings, math's of the ego's, ego_cos / ego_sin) over twice the TTC.
+    """
+    n, n_t = len(x), len(times)
+    ttc = np.full(n, np.inf)
+    drac = np.zeros(n)
+    ox, oy, oc, os = np.empty(n_t), np.empty(n_t), np.empty(n_t), np.empty(n_t)
+    one_x, one_y = np.empty(1), np.empty(1)
+    ego = np.empty((4, 2))
+    other = np.empty((4, 2))
+    for k in range(len(cand)):
+        j = cand[k]
+        line = line_of[k]
+        if line >= 0:
+            s_lo, s_n, p_lo = seg_start[line], seg_count[line], point_start[line]
+            cs = cum_s[p_lo:p_lo + s_n + 1]
+            px, py = point_x[p_lo:p_lo + s_n + 1], point_y[p_lo:p_lo + s_n + 1]
+            one_x[0], one_y[0] = x[j], y[j]
+            s0 = project_onto_polyline(one_x, one_y, start_x[s_lo:s_lo + s_n], start_y[s_lo:s_lo + s_n],
+                                       dir_x[s_lo:s_lo + s_n], dir_y[s_lo:s_lo + s_n], seg_len[s_lo:s_lo + s_n],
+                                       cs, seg_heading[s_lo:s_lo + s_n])[0][0]
+            length_line = cs[s_n]
+            for t in range(n_t):
+                s = s0 + speed[j] * times[t]
+                inside = min(s, length_line)
+                seg = min(max(np.searchsorted(cs, inside, side="right") - 1, 0), s_n - 1)
+                beyond = s - inside
+                ox[t] = interp_one(inside, cs, px) + beyond * seg_cos[s_lo + seg]
+                oy[t] = interp_one(inside, cs, py) + beyond * seg_sin[s_lo + seg]
+                oc[t] = seg_cos[s_lo + seg]
+                os[t] = seg_sin[s_lo + seg]
+        else:
+            for t in range(n_t):
+                ox[t] = x[j] + speed[j] * times[t] * cos_h[j]
+                oy[t] = y[j] + speed[j] * times[t] * sin_h[j]
+                oc[t] = cos_h[j]
+                os[t] = sin_h[j]
+        reach = ego_reach + np.hypot(length[j], width[j]) / 2
+        for t in range(n_t):
+            if np.hypot(ox[t] - ex[t], oy[t] - ey[t]) <= reach:
+                _corners(ex[t], ey[t], ec[t], es[t], ego_half_length, ego_half_width, ego)
+                _corners(ox[t], oy[t], oc[t], os[t], length[j] / 2, width[j] / 2, other)
+                if boxes_touch(ego, other):
+                    ttc[j] = times[t]
+                    break
+    for j in range(n):
+        if np.isfinite(ttc[j]) and ttc[j] > 0:
+            vx = speed[j] * cos_h[j] - ego_speed * ego_cos
+            vy = speed[j] * sin_h[j] - ego_speed * ego_sin
+            drac[j] = np.hypot(vx, vy) / (2.0 * ttc[j])
+    return ttc, drac

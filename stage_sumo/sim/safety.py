@@ -37,10 +37,10 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from stage_sumo.sim.ego import EgoParams, EgoState
-from stage_sumo.sim.geometry import Polyline, wrap_angle
+from stage_sumo.sim.geometry import Polyline, PolylineStack, wrap_angle
 from stage_sumo.sim.junction import JunctionAhead, JunctionModel
-from stage_sumo.sim.kernels import along_into, ego_in_corridors, first_contacts, straight_on_into
-from stage_sumo.sim.lanes import LanePath, project_points
+from stage_sumo.sim.kernels import along_into, collision_course, ego_in_corridors
+from stage_sumo.sim.lanes import LanePath
 from stage_sumo.sim.roadmap import Lane, RoadMap
 from stage_sumo.sim.scenario import SafetySpec
 from stage_sumo.sim.signals import RED_STATES, SignalStep
@@ -159,6 +159,8 @@ class SafetyMonitor:
         right of way at a signalised junction depends on the signals' states (`JunctionModel.yields_to`)."""
         self._movements = self._route_movements()
         self._lane_lines: dict = {}
+        self._line_stack = PolylineStack()
+        """The lane polylines `_lane_line` made, stacked for the compiled TTC (`_lane_path_index`)."""
         self.reset()
 
     def _route_movements(self) -> dict[str, list[_Movement]]:
@@ -328,27 +330,20 @@ class SafetyMonitor:
         if len(traffic) == 0:
             return time_to_collision(ego, self.params, traffic, horizon_s, ego_path)
         cand = _reachable(ego, self.params, traffic, horizon_s)
-        return time_to_collision(ego, self.params, traffic, horizon_s, ego_path, self._lane_paths(traffic, cand), cand)
+        return time_to_collision(ego, self.params, traffic, horizon_s, ego_path, cand, self._lane_path_index(traffic, cand),
+                                 self._line_stack)
 
-    def _lane_paths(self, traffic, cand: np.ndarray) -> dict:
-        """Polyline of the lane ahead -> (vehicle positions on it, their arc lengths), for the candidates `cand`.
+    def _lane_path_index(self, traffic, cand: np.ndarray) -> np.ndarray:
+        """Per candidate in `cand`: the `_line_stack` index of the polyline it follows, -1 for none.
 
         The lane is SUMO's own. On an internal lane the way on is known (the internal chain into
         one outgoing lane); on a normal lane it is that lane (which way it turns next is unknown,
-        so straight on).
+        so straight on); off every lane of the map, straight on.
         """
-        groups: dict[str, list[int]] = {}
         lanes, lane_ids = self.roadmap.lanes, traffic.lane_ids
-        for j in cand.tolist():
-            lane_id = lane_ids[j]
-            if lane_id in lanes:
-                groups.setdefault(lane_id, []).append(j)
-        out = {}
-        for lane_id, idx in groups.items():
-            line = self._lane_line(lane_id)
-            idx = np.asarray(idx)
-            out[lane_id] = (line, idx, project_points(line, traffic.x[idx], traffic.y[idx])[0])
-        return out
+        stack = self._line_stack
+        return np.array([stack.index(self._lane_line(lane_ids[j])) if lane_ids[j] in lanes else -1 for j in cand.tolist()],
+                        dtype=np.int64)
 
     def _in_corridor(self, ego: EgoState, traffic) -> np.ndarray:
         return _ego_in_corridor(ego, self.params, traffic)
@@ -525,62 +520,43 @@ class EgoPath:
 
 
 def time_to_collision(ego: EgoState, params: EgoParams, traffic, horizon_s: float,
-                      ego_path: EgoPath | None = None, paths: dict | None = None,
-                      cand: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+                      ego_path: EgoPath | None = None, cand: np.ndarray | None = None,
+                      line_of: np.ndarray | None = None, lines: PolylineStack | None = None) -> tuple[np.ndarray, np.ndarray]:
     """Per vehicle: TTC (s, +inf if no contact within the horizon) and DRAC (m/s², 0 without a TTC).
 
-    Everyone keeps its speed on its current path. A vehicle follows its lane (`paths`: lane ->
-    (polyline, positions, arc lengths), straight on past the lane's end); one without (off any
-    lane) keeps its heading. The ego follows `ego_path` (its lane, or its junction movement;
-    `SafetyMonitor._ego_path`); without one (off every lane) it keeps its heading and yaw rate.
-    The boxes are tested every `TTC_STEP_S`; vehicles that cannot meet the ego within the
-    horizon even head-on are skipped first (`cand`: those that can, if already known), and
-    only the pairs whose centres come within touching distance get a box test.
+    Everyone keeps its speed on its current path. A vehicle follows its lane (`line_of`: per
+    candidate, the index in `lines` of its lane's polyline, -1 off any lane; straight on past the
+    lane's end); one without keeps its heading. The ego follows `ego_path` (its lane, or its
+    junction movement; `SafetyMonitor._ego_path`); without one (off every lane) it keeps its heading
+    and yaw rate. The boxes are tested every `TTC_STEP_S`; vehicles that cannot meet the ego within the
+    horizon even head-on are skipped first (`cand`: those that can, if already known), and only the
+    times at which the centres come within touching distance get a box test (`kernels.collision_course`;
+    `safety_reference.time_to_collision` is the numpy definition).
     """
     n = len(traffic)
-    ttc = np.full(n, math.inf)
-    drac = np.zeros(n)
     if n == 0:
-        return ttc, drac
+        return np.full(0, math.inf), np.zeros(0)
     if cand is None:
         cand = _reachable(ego, params, traffic, horizon_s)
     if not len(cand):
-        return ttc, drac
-    reach = (math.hypot(params.length_m, params.width_m) / 2 + np.hypot(traffic.length[cand], traffic.width[cand]) / 2)
+        return np.full(n, math.inf), np.zeros(n)
+    if line_of is None:
+        line_of, lines = np.full(len(cand), -1, dtype=np.int64), PolylineStack()
     times = _ttc_times(horizon_s)
     if ego_path is not None:
         ex, ey, eh = ego_path.poses(times)
     else:
         ex, ey, eh = _ctrv(ego.x, ego.y, ego.heading, ego.speed, ego.yaw_rate, times)   # [T]
-    # Every candidate's pose [T, C] (centre, cos and sin of its heading), written column by column.
-    shape = (len(times), len(cand))
-    ox, oy, oh, oc, os = (np.empty(shape) for _ in range(5))
-    off_lane = np.ones(len(cand), dtype=bool)
-    if paths:
-        column = np.full(n, -1)
-        column[cand] = np.arange(len(cand))
-        for line, idx, s0 in paths.values():
-            cols = column[idx]
-            along_into(ox, oy, oh, oc, os, cols, s0, traffic.speed[idx], times, line.cum_s, *line.point_arrays,
-                       line.seg_heading, line.seg_cos, line.seg_sin)
-            off_lane[cols] = False
-    if off_lane.any():  # off every lane: straight on
-        cols = np.flatnonzero(off_lane)
-        j = cand[cols]
-        heading = traffic.heading[j]
-        straight_on_into(ox, oy, oh, oc, os, cols, traffic.x[j], traffic.y[j], heading, np.cos(heading),
-                         np.sin(heading), traffic.speed[j], times)
-    # The box tests, each vehicle up to its first contact (`kernels.first_contacts`: numpy's own cos/sin).
-    first = first_contacts(ex, ey, np.cos(eh), np.sin(eh), params.length_m / 2, params.width_m / 2,
-                           ox, oy, oc, os, traffic.length[cand] / 2, traffic.width[cand] / 2, reach)
-    hit = first >= 0
-    ttc[cand[hit]] = times[first[hit]]
-    finite = np.isfinite(ttc) & (ttc > 0)
-    if finite.any():
-        vx = traffic.speed * np.cos(traffic.heading) - ego.speed * math.cos(ego.heading)
-        vy = traffic.speed * np.sin(traffic.heading) - ego.speed * math.sin(ego.heading)
-        drac[finite] = np.hypot(vx, vy)[finite] / (2.0 * ttc[finite])
-    return ttc, drac
+    stacked = lines.arrays if lines.arrays else _NO_LINES
+    return collision_course(times, np.ascontiguousarray(ex), np.ascontiguousarray(ey), np.cos(eh), np.sin(eh),
+                            params.length_m / 2, params.width_m / 2, math.hypot(params.length_m, params.width_m) / 2,
+                            ego.speed, math.cos(ego.heading), math.sin(ego.heading), traffic.x, traffic.y,
+                            traffic.heading_cos, traffic.heading_sin, traffic.speed, traffic.length,
+                            traffic.width, cand, line_of, *stacked)
+
+
+_NO_LINES = (np.zeros(0, dtype=np.int64),) * 3 + (np.zeros(0),) * 11
+"""`PolylineStack.arrays` of an empty stack (every candidate off lane)."""
 
 
 _TIMES: dict[float, np.ndarray] = {}
@@ -632,7 +608,7 @@ def _ego_in_corridor(ego: EgoState, params: EgoParams, traffic) -> np.ndarray:
     ego_heading = np.array([ego.heading])
     return ego_in_corridors(ego.x, ego.y, float(np.cos(ego_heading)[0]), float(np.sin(ego_heading)[0]),
                             params.length_m / 2, params.width_m / 2, math.hypot(params.length_m, params.width_m) / 2,
-                            traffic.x, traffic.y, np.cos(traffic.heading), np.sin(traffic.heading),
+                            traffic.x, traffic.y, traffic.heading_cos, traffic.heading_sin,
                             np.array([math.cos(h) for h in heading]), np.array([math.sin(h) for h in heading]),
                             traffic.length, traffic.width, traffic.speed,
                             PATH_MIN_LOOKAHEAD_M, PATH_LOOKAHEAD_S, PATH_MARGIN_M)

@@ -123,6 +123,16 @@ class TrafficSnapshot:
         """Vehicle id -> position in the arrays (the history lookups need it every step)."""
         return {vid: i for i, vid in enumerate(self.ids)}
 
+    @cached_property
+    def heading_cos(self) -> np.ndarray:
+        """numpy's cos of the headings, made once per snapshot (every compiled measure reads it)."""
+        return np.cos(self.heading)
+
+    @cached_property
+    def heading_sin(self) -> np.ndarray:
+        """numpy's sin of the headings, made once per snapshot."""
+        return np.sin(self.heading)
+
 
 @dataclass
 class WorldState:
@@ -481,6 +491,6 @@ class World:
         gap, contact = gap_and_contact(ego.x, ego.y, math.cos(ego.heading), math.sin(ego.heading),
                                        float(np.cos(heading)[0]), float(np.sin(heading)[0]), p.length_m / 2,
                                        p.width_m / 2, p.length_m, self.config.gap_range_m, traffic.x, traffic.y,
-                                       np.cos(traffic.heading), np.sin(traffic.heading), traffic.length, traffic.width)
+                                       traffic.heading_cos, traffic.heading_sin, traffic.length, traffic.width)
         collided = traffic.ids[contact] if contact >= 0 else None
         return gap, collided
