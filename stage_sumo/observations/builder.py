@@ -42,7 +42,6 @@ class ObservationBuilder(ReferenceObservationBuilder):
         self._fwd_rows = np.ascontiguousarray(self._bev_fwd[:, 0])  # fwd depends on the row only
         self._left_cols = np.ascontiguousarray(self._bev_left[0, :])  # left on the column only
         self._route_offsets = self.config.route_spacing_m * np.arange(1, self.config.route_points + 1)
-        self._rows_cache: dict[int, tuple] = {}
 
     # -- pieces -------------------------------------------------------------
     def bev(self, world: World, s: WorldState) -> np.ndarray:
@@ -97,23 +96,6 @@ class ObservationBuilder(ReferenceObservationBuilder):
         return route_points(rm.start_s + s.progress_m, self._route_offsets, line.cum_s, *line.point_arrays, ego.x,
                             ego.y, math.cos(ego.heading), math.sin(ego.heading))
 
-    def _snapshot_rows(self, past: list[WorldState]) -> list[list[tuple]]:
-        """(x, y, heading, speed) per vehicle of each past snapshot, as Python floats, converted once.
-
-        The cache holds the snapshots themselves (so their ids stay unique) and only those of `past`.
-        """
-        cache = self._rows_cache
-        fresh = {}
-        for ps in past:
-            key = id(ps.traffic)
-            hit = cache.get(key)
-            if hit is None or hit[0] is not ps.traffic:
-                t = ps.traffic
-                hit = (t, list(zip(t.x.tolist(), t.y.tolist(), t.heading.tolist(), t.speed.tolist())))
-            fresh[key] = hit
-        self._rows_cache = fresh
-        return [fresh[id(ps.traffic)][1] for ps in past]
-
     def history(self, world: World, s: WorldState) -> np.ndarray:
         c = self.config
         steps = c.history_steps
@@ -134,14 +116,14 @@ class ObservationBuilder(ReferenceObservationBuilder):
         for p in past:
             values += (p.ego.x, p.ego.y, p.ego.heading, p.ego.speed)
         if chosen:
-            rows = self._snapshot_rows(past)
-            for e, vid in enumerate(chosen, start=1):
-                base = e * steps + offset
-                for k, ps in enumerate(past):
-                    j = ps.traffic.index.get(vid)
+            bases = [e * steps + offset for e in range(1, len(chosen) + 1)]
+            for k, ps in enumerate(past):
+                index, rows = ps.traffic.index, ps.traffic.motion_rows
+                for base, vid in zip(bases, chosen):
+                    j = index.get(vid)
                     if j is not None:
                         cells.append(base + k)
-                        values += rows[k][j]
+                        values += rows[j]
         out = np.zeros(((1 + c.history_vehicles) * steps, 4), dtype=np.float32)
         if not values:
             return out.reshape(1 + c.history_vehicles, steps, 4)

@@ -124,6 +124,12 @@ class TrafficSnapshot:
         return {vid: i for i, vid in enumerate(self.ids)}
 
     @cached_property
+    def motion_rows(self) -> list[tuple[float, float, float, float]]:
+        """(x, y, heading, speed) per vehicle as Python floats, converted once per snapshot (the observation
+        history reads each past snapshot's rows for ten steps)."""
+        return list(zip(self.x.tolist(), self.y.tolist(), self.heading.tolist(), self.speed.tolist()))
+
+    @cached_property
     def heading_cos(self) -> np.ndarray:
         """numpy's cos of the headings, made once per snapshot (every compiled measure reads it)."""
         return np.cos(self.heading)
