@@ -399,7 +399,7 @@ class SafetyMonitor:
             front, rear = self._s + half, self._s - half
             jm = movement.model
             for c in jm.conflicts:
-                idx, s = located.get(c.foe, (np.zeros(0, dtype=int), np.zeros(0)))
+                idx, s = located.get(c.foe, _NOBODY_LOCATED)
                 if not len(idx):
                     continue
                 if yields[c.foe]:
@@ -437,9 +437,9 @@ class SafetyMonitor:
         for k, c in enumerate(jm.conflicts):
             state = self._zone_state.setdefault((key_base, k), [False, False, None])  # ego in, foe in, foe left
             ego_in = front >= c.ego_in_s and rear <= c.ego_out_s
-            idx, s = located.get(c.foe, (np.zeros(0, dtype=int), np.zeros(0)))
+            idx, s = located.get(c.foe, _NOBODY_LOCATED)
             inside, where = self._in_area(jm, k, traffic, idx, s)
-            foe_in = bool(np.any(inside))
+            foe_in = bool(inside.any())
             was_ego, was_foe, foe_left = state
             if ego_in and not was_ego and not foe_in and foe_left is not None:
                 pet = _min_nan(pet, t - foe_left)
@@ -486,6 +486,10 @@ class SafetyMonitor:
             "red_lights": int(tl.red_lights),
             "safety_events": [e.as_dict() for e in tl.events],
         }
+
+
+_NOBODY_LOCATED = (np.zeros(0, dtype=np.int64), np.zeros(0))
+"""`JunctionModel.locate`'s entry for a foe path nobody is on (shared: empty, so nothing ever writes to it)."""
 
 
 GAP_CAP_S = 30.0
