@@ -10,6 +10,7 @@ from __future__ import annotations
 import bisect
 import math
 from dataclasses import dataclass
+from functools import cached_property
 
 import numpy as np
 
@@ -42,6 +43,13 @@ def to_ego_frame(points: np.ndarray, x: float, y: float, heading: float) -> np.n
 
 _CORNER_SIGNS = np.array([[1.0, 1.0], [-1.0, 1.0], [-1.0, -1.0], [1.0, -1.0]])
 """Corner (length, width) signs, counter-clockwise from front-left."""
+
+
+def numpy_cos_sin(angle: float) -> tuple[float, float]:
+    """numpy's cos and sin of one angle, as `box_corners` computes them for a box's heading (a compiled test
+    against boxes made here must use the same bits; Python's math may differ in the last one)."""
+    a = np.array([angle], dtype=np.float64)
+    return float(np.cos(a)[0]), float(np.sin(a)[0])
 
 
 def box_corners(x, y, heading, length, width) -> np.ndarray:
@@ -113,14 +121,29 @@ class Polyline:
         self.length = float(self.cum_s[-1])
         self._cum_s_list = self.cum_s.tolist()  # scalar queries: bisect on a list beats numpy's call overhead
         self._seg_heading_list = self.seg_heading.tolist()
-        self.seg_cos, self.seg_sin = np.cos(self.seg_heading), np.sin(self.seg_heading)
-        self.point_arrays = (np.ascontiguousarray(self.points[:, 0]), np.ascontiguousarray(self.points[:, 1]))
-        self.segment_arrays = tuple(np.ascontiguousarray(a) for a in (
+
+    # The compiled kernels' arguments (`sim.kernels`), made on first use: most polylines never meet a kernel.
+    @cached_property
+    def segment_arrays(self) -> tuple[np.ndarray, ...]:
+        """Segment starts (x, y), directions (x, y), lengths, arc lengths and headings as contiguous arrays."""
+        return tuple(np.ascontiguousarray(a) for a in (
             self.points[:-1, 0], self.points[:-1, 1], self.seg_dir[:, 0], self.seg_dir[:, 1], self.seg_len,
             self.cum_s, self.seg_heading))
-        """Segment starts (x, y), directions (x, y), lengths, arc lengths and headings as contiguous arrays:
-        the arguments of the compiled projections (`sim.kernels`); `point_arrays` the vertices' x and y,
-        `seg_cos` / `seg_sin` numpy's cos / sin of the segment headings (the compiled `safety._along`)."""
+
+    @cached_property
+    def point_arrays(self) -> tuple[np.ndarray, np.ndarray]:
+        """The vertices' x and y as contiguous arrays."""
+        return np.ascontiguousarray(self.points[:, 0]), np.ascontiguousarray(self.points[:, 1])
+
+    @cached_property
+    def seg_cos(self) -> np.ndarray:
+        """numpy's cos of the segment headings (the compiled `safety._along`)."""
+        return np.cos(self.seg_heading)
+
+    @cached_property
+    def seg_sin(self) -> np.ndarray:
+        """numpy's sin of the segment headings."""
+        return np.sin(self.seg_heading)
 
     def project(self, x: float, y: float, s_min: float = -np.inf, s_max: float = np.inf) -> Projection:
         """Closest point on the polyline, optionally only among segments overlapping [s_min, s_max] (all of
@@ -169,7 +192,9 @@ class PolylineStack:
     def __init__(self):
         self._index: dict[int, int] = {}
         self._lines: list[Polyline] = []
-        self.arrays: tuple[np.ndarray, ...] = ()
+        self.arrays: tuple[np.ndarray, ...] = (np.zeros(0, dtype=np.int64),) * 3 + (np.zeros(0),) * 11
+        """seg_start, seg_count, point_start [lines]; start_x, start_y, dir_x, dir_y, seg_len, seg_heading, seg_cos,
+        seg_sin [segments]; cum_s, point_x, point_y [points] (empty while no line is stacked)."""
 
     def index(self, line: Polyline) -> int:
         """The stack position of `line`, added if new."""
@@ -190,5 +215,3 @@ class PolylineStack:
         points = [np.concatenate([line.cum_s for line in lines])] + [
             np.concatenate([line.point_arrays[i] for line in lines]) for i in (0, 1)]
         self.arrays = (seg_start, seg_count, point_start, *segments, *per_segment, *points)
-        """seg_start, seg_count, point_start [lines]; start_x, start_y, dir_x, dir_y, seg_len, seg_heading, seg_cos,
-        seg_sin [segments]; cum_s, point_x, point_y [points]."""

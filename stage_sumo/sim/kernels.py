@@ -120,25 +120,28 @@ def interp_one(v, xp, fp):
     return out
 
 
+@compiled(inline="always")
+def _along_pose(s, cum_s, point_x, point_y, seg_cos, seg_sin):
+    """The point at arc length s of a polyline, straight on past its end, and its segment's index
+    (`safety_reference.along`'s definition, one value)."""
+    inside = min(s, cum_s[len(cum_s) - 1])
+    seg = min(max(np.searchsorted(cum_s, inside, side="right") - 1, 0), len(seg_cos) - 1)
+    beyond = s - inside
+    return (interp_one(inside, cum_s, point_x) + beyond * seg_cos[seg],
+            interp_one(inside, cum_s, point_y) + beyond * seg_sin[seg], seg)
+
+
 @compiled()
-def along_into(ox, oy, oh, oc, os, cols, s0, speed, times, cum_s, point_x, point_y, seg_heading, seg_cos, seg_sin):
-    """Poses along a polyline from arc lengths s0 [K] at constant speeds [K], straight on past its end
-    (`safety_reference.along`'s definition), written into the columns `cols` of ox, oy, oh [T, N] (centre,
-    heading) and oc, os (numpy's cos / sin of the segment headings, `seg_cos` / `seg_sin`)."""
-    length = cum_s[len(cum_s) - 1]
-    n_seg = len(seg_heading)
-    for t in range(len(times)):
-        for k in range(len(cols)):
-            j = cols[k]
-            s = s0[k] + speed[k] * times[t]
-            inside = min(s, length)
-            seg = min(max(np.searchsorted(cum_s, inside, side="right") - 1, 0), n_seg - 1)
-            beyond = s - inside
-            ox[t, j] = interp_one(inside, cum_s, point_x) + beyond * seg_cos[seg]
-            oy[t, j] = interp_one(inside, cum_s, point_y) + beyond * seg_sin[seg]
-            oh[t, j] = seg_heading[seg]
-            oc[t, j] = seg_cos[seg]
-            os[t, j] = seg_sin[seg]
+def poses_along(s0, speed, times, cum_s, point_x, point_y, seg_heading, seg_cos, seg_sin):
+    """Poses (x, y, heading) [T, N] along a polyline from arc lengths s0 [N] at constant speeds [N], straight on
+    past its end; seg_cos / seg_sin: numpy's cos / sin of `seg_heading`."""
+    n_t, n = len(times), len(s0)
+    x, y, h = np.empty((n_t, n)), np.empty((n_t, n)), np.empty((n_t, n))
+    for t in range(n_t):
+        for j in range(n):
+            x[t, j], y[t, j], seg = _along_pose(s0[j] + speed[j] * times[t], cum_s, point_x, point_y, seg_cos, seg_sin)
+            h[t, j] = seg_heading[seg]
+    return x, y, h
 
 
 @compiled()
@@ -335,7 +338,7 @@ def collision_course(times, ex, ey, ec, es, ego_half_length, ego_half_width, ego
 
     The ego is at (ex, ey) with numpy's cos / sin (ec, es) of its heading at each of `times` [T]. Candidate
     cand[k] follows stacked polyline line_of[k] (`geometry.PolylineStack.arrays`) from its projection onto it
-    at its speed, straight on past its end (as `along_into`), or keeps its heading where line_of[k] < 0
+    at its speed, straight on past its end (`_along_pose`), or keeps its heading where line_of[k] < 0
     (`safety._ctrv` at zero turn rate); its box is tested against the ego's at each time within touching distance
     (the half diagonals' sum), the first contact being its TTC. DRAC for a TTC > 0: the relative speed (numpy's cos /
     sin of the vehicles' headings, math's of the ego's, ego_cos / ego_sin) over twice the TTC.
@@ -358,16 +361,11 @@ def collision_course(times, ex, ey, ec, es, ego_half_length, ego_half_width, ego
             s0 = project_onto_polyline(one_x, one_y, start_x[s_lo:s_lo + s_n], start_y[s_lo:s_lo + s_n],
                                        dir_x[s_lo:s_lo + s_n], dir_y[s_lo:s_lo + s_n], seg_len[s_lo:s_lo + s_n],
                                        cs, seg_heading[s_lo:s_lo + s_n])[0][0]
-            length_line = cs[s_n]
+            line_cos, line_sin = seg_cos[s_lo:s_lo + s_n], seg_sin[s_lo:s_lo + s_n]
             for t in range(n_t):
-                s = s0 + speed[j] * times[t]
-                inside = min(s, length_line)
-                seg = min(max(np.searchsorted(cs, inside, side="right") - 1, 0), s_n - 1)
-                beyond = s - inside
-                ox[t] = interp_one(inside, cs, px) + beyond * seg_cos[s_lo + seg]
-                oy[t] = interp_one(inside, cs, py) + beyond * seg_sin[s_lo + seg]
-                oc[t] = seg_cos[s_lo + seg]
-                os[t] = seg_sin[s_lo + seg]
+                ox[t], oy[t], seg = _along_pose(s0 + speed[j] * times[t], cs, px, py, line_cos, line_sin)
+                oc[t] = line_cos[seg]
+                os[t] = line_sin[seg]
         else:
             for t in range(n_t):
                 ox[t] = x[j] + speed[j] * times[t] * cos_h[j]

@@ -37,9 +37,9 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from stage_sumo.sim.ego import EgoParams, EgoState
-from stage_sumo.sim.geometry import Polyline, PolylineStack, wrap_angle
+from stage_sumo.sim.geometry import Polyline, PolylineStack, numpy_cos_sin, wrap_angle
 from stage_sumo.sim.junction import JunctionAhead, JunctionModel
-from stage_sumo.sim.kernels import along_into, collision_course, ego_in_corridors
+from stage_sumo.sim.kernels import collision_course, ego_in_corridors, poses_along
 from stage_sumo.sim.lanes import LanePath
 from stage_sumo.sim.roadmap import Lane, RoadMap
 from stage_sumo.sim.scenario import SafetySpec
@@ -551,16 +551,11 @@ def time_to_collision(ego: EgoState, params: EgoParams, traffic, horizon_s: floa
         ex, ey, eh = ego_path.poses(times)
     else:
         ex, ey, eh = _ctrv(ego.x, ego.y, ego.heading, ego.speed, ego.yaw_rate, times)   # [T]
-    stacked = lines.arrays if lines.arrays else _NO_LINES
     return collision_course(times, np.ascontiguousarray(ex), np.ascontiguousarray(ey), np.cos(eh), np.sin(eh),
                             params.length_m / 2, params.width_m / 2, math.hypot(params.length_m, params.width_m) / 2,
                             ego.speed, math.cos(ego.heading), math.sin(ego.heading), traffic.x, traffic.y,
                             traffic.heading_cos, traffic.heading_sin, traffic.speed, traffic.length,
-                            traffic.width, cand, line_of, *stacked)
-
-
-_NO_LINES = (np.zeros(0, dtype=np.int64),) * 3 + (np.zeros(0),) * 11
-"""`PolylineStack.arrays` of an empty stack (every candidate off lane)."""
+                            traffic.width, cand, line_of, *lines.arrays)
 
 
 _TIMES: dict[float, np.ndarray] = {}
@@ -584,12 +579,9 @@ def _reachable(ego: EgoState, params: EgoParams, traffic, horizon_s: float) -> n
 
 def _along(line, s0: np.ndarray, speed: np.ndarray, times: np.ndarray):
     """Poses [T, N] along a polyline from arc lengths s0 [N] at constant speeds [N], straight on past its end
-    (compiled: `kernels.along_into`; `safety_reference.along` is the numpy definition)."""
-    shape = (len(times), len(s0))
-    x, y, h, c, s = (np.empty(shape) for _ in range(5))
-    along_into(x, y, h, c, s, np.arange(len(s0)), np.asarray(s0, dtype=np.float64), np.asarray(speed, dtype=np.float64),
-               times, line.cum_s, *line.point_arrays, line.seg_heading, line.seg_cos, line.seg_sin)
-    return x, y, h
+    (compiled: `kernels.poses_along`; `safety_reference.along` is the numpy definition)."""
+    return poses_along(np.asarray(s0, dtype=np.float64), np.asarray(speed, dtype=np.float64), times, line.cum_s,
+                       *line.point_arrays, line.seg_heading, line.seg_cos, line.seg_sin)
 
 
 def _ctrv(x, y, heading, speed, turn_rate, t):
@@ -609,8 +601,7 @@ def _ego_in_corridor(ego: EgoState, params: EgoParams, traffic) -> np.ndarray:
     if len(traffic) == 0:
         return np.zeros(0, dtype=bool)
     heading = traffic.heading.tolist()  # math.cos/sin for the vehicle frames, as `to_ego_frame`: the same bits
-    ego_heading = np.array([ego.heading])
-    return ego_in_corridors(ego.x, ego.y, float(np.cos(ego_heading)[0]), float(np.sin(ego_heading)[0]),
+    return ego_in_corridors(ego.x, ego.y, *numpy_cos_sin(ego.heading),
                             params.length_m / 2, params.width_m / 2, math.hypot(params.length_m, params.width_m) / 2,
                             traffic.x, traffic.y, traffic.heading_cos, traffic.heading_sin,
                             np.array([math.cos(h) for h in heading]), np.array([math.sin(h) for h in heading]),

@@ -26,7 +26,7 @@ import traci.constants as tc
 from stage_sumo.errors import UserError
 from stage_sumo.sim.ego import Action, EgoParams, EgoState, step_bicycle
 from stage_sumo.sim.kernels import gap_and_contact
-from stage_sumo.sim.geometry import heading_to_sumo_angle
+from stage_sumo.sim.geometry import heading_to_sumo_angle, numpy_cos_sin
 from stage_sumo.sim.netbuild import build_network
 from stage_sumo.sim.roadmap import RoadMap
 from stage_sumo.sim.safety import SafetyEvent, SafetyMonitor, SafetyStep
@@ -432,10 +432,13 @@ class World:
         data = np.array([(*r[tc.VAR_POSITION][:2], r[tc.VAR_ANGLE], r[tc.VAR_SPEED], r[tc.VAR_LENGTH], r[tc.VAR_WIDTH],
                           r[tc.VAR_ACCELERATION]) for r in rows], dtype=np.float64).T.copy()
         heading = np.radians(90.0 - data[2])
+        cos_h, sin_h = np.cos(heading), np.sin(heading)
         half = data[4] / 2
-        return TrafficSnapshot(ids=ids, x=data[0] - half * np.cos(heading), y=data[1] - half * np.sin(heading),
-                               heading=heading, speed=data[3], length=data[4], width=data[5], accel=data[6],
-                               lane_ids=[r[tc.VAR_LANE_ID] for r in rows])
+        snapshot = TrafficSnapshot(ids=ids, x=data[0] - half * cos_h, y=data[1] - half * sin_h, heading=heading,
+                                   speed=data[3], length=data[4], width=data[5], accel=data[6],
+                                   lane_ids=[r[tc.VAR_LANE_ID] for r in rows])
+        snapshot.__dict__.update(heading_cos=cos_h, heading_sin=sin_h)  # the cached properties, already made here
+        return snapshot
 
     def _observe(self, action: Action, outcome: str | None) -> WorldState:
         ego = self.ego
@@ -493,9 +496,8 @@ class World:
         if len(traffic) == 0:
             return math.inf, None
         ego, p = self.ego, self.params
-        heading = np.array([ego.heading])
         gap, contact = gap_and_contact(ego.x, ego.y, math.cos(ego.heading), math.sin(ego.heading),
-                                       float(np.cos(heading)[0]), float(np.sin(heading)[0]), p.length_m / 2,
+                                       *numpy_cos_sin(ego.heading), p.length_m / 2,
                                        p.width_m / 2, p.length_m, self.config.gap_range_m, traffic.x, traffic.y,
                                        traffic.heading_cos, traffic.heading_sin, traffic.length, traffic.width)
         collided = traffic.ids[contact] if contact >= 0 else None
