@@ -673,3 +673,41 @@ def test_gathering_for_the_statistics_leaves_the_images_out_and_fits_the_same_no
         assert np.array_equal(stats["mean"].numpy(), fits[1]["observation"][name]["mean"].numpy())
         assert np.array_equal(stats["std"].numpy(), fits[1]["observation"][name]["std"].numpy())
     assert fits[0]["image_features"] == fits[1]["image_features"] == ["bev"]
+
+
+def _binary_bev_columns(rows: int, shape, seed: int, base: int = 0) -> dict:
+    columns = _columns(rows, base=base)
+    images = np.random.default_rng(seed).choice(np.array([0, 255], np.uint8), size=(rows, *shape), p=[0.8, 0.2])
+    columns["obs_bev"] = pa.FixedSizeListArray.from_arrays(pa.array(images.reshape(-1)), int(np.prod(shape)))
+    return columns, images
+
+
+@pytest.mark.parametrize("shape", [(5, 8, 8), (3, 5, 7)])  # 7 x 5 x 3 = 105 pixels: not a whole number of bytes
+def test_a_binary_bev_is_held_packed_and_reads_back_exactly_as_recorded(tmp_path, shape):
+    from training.packed_images import PackedBinaryImages
+
+    spec = {**SPEC, "bev": {"column": "obs_bev", "shape": list(shape), "dtype": "uint8"}}
+    (first, a), (second, b) = _binary_bev_columns(4, shape, 1), _binary_bev_columns(5, shape, 2, base=100)
+    data = load_episode_dataset(_write_data(tmp_path, [("a__m__s000001", first), ("a__m__s000002", second)],
+                                            spec=spec))
+    recorded = np.concatenate([a, b])
+    bev = data.observations["bev"]
+    assert isinstance(bev, PackedBinaryImages)
+    assert bev.shape == recorded.shape and bev.dtype == np.uint8 and len(bev) == 9
+    assert bev.nbytes == 9 * ((np.prod(shape) + 7) // 8)  # an eighth of the dense array, rounded up per row
+    for index in (3, slice(2, 7), np.array([8, 0, 0, 5]), np.arange(9) % 2 == 0):
+        np.testing.assert_array_equal(bev[index], recorded[index])
+        assert bev[index].dtype == np.uint8
+    np.testing.assert_array_equal(data.gather(np.array([6, 1]))["observation"]["bev"], recorded[[6, 1]])
+    np.testing.assert_array_equal(bev.dense(), recorded)
+
+
+def test_an_image_that_is_not_0_or_255_turns_the_feature_dense_without_losing_the_rows_before(tmp_path):
+    spec = {**SPEC, "bev": {"column": "obs_bev", "shape": [1, 2, 2], "dtype": "uint8"}}
+    binary, images = _binary_bev_columns(3, (1, 2, 2), 3)
+    data = load_episode_dataset(_write_data(tmp_path, [("a__m__s000001", binary), ("a__m__s000002", _columns(2))],
+                                            spec=spec))
+    bev = data.observations["bev"]
+    assert isinstance(bev, np.ndarray)
+    np.testing.assert_array_equal(bev[:3], images)
+    assert bev[4].tolist() == [[[1, 2], [3, 4]]]

@@ -30,6 +30,7 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 
 from training.errors import DatasetError
+from training.packed_images import PackedBinaryImages, is_binary
 from training.processing import is_image_feature
 
 EPISODES_FORMAT = "stage-sumo-episodes"
@@ -49,7 +50,8 @@ class EpisodeDataset:
     data_dir: Path
     manifest: dict
     observation_spec: dict
-    observations: dict[str, np.ndarray]  # name -> [N, *shape], dtype from the spec
+    observations: dict[str, np.ndarray | PackedBinaryImages]
+    """name -> [N, *shape], dtype from the spec; 0/255 images packed as bits (index them like the array)."""
     trajectory: np.ndarray  # [N, T, 2] float32
     trajectory_valid: np.ndarray  # [N] int64
     controls: np.ndarray  # [N, 3] float32
@@ -202,6 +204,16 @@ def _read_columns(path: Path, columns: list[str]) -> pa.Table:
         raise DatasetError(f"{path}: the file's data cannot be read, it is damaged ({reason}); {RECOLLECT_HINT}") from None
 
 
+def _observation_storage(rows: int, spec_entry: Mapping) -> np.ndarray | PackedBinaryImages:
+    """Where a feature's rows are loaded: image observations packed as bits (they are 0/255; see
+    `training.packed_images`), everything else one dense array at its final size."""
+    shape = tuple(map(int, spec_entry["shape"]))
+    dtype = np.dtype(spec_entry.get("dtype", "float32"))
+    if is_image_feature(spec_entry) and dtype == np.uint8:
+        return PackedBinaryImages(rows, shape)
+    return np.empty((rows, *shape), dtype=dtype)
+
+
 def load_episode_dataset(data_dir: str | Path) -> EpisodeDataset:
     """Read every episode listed in the manifest into memory (only the columns the trainer uses)."""
     data_dir = Path(data_dir)
@@ -223,7 +235,7 @@ def load_episode_dataset(data_dir: str | Path) -> EpisodeDataset:
         names, rows = _require_columns(file, columns, f"dataset format {EPISODES_FORMAT}")
         files.append((entry, file, names, rows))
     total = sum(rows for *_, rows in files)
-    parts = {name: np.empty((total, *map(int, e["shape"])), dtype=e.get("dtype", "float32")) for name, e in spec.items()}
+    parts = {name: _observation_storage(total, e) for name, e in spec.items()}
     trajectories, valids, controls, windows, episode_ids, lengths = [], [], [], [], [], []
     disagreements: list[np.ndarray] = []
     shortfalls: list[np.ndarray] = []
@@ -246,7 +258,13 @@ def load_episode_dataset(data_dir: str | Path) -> EpisodeDataset:
                                           dtype, file, spec_entry["column"])
             if values.dtype.kind == "f" and not np.isfinite(values).all():
                 raise DatasetError(f"{file}: column {spec_entry['column']!r} has NaN or infinite values")
-            parts[name][offset:offset + rows] = values
+            storage = parts[name]
+            if isinstance(storage, PackedBinaryImages):
+                if is_binary(values):
+                    storage.store(offset, values)
+                    continue
+                storage = parts[name] = storage.dense()  # not 0/255 after all: hold this feature densely
+            storage[offset:offset + rows] = values
         offset += rows
         trajectory = _fixed_list_to_numpy(table.column(target["column"]), rows, (steps_ahead, 2), "float32",
                                           file, target["column"])
