@@ -62,6 +62,24 @@ def test_validation_seeds_avoid_training_and_evaluation_seeds():
     assert all(not FIRST_EVAL_SEED <= s < FIRST_EVAL_SEED + EVAL_SEED_RESERVE for s in seeds)
 
 
+def test_validation_seeds_start_where_asked_and_still_skip_the_evaluation_block():
+    fresh = SelectionConfig(scenarios=("straight",), seeds_per_scenario=3, first_seed=130_000)
+    assert fresh.seed_list() == [130_000, 130_001, 130_002]
+    straddling = SelectionConfig(scenarios=("straight",), seeds_per_scenario=2, first_seed=FIRST_EVAL_SEED - 1,
+                                 excluded_seeds=frozenset({FIRST_EVAL_SEED - 1}))
+    assert straddling.seed_list() == [FIRST_EVAL_SEED + EVAL_SEED_RESERVE, FIRST_EVAL_SEED + EVAL_SEED_RESERVE + 1]
+
+
+@pytest.mark.parametrize("value", ["-1", "1000000"])
+def test_a_first_seed_out_of_range_is_one_line_naming_the_option(tmp_path, capsys, value):
+    from stage_sumo.cli import main
+
+    (tmp_path / "ckpt").mkdir()
+    assert main(["select", str(tmp_path / "ckpt"), "--first-seed", value]) == 2
+    err = capsys.readouterr().err.strip()
+    assert "--first-seed" in err and value in err and len(err.splitlines()) == 1
+
+
 def test_pick_best_prefers_completion_then_the_worse_scenario_then_the_later_step():
     rows = [{"step": 1, "acr_pct": 90.0, "by_scenario_pct": {"a": 95.0, "b": 85.0}},
             {"step": 2, "acr_pct": 90.0, "by_scenario_pct": {"a": 90.0, "b": 90.0}},

@@ -27,6 +27,9 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--scenario", default="all", help="scenarios (comma-separated names or folders; default all)")
     p.add_argument("--styles", default="-1,0,1", help="styles each candidate drives at (default -1,0,1)")
     p.add_argument("--seeds", type=int, default=2, help="validation seeds per scenario and style (default 2)")
+    p.add_argument("--first-seed", type=int, default=None, metavar="S",
+                   help="first validation seed (default 60000); the eval block and the training data's seeds are "
+                        "skipped whatever it is")
     p.add_argument("--workers", type=int, default=1, help="processes (one SUMO each; default 1)")
     p.add_argument("--candidates", type=int, default=None, metavar="N",
                    help="only the N most recent snapshots (default: all)")
@@ -47,17 +50,21 @@ def _styles(text: str) -> tuple[float, ...]:
 
 def run(args) -> int:
     from stage_sumo.evaluation.pipeline import resolve_scenarios
-    from stage_sumo.evaluation.selection import SelectionConfig, select_best, training_seeds
+    from stage_sumo.collect.format import SEED_RANGE
+    from stage_sumo.evaluation.selection import VALIDATION_FIRST_SEED, SelectionConfig, select_best, training_seeds
 
     ckpt_dir = Path(args.ckpt_dir)
     if not ckpt_dir.is_dir():
         raise UserError(f"checkpoint directory '{ckpt_dir}' does not exist")
     if args.seeds < 1 or args.workers < 1 or (args.candidates is not None and args.candidates < 1):
         raise UserError("--seeds, --workers and --candidates must be >= 1")
+    if args.first_seed is not None and not 0 <= args.first_seed < SEED_RANGE:
+        raise UserError(f"--first-seed must be in [0, {SEED_RANGE}), got {args.first_seed}")
     scenarios = tuple(ref.spec for ref in resolve_scenarios(args.scenario))
     config = SelectionConfig(scenarios=scenarios, styles=_styles(args.styles), seeds_per_scenario=args.seeds,
                              workers=args.workers, max_steps=args.max_steps, latest_candidates=args.candidates,
-                             excluded_seeds=frozenset(training_seeds(ckpt_dir)))
+                             excluded_seeds=frozenset(training_seeds(ckpt_dir)),
+                             first_seed=VALIDATION_FIRST_SEED if args.first_seed is None else args.first_seed)
     report = select_best(ckpt_dir, config, progress=not args.no_progress)
     for row in sorted(report["candidates"], key=lambda r: r["step"]):
         mark = "*" if row["checkpoint"] == report["best"]["checkpoint"] else " "

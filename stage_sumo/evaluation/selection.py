@@ -58,10 +58,14 @@ class SelectionConfig:
     excluded_seeds: frozenset[int] = frozenset()
     latest_candidates: int | None = None
     """Only the N most recent snapshots (early ones are under-trained; each costs episodes)."""
+    first_seed: int = VALIDATION_FIRST_SEED
+    """Where the validation seeds start. A block that many selections have chosen among flatters their winner
+    (the bundled model: 97.0 % on 60000-60005, which chose it, 95.5 % on a fresh block): compare rounds of
+    selection on a block none of them was chosen on."""
 
     def seed_list(self) -> list[int]:
         reserved = set(range(FIRST_EVAL_SEED, FIRST_EVAL_SEED + EVAL_SEED_RESERVE)) | set(self.excluded_seeds)
-        seeds, seed = [], VALIDATION_FIRST_SEED
+        seeds, seed = [], self.first_seed
         while len(seeds) < self.seeds_per_scenario:
             if seed not in reserved:
                 seeds.append(seed)
