@@ -290,3 +290,32 @@ def test_kernels_compile_without_a_writable_cache(monkeypatch):
         from numba import njit
         njit(cache=True)(add_one)
     assert compiled()(add_one)(1) == 2
+
+
+def test_the_step_summary_equals_numpy_ties_and_empty_sets_included():
+    from stage_sumo.sim.kernels import step_summary
+    from stage_sumo.sim.scenario import SafetySpec
+    from stage_sumo.sim.safety_reference import summarise
+
+    spec, limit = SafetySpec(), 6.0
+    rng = np.random.default_rng(11)
+    seen = {"hard": 0, "close": 0, "no_path": 0}
+    for _ in range(2000):
+        n = int(rng.integers(1, 12))
+        traffic = random_traffic(rng, n)
+        traffic.speed[rng.random(n) < 0.3] = spec.moving_speed_mps  # at the threshold: not moving
+        ego = EgoState(x=0.0, y=0.0, heading=0.0, speed=float(rng.choice([0.0, spec.moving_speed_mps, 8.0])))
+        ttc = np.where(rng.random(n) < 0.5, np.inf, rng.choice([0.0, 0.5, spec.conflict_ttc_s, 2.0], n))
+        drac = rng.choice([0.0, 1.0, 3.0], n)
+        decel = rng.choice([0.0, limit, 7.0, 9.0], n)  # repeated values: numpy's first-of-ties rule decides
+        counts, in_path = rng.random(n) < 0.5, rng.random(n) < 0.4
+        flags = np.empty(n, dtype=np.bool_)
+        got = step_summary(ttc, drac, decel, counts, in_path, traffic.speed, ego.speed, spec.moving_speed_mps,
+                           limit, spec.conflict_ttc_s, flags)
+        want = summarise(spec, limit, ego, traffic, ttc, drac, decel, counts, in_path)
+        assert tuple(got) == want[:5]
+        np.testing.assert_array_equal(flags, want[5])
+        seen["hard"] += want[0] >= 0
+        seen["close"] += want[1] >= 0
+        seen["no_path"] += want[3] < 0
+    assert min(seen.values()) > 100  # every branch taken, often

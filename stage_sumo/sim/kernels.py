@@ -386,3 +386,31 @@ def collision_course(times, ex, ey, ec, es, ego_half_length, ego_half_width, ego
             vy = speed[j] * sin_h[j] - ego_speed * ego_sin
             drac[j] = np.hypot(vx, vy) / (2.0 * ttc[j])
     return ttc, drac
+
+
+@compiled()
+def step_summary(ttc, drac, decel, counts, in_path, speed, ego_speed, moving_mps, decel_limit, conflict_ttc_s,
+                 in_conflict):
+    """`SafetyMonitor.measure`'s reductions over a step's vehicles in one pass (numpy's tie rules: the first
+    of equal maxima / minima). Fills `in_conflict` [N] (bool: forced to brake over the limit, or both moving on
+    a TTC under `conflict_ttc_s`) and returns (the hardest-braking such braking vehicle, -1 if none; the
+    soonest-TTC such close one, -1 if none; the argmin of the TTC; the hardest-braking vehicle that has the
+    ego in its path, -1 if none; the largest DRAC). N >= 1; no input holds NaN."""
+    hard_j, close_j, k, d = -1, -1, 0, -1
+    max_drac = drac[0]
+    ego_moving = ego_speed > moving_mps
+    for j in range(len(ttc)):
+        hard = counts[j] and decel[j] > decel_limit
+        close = speed[j] > moving_mps and ego_moving and ttc[j] < conflict_ttc_s
+        in_conflict[j] = hard or close
+        if hard and (hard_j < 0 or decel[j] > decel[hard_j]):
+            hard_j = j
+        if close and (close_j < 0 or ttc[j] < ttc[close_j]):
+            close_j = j
+        if ttc[j] < ttc[k]:
+            k = j
+        if drac[j] > max_drac:
+            max_drac = drac[j]
+        if in_path[j] and (d < 0 or decel[j] > decel[d]):
+            d = j
+    return hard_j, close_j, k, d, max_drac

@@ -39,7 +39,7 @@ import numpy as np
 from stage_sumo.sim.ego import EgoParams, EgoState
 from stage_sumo.sim.geometry import Polyline, PolylineStack, numpy_cos_sin, wrap_angle
 from stage_sumo.sim.junction import JunctionAhead, JunctionModel
-from stage_sumo.sim.kernels import collision_course, ego_in_corridors, poses_along
+from stage_sumo.sim.kernels import collision_course, ego_in_corridors, poses_along, step_summary
 from stage_sumo.sim.lanes import LanePath
 from stage_sumo.sim.roadmap import Lane, RoadMap
 from stage_sumo.sim.scenario import SafetySpec
@@ -160,6 +160,8 @@ class SafetyMonitor:
         self._movements = self._route_movements()
         self._lane_lines: dict = {}
         self._line_stack = PolylineStack()
+        self._stack_index: dict[str, int] = {}
+        """lane id -> its line's index in `_line_stack` (-1: not a lane of the map), filled as lanes are met."""
         """The lane polylines `_lane_line` made, stacked for the compiled TTC (`_lane_path_index`)."""
         self.reset()
 
@@ -215,31 +217,26 @@ class SafetyMonitor:
         if movement is not None and movement.first:
             self._junction_record(ego, movement, traffic)
 
-        both_move = (traffic.speed > spec.moving_speed_mps) & (ego.speed > spec.moving_speed_mps) if len(traffic) else None
-        conflict = None
-        in_conflict: set[str] = set()
-        if len(traffic):
-            hard = np.flatnonzero(counts & (decel > self.decel_limit_mps2))
-            close = np.flatnonzero(both_move & (ttc < spec.conflict_ttc_s))
-            in_conflict = {traffic.ids[j] for j in hard} | {traffic.ids[j] for j in close}
-            if len(hard):
-                j = int(hard[np.argmax(decel[hard])])
-                conflict = SafetyEvent("conflict", t, "decel_mps2", float(decel[j]), vehicle_id=traffic.ids[j])
-            elif len(close):
-                j = int(close[np.argmin(ttc[close])])
-                conflict = SafetyEvent("conflict", t, "ttc_s", float(ttc[j]), vehicle_id=traffic.ids[j])
-
         junction = self._junction_ahead(traffic, yields, located if movement is not None else None)
-        step = SafetyStep(pet_s=pet, conflict=conflict, wrong_way=wrong, red_light=red, junction=junction)
-        if len(traffic):
-            k = int(np.argmin(ttc))
-            in_path = np.flatnonzero(vehicle_in_path)
-            d = int(in_path[np.argmax(decel[in_path])]) if len(in_path) else -1
-            step = SafetyStep(
-                min_ttc_s=float(ttc[k]), ttc_vehicle=traffic.ids[k] if math.isfinite(ttc[k]) else None,
-                max_drac_mps2=float(drac.max()), max_decel_caused=float(decel[d]) if d >= 0 else 0.0,
-                decel_vehicle=traffic.ids[d] if d >= 0 and decel[d] > 0 else None,
-                pet_s=pet, conflict=conflict, wrong_way=wrong, red_light=red, junction=junction)
+        if not len(traffic):
+            step = SafetyStep(pet_s=pet, wrong_way=wrong, red_light=red, junction=junction)
+            self._tally_step(step, set())
+            return step
+        hard, close, k, d, max_drac, flags = self._summarise(ego, traffic, ttc, drac, decel, counts, vehicle_in_path)
+        ids = traffic.ids
+        in_conflict = {ids[j] for j in np.flatnonzero(flags).tolist()}
+        conflict = None
+        if hard >= 0:
+            conflict = SafetyEvent("conflict", t, "decel_mps2", float(decel[hard]), vehicle_id=ids[hard])
+        elif close >= 0:
+            conflict = SafetyEvent("conflict", t, "ttc_s", float(ttc[close]), vehicle_id=ids[close])
+        min_ttc = float(ttc[k])
+        caused = float(decel[d]) if d >= 0 else 0.0
+        step = SafetyStep(
+            min_ttc_s=min_ttc, ttc_vehicle=ids[k] if math.isfinite(min_ttc) else None,
+            max_drac_mps2=float(max_drac), max_decel_caused=caused,
+            decel_vehicle=ids[d] if d >= 0 and caused > 0 else None,
+            pet_s=pet, conflict=conflict, wrong_way=wrong, red_light=red, junction=junction)
         self._tally_step(step, in_conflict)
         return step
 
@@ -333,6 +330,17 @@ class SafetyMonitor:
         return time_to_collision(ego, self.params, traffic, horizon_s, ego_path, cand, self._lane_path_index(traffic, cand),
                                  self._line_stack)
 
+    def _summarise(self, ego: EgoState, traffic, ttc, drac, decel, counts, in_path):
+        """The step's reductions over its vehicles (`kernels.step_summary`): (hardest-braking vehicle forced over the
+        limit, soonest-TTC close one, argmin TTC, hardest-braking one with the ego in its path, max DRAC,
+        per-vehicle in-conflict flags); -1 where there is none."""
+        spec = self.spec
+        flags = np.empty(len(traffic), dtype=np.bool_)
+        hard, close, k, d, max_drac = step_summary(ttc, drac, decel, counts, in_path, traffic.speed, ego.speed,
+                                                   spec.moving_speed_mps, self.decel_limit_mps2, spec.conflict_ttc_s,
+                                                   flags)
+        return hard, close, k, d, max_drac, flags
+
     def _lane_path_index(self, traffic, cand: np.ndarray) -> np.ndarray:
         """Per candidate in `cand`: the `_line_stack` index of the polyline it follows, -1 for none.
 
@@ -340,10 +348,15 @@ class SafetyMonitor:
         one outgoing lane); on a normal lane it is that lane (which way it turns next is unknown,
         so straight on); off every lane of the map, straight on.
         """
-        lanes, lane_ids = self.roadmap.lanes, traffic.lane_ids
-        stack = self._line_stack
-        return np.array([stack.index(self._lane_line(lane_ids[j])) if lane_ids[j] in lanes else -1 for j in cand.tolist()],
-                        dtype=np.int64)
+        lane_ids, known = traffic.lane_ids, self._stack_index
+        index = [known.get(lane_ids[j]) for j in cand.tolist()]
+        if None in index:  # a lane seen for the first time (a few per episode): its line is stacked once
+            lanes, stack = self.roadmap.lanes, self._line_stack
+            for k, j in enumerate(cand.tolist()):
+                if index[k] is None:
+                    lane_id = lane_ids[j]
+                    index[k] = known[lane_id] = stack.index(self._lane_line(lane_id)) if lane_id in lanes else -1
+        return np.array(index, dtype=np.int64)
 
     def _in_corridor(self, ego: EgoState, traffic) -> np.ndarray:
         return _ego_in_corridor(ego, self.params, traffic)

@@ -40,6 +40,9 @@ class ReferenceSafetyMonitor(SafetyMonitor):
     def _in_area(self, jm: JunctionModel, k: int, traffic, idx: np.ndarray, s: np.ndarray):
         return in_area(jm, k, traffic, idx, s)
 
+    def _summarise(self, ego: EgoState, traffic, ttc, drac, decel, counts, in_path):
+        return summarise(self.spec, self.decel_limit_mps2, ego, traffic, ttc, drac, decel, counts, in_path)
+
     def _lane_paths(self, ego: EgoState, traffic, horizon_s: float) -> dict:
         """Polyline of the lane ahead -> (vehicle positions on it, their arc lengths), for those that may meet the ego."""
         groups: dict[str, list[int]] = {}
@@ -54,6 +57,21 @@ class ReferenceSafetyMonitor(SafetyMonitor):
             idx = np.asarray(idx)
             out[lane_id] = (line, idx, project_points(line, traffic.x[idx], traffic.y[idx])[0])
         return out
+
+
+def summarise(spec, decel_limit_mps2: float, ego: EgoState, traffic, ttc, drac, decel, counts, in_path):
+    """`SafetyMonitor._summarise` in numpy (the expressions `measure` used before `kernels.step_summary`)."""
+    both_move = (traffic.speed > spec.moving_speed_mps) & (ego.speed > spec.moving_speed_mps)
+    hard = np.flatnonzero(counts & (decel > decel_limit_mps2))
+    close = np.flatnonzero(both_move & (ttc < spec.conflict_ttc_s))
+    flags = np.zeros(len(traffic), dtype=bool)
+    flags[hard] = True
+    flags[close] = True
+    hard_j = int(hard[np.argmax(decel[hard])]) if len(hard) else -1
+    close_j = int(close[np.argmin(ttc[close])]) if len(close) else -1
+    path = np.flatnonzero(in_path)
+    d = int(path[np.argmax(decel[path])]) if len(path) else -1
+    return hard_j, close_j, int(np.argmin(ttc)), d, float(drac.max()), flags
 
 
 def time_to_collision(ego: EgoState, params: EgoParams, traffic, horizon_s: float,

@@ -457,7 +457,7 @@ class World:
 
         proj = rm.reference.project(ego.x, ego.y, self._s_last - 15.0, self._s_last + 15.0)
         self._s_last = max(self._s_last, proj.s) if proj.distance < 10.0 else self._s_last
-        progress = float(np.clip(self._s_last - rm.start_s, 0.0, rm.route_length))
+        progress = min(max(self._s_last - rm.start_s, 0.0), rm.route_length)  # np.clip's value; a scalar's np.clip cost 4 us
 
         gap, collided = self._gap_and_collision(traffic)
         t = round(self._step * self.config.step_length_s, 6)
