@@ -711,3 +711,43 @@ def test_an_image_that_is_not_0_or_255_turns_the_feature_dense_without_losing_th
     assert isinstance(bev, np.ndarray)
     np.testing.assert_array_equal(bev[:3], images)
     assert bev[4].tolist() == [[[1, 2], [3, 4]]]
+
+
+def _give_way_data(tmp_path, rows):
+    """rows: (junction_m, priority_arrival_s, junction_give_way, label brake) per sample of one episode."""
+    values = np.asarray(rows, dtype=np.float32)
+    columns = _columns(len(rows))
+    ego = np.stack([np.full(len(rows), 5.0, np.float32), values[:, 0], values[:, 1], values[:, 2]], axis=1)
+    columns["obs_ego"] = pa.FixedSizeListArray.from_arrays(pa.array(ego.reshape(-1)), 4)
+    columns["brake"] = pa.array(values[:, 3])
+    spec = {**SPEC, "ego": {"column": "obs_ego", "shape": [4], "dtype": "float32",
+                            "description": "ego state: speed_mps, junction_m, priority_arrival_s, junction_give_way "
+                                           "(next conflict area within 100 m; junction_m capped there)"}}
+    return load_episode_dataset(_write_data(tmp_path, [("left_turn__mixed__s000001", columns)], spec=spec))
+
+
+def test_give_way_weight_draws_the_give_way_stops_more_often_and_needs_the_junction_features(tmp_path):
+    from training.data import give_way_stops
+
+    rows = [(4.0, 1.5, 1.0, 0.8),    # a give-way stop
+            (4.0, 1.5, 1.0, 0.2),    # the expert does not brake (enough)
+            (4.0, 1.5, 0.0, 0.8),    # the ego has the right of way
+            (9.0, 1.5, 1.0, 0.8),    # the area is farther than 8 m
+            (0.0, 1.5, 1.0, 0.8),    # inside the area already
+            (4.0, 3.5, 1.0, 0.8),    # the priority car is 3.5 s away
+            (7.9, 2.9, 1.0, 0.31)]   # just inside every bound
+    data = _give_way_data(tmp_path / "a", rows)
+    assert give_way_stops(data, 8.0, 3.0, 0.3).tolist() == [True, False, False, False, False, False, True]
+    samples = np.arange(len(rows))
+    np.testing.assert_array_equal(sample_weights(data, samples, 1.0, 0.3, give_way_weight=5.0),
+                                  [5.0, 1, 1, 1, 1, 1, 5.0])
+    np.testing.assert_array_equal(sample_weights(data, samples, 1.0, 0.3, give_way_weight=5.0, give_way_distance_m=10.0,
+                                                 give_way_arrival_s=4.0), [5.0, 1, 1, 5.0, 1, 5.0, 5.0])
+    assert sample_weights(data, samples, 1.0, 0.3) is None  # off by default
+    with pytest.raises(ConfigError, match="give_way_weight"):
+        StageConfig(give_way_weight=0.5)
+    # a dataset without the junction features: one line naming them, not a silent no-op
+    plain = load_episode_dataset(_write_data(tmp_path / "b", [("a__m__s000001", _columns(3))]))
+    with pytest.raises(DatasetError, match="junction_m, priority_arrival_s, junction_give_way") as excinfo:
+        sample_weights(plain, np.arange(3), 1.0, 0.3, give_way_weight=5.0)
+    _error(excinfo)

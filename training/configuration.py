@@ -95,6 +95,12 @@ class StageConfig:
         behind a slow leader: ~1.4 % of a DAgger-aggregated dataset, 9 % of its corrections, and a model
         that copies its own motion predicts the executed throttle there (scripts/measure_junction_corrections.py).
         1 (the default) draws them like any other row.
+    give_way_weight, give_way_distance_m, give_way_arrival_s: the random samples draw a *give-way stop*
+        (the expert brakes more than correction_threshold with a give-way conflict area 0-give_way_distance_m
+        ahead and a vehicle it must give way to under give_way_arrival_s away; `data.give_way_stops`)
+        give_way_weight times as often (multiplied with the other weights): the fixed left turn's failures
+        are policies that creep in where their teacher brakes there, a state of ~0.8 % of the rows. Needs
+        the junction features of observation spec 5. 1 (the default) draws them like any other row.
     learning_rate, weight_decay: AdamW (paper: 5e-5, 1e-4).
     warmup_steps: linear learning-rate warm-up, then as `lr_schedule` says.
     lr_schedule: "constant" (default, as the reference: a schedule that does not depend on
@@ -179,6 +185,9 @@ class StageConfig:
     onset_threshold: float = 0.2
     onset_window_steps: int = 5
     brake_correction_weight: float = 1.0
+    give_way_weight: float = 1.0
+    give_way_distance_m: float = 8.0
+    give_way_arrival_s: float = 3.0
     learning_rate: float = 5e-4
     weight_decay: float = 1e-4
     warmup_steps: int = 200
@@ -245,6 +254,12 @@ class StageConfig:
         _check(isinstance(self.brake_correction_weight, (int, float)) and math.isfinite(self.brake_correction_weight)
                and self.brake_correction_weight >= 1.0, "brake_correction_weight",
                f"must be a number >= 1, got {self.brake_correction_weight!r}")
+        _check(isinstance(self.give_way_weight, (int, float)) and math.isfinite(self.give_way_weight)
+               and self.give_way_weight >= 1.0, "give_way_weight", f"must be a number >= 1, got {self.give_way_weight!r}")
+        _check(isinstance(self.give_way_distance_m, (int, float)) and math.isfinite(self.give_way_distance_m)
+               and self.give_way_distance_m > 0, "give_way_distance_m", f"must be a number > 0, got {self.give_way_distance_m!r}")
+        _check(isinstance(self.give_way_arrival_s, (int, float)) and math.isfinite(self.give_way_arrival_s)
+               and self.give_way_arrival_s > 0, "give_way_arrival_s", f"must be a number > 0, got {self.give_way_arrival_s!r}")
         _check(isinstance(self.correction_threshold, (int, float)) and 0.0 <= self.correction_threshold < 2.0,
                "correction_threshold", f"must be in [0, 2), got {self.correction_threshold!r}")
         _check(isinstance(self.onset_weight, (int, float)) and math.isfinite(self.onset_weight)

@@ -565,12 +565,39 @@ def label_onsets(dataset: EpisodeDataset, window_steps: int, threshold: float) -
     return inside & (change > threshold)
 
 
+GIVE_WAY_FEATURES = ("junction_m", "priority_arrival_s", "junction_give_way")
+"""The ego-vector elements (observation spec 5) that `give_way_stops` reads, found by name in the spec."""
+
+
+def give_way_stops(dataset: EpisodeDataset, distance_m: float, arrival_s: float, brake_threshold: float) -> np.ndarray:
+    """[N] bool: rows where the expert brakes (label brake > `brake_threshold`) short of a give-way conflict
+    area (0 < junction_m < `distance_m`) with a vehicle it must give way to under `arrival_s` away.
+
+    The fixed left turn's failures are policies that creep in on a 1-2.5 s gap a few metres short of the
+    area where their teacher says brake (docs/results/issue11, tenth session); such rows are ~0.8 % of a
+    dataset. Raises DatasetError when the ego vector does not name the junction features."""
+    from training.processing import element_names
+
+    ego = dataset.observation_spec.get("ego")
+    names = element_names(ego) if ego is not None else []
+    missing = [f for f in GIVE_WAY_FEATURES if f not in names]
+    if missing or ego is None or len(names) != int(np.prod(ego["shape"])):
+        raise DatasetError(f"{dataset.data_dir}: give_way_weight needs the ego features {', '.join(GIVE_WAY_FEATURES)} "
+                           "(observation spec 5); this dataset's ego vector does not name them")
+    values = dataset.observations["ego"]
+    distance, arrival, give_way = (values[:, names.index(f)] for f in GIVE_WAY_FEATURES)
+    brake = dataset.controls[:, CONTROL_COLUMNS.index("brake")]
+    return (give_way > 0.5) & (distance > 0.0) & (distance < distance_m) & (arrival < arrival_s) & (brake > brake_threshold)
+
+
 def sample_weights(dataset: EpisodeDataset, samples: np.ndarray, correction_weight: float,
                    correction_threshold: float, onset_weight: float = 1.0, onset_threshold: float = 0.2,
-                   onset_window_steps: int = 5, brake_correction_weight: float = 1.0) -> np.ndarray | None:
+                   onset_window_steps: int = 5, brake_correction_weight: float = 1.0, give_way_weight: float = 1.0,
+                   give_way_distance_m: float = 8.0, give_way_arrival_s: float = 3.0) -> np.ndarray | None:
     """The `BatchSampler` weights of a config: the correction weight (`correction_sample_weights`) times
     `onset_weight` on the `label_onsets` rows times `brake_correction_weight` on the brake corrections
-    (`brake_shortfall` > correction_threshold); None when nothing is weighted (uniform draws)."""
+    (`brake_shortfall` > correction_threshold) times `give_way_weight` on the `give_way_stops` (label brake >
+    correction_threshold); None when nothing is weighted (uniform draws)."""
     def times(weights: np.ndarray | None, rows: np.ndarray, weight: float) -> np.ndarray | None:
         if not rows.any():
             return weights
@@ -581,6 +608,9 @@ def sample_weights(dataset: EpisodeDataset, samples: np.ndarray, correction_weig
         weights = times(weights, label_onsets(dataset, onset_window_steps, onset_threshold)[samples], onset_weight)
     if brake_correction_weight != 1.0 and dataset.brake_shortfall is not None:
         weights = times(weights, dataset.brake_shortfall[samples] > correction_threshold, brake_correction_weight)
+    if give_way_weight != 1.0:
+        stops = give_way_stops(dataset, give_way_distance_m, give_way_arrival_s, correction_threshold)
+        weights = times(weights, stops[samples], give_way_weight)
     return weights
 
 

@@ -38,7 +38,7 @@ from torch import nn
 from torch.nn import functional as F
 
 from training.configuration import StageConfig
-from training.processing import is_image_feature
+from training.processing import element_names, is_image_feature
 
 NUM_STYLE_CLASSES = 3  # conservative, normal, aggressive
 NUM_CONTROLS = 3  # steer, throttle, brake
@@ -196,7 +196,7 @@ def ego_motion_masks(observation_spec: Mapping[str, Mapping]) -> dict[str, torch
     masked right, and one that lacks them is an error rather than a silent no-op."""
     masks = {}
     ego = observation_spec.get("ego")
-    names = [] if ego is None else [n.strip() for n in str(ego.get("description", "")).split(":", 1)[-1].split(",")]
+    names = [] if ego is None else element_names(ego)
     missing = [f for f in EGO_MOTION_FEATURES if f not in names]
     if missing or len(names) != _numel(ego["shape"]):
         raise ValueError(f"hide_ego_motion: the observation spec's ego vector does not list {', '.join(missing or EGO_MOTION_FEATURES)}"

@@ -27,6 +27,17 @@ def is_image_feature(spec_entry: Mapping) -> bool:
     return spec_entry.get("dtype") == "uint8" and len(spec_entry["shape"]) == 3
 
 
+def element_names(entry: Mapping) -> list[str]:
+    """The element names a vector's description lists after its colon ("ego state: a, b, c (...)"), or the
+    channel names an image's lists ("...; channels ['a', 'b']; ..."); the spec names its elements only there."""
+    text = str(entry.get("description", ""))
+    if is_image_feature(entry):
+        listed = text.split("channels [", 1)[-1].split("]", 1)[0] if "channels [" in text else ""
+        return [name.strip(" '\"") for name in listed.split(",") if name.strip(" '\"")]
+    text = text.split(":", 1)[-1].split("(", 1)[0]
+    return [name.strip() for name in text.split(",") if name.strip()]
+
+
 class Normalizer:
     """Per-element standardisation of vector observations and of the trajectory (ego frame, metres)."""
 

@@ -364,7 +364,7 @@ def _check_initial(initial: dict, config: StageConfig, observation_spec: dict, p
                                     "calibration_max_samples", "val_fraction", "pref_weight", "kl_weight", "dropout",
                                     "correction_weight", "correction_threshold", "hide_ego_motion",
                                     "onset_weight", "onset_threshold", "onset_window_steps", "brake_correction_weight",
-                                    "style_condition", "style_refresh_interval", "style_episode_samples"}
+                                    "give_way_weight", "give_way_distance_m", "give_way_arrival_s", "style_condition", "style_refresh_interval", "style_episode_samples"}
     for field in dataclasses.fields(StageConfig):
         if field.name not in free and getattr(saved, field.name) != getattr(config, field.name):
             raise ConfigError(f"{path}: field {field.name!r} is {getattr(saved, field.name)!r} in the checkpoint but "
@@ -518,7 +518,8 @@ def _train(data_dir: Path, pairs_path: Path | None, scores_path: Path | None, ou
                            sample_weights=sample_weights(dataset, split.train_samples, config.correction_weight,
                                                          config.correction_threshold, config.onset_weight,
                                                          config.onset_threshold, config.onset_window_steps,
-                                                         config.brake_correction_weight))
+                                                         config.brake_correction_weight, config.give_way_weight,
+                                                         config.give_way_distance_m, config.give_way_arrival_s))
 
     # style_condition "episode": the decoder's style input, one value per episode, refreshed from the
     # current encoder every style_refresh_interval steps (restored on resume, so a resumed run is the same)

@@ -21,18 +21,7 @@ from collections.abc import Mapping
 import torch
 
 from training.errors import DatasetError
-from training.processing import Normalizer, is_image_feature
-
-
-def _names(entry: Mapping) -> list[str]:
-    """The element names a vector's description lists after its colon ("ego state: a, b, c (...)"), or the
-    channel names an image's lists ("...; channels ['a', 'b']; ...")."""
-    text = str(entry.get("description", ""))
-    if is_image_feature(entry):
-        listed = text.split("channels [", 1)[-1].split("]", 1)[0] if "channels [" in text else ""
-        return [name.strip(" '\"") for name in listed.split(",") if name.strip(" '\"")]
-    text = text.split(":", 1)[-1].split("(", 1)[0]
-    return [name.strip() for name in text.split(",") if name.strip()]
+from training.processing import Normalizer, element_names, is_image_feature
 
 
 def grown_features(old_spec: Mapping[str, Mapping], new_spec: Mapping[str, Mapping]) -> dict[str, tuple[int, int]]:
@@ -56,7 +45,7 @@ def grown_features(old_spec: Mapping[str, Mapping], new_spec: Mapping[str, Mappi
         image = is_image_feature(new_spec[name]) and is_image_feature(old_spec[name]) and old[1:] == new[1:]
         if not (vector or image) or new[0] <= old[0]:
             raise mismatch
-        old_names, new_names = _names(old_spec[name]), _names(new_spec[name])
+        old_names, new_names = element_names(old_spec[name]), element_names(new_spec[name])
         if len(old_names) == old[0] and len(new_names) == new[0] and new_names[:old[0]] != old_names:
             raise DatasetError(f"observation '{name}': {new_names[old[0]:]} are not appended after "
                                f"{old_names}; the checkpoint cannot be widened onto it")
