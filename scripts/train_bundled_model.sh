@@ -20,7 +20,9 @@
 #      from that best with the history's range widened to 150 m (observation spec 4); then the junction stage
 #      (`fresh_data ... junction` below): the same recipe from that best on observation spec 5 (the time to the priority
 #      car as an input), with left-turn DAgger episodes and the decoder conditioned on each episode's style
-#      (StageConfig.style_condition "episode", the default since 2026-12-24), whose best is bundled
+#      (StageConfig.style_condition "episode", the default since 2026-12-24); then the give-way stage
+#      (`give_way_stage` below): more DAgger episodes of the junction stage's best and a warm start with the
+#      expert's give-way stops drawn more often (StageConfig.give_way_weight), whose best is bundled
 # Every stage resumes (collect skips finished episodes, train/select skip what is done), so an
 # interrupted run is continued by running the same command again.
 # Usage: scripts/train_bundled_model.sh [RUN_DIR]
@@ -29,7 +31,8 @@
 #      MAP_ROUND, MAP_EPISODES, MAP_NOISY_EPISODES, MAP_DAGGER_EPISODES (per family),
 #      CORRECTION_WEIGHT (1: no corrections round), CORRECTION_THRESHOLD, HIDDEN_MOTION_ROUNDS (0: none),
 #      FRESH (0: no fresh-data rounds)
-# The bundled model is the junction stage's round 2 at 1,000 steps (RUN/junction/ckpt2), built on the 150 m stage's
+# The bundled model is the give-way stage's 1,000-step warm start (RUN/giveway/ckpt) from the junction stage's
+# round 2 at 2,000 steps (RUN/junction/ckpt2, bundled before it), built on the 150 m stage's
 # round 2 (RUN/fresh150/ckpt2, bundled before it), built on fresh round 2 (RUN/fresh/ckpt2), built on the corrections round, round 5 (DAGGER_ROUNDS=4; its run named the folder ckpt5c),
 # by FRESH=1; FRESH=0 stops at round 5 and bundles the best round.
 # Rounds 0-5 of the bundled model's run were collected with the scripted drivers before the overtake changes
@@ -37,7 +40,8 @@
 # today's drivers, so its rounds will not match the recorded ones exactly. Wall time on this 2-core CPU: rounds
 # 0-5 about 3 h 10 min (several sessions), the first fresh-data stage about 40 min (collection 12 + 4.5 min, training
 # 9 + 7.5 min, selection 4 min), the 150 m stage 42 min (collection 16 + 5.3 min, training 8.6 + 7.3, selection 4.4),
-# the junction stage 29 min (collection 12.6 + 3.9 min, training 5.2 + 4.8 min, selection 2 min).
+# the junction stage 29 min (collection 12.6 + 3.9 min, training 5.2 + 4.8 min, selection 2 min), the give-way
+# stage about 31 min (collection ~16 min over two sessions, training 8 min, selection 7 min).
 # Every round before the junction stage was trained with the decoder conditioned on each sample's own style value
 # (style_condition "sample", the only way then); a run today trains them with today's default, "episode".
 # HIDDEN_MOTION_ROUNDS=2 adds rounds 6-7 (folders ckpt6m, ckpt7m in that run): compared, not better (88.9 / 82.2 %
@@ -200,6 +204,39 @@ fresh_data() {  # $1 = the model to start from, $2 = its folder under RUN, $3 = 
 # on 90 validation episodes, the close ones again on 180 (docs/results/issue11/README.md, eighth session); this
 # also drives round 2's 500-step snapshot, on the 90.
 
+give_way_stage() {  # $1 = the junction stage's folder
+    # The give-way stage (2026-12-24, tenth session; docs/results/issue11/README.md, G): the junction stage's data,
+    # its round-3 DAgger episodes (of round 2 at 1,000 steps: the recorded run's K3 data), then DAgger episodes of
+    # the junction stage's best on the left turns (L), on all fixed scenarios, and on the right turns and straight
+    # roads (M); a 1,000-step warm start from that best with the give-way stops drawn 5 times as often
+    # (StageConfig.give_way_weight) beside L's correction weights; its snapshots and that best compared on a
+    # fresh validation block (seeds 140000-140005), the winner bundled. The recorded run: 2,350 episodes,
+    # 14 + 2 min of collection, 8 min of training (3.5 of them loading), 7 min of selection.
+    local J=$1 F="$RUN/giveway" O init="$1/ckpt2/best.pt" k2_1000="$1/ckpt2/snapshots/step_001000.pt"
+    O="--workers $WORKERS --no-progress --out $F/data"
+    mkdir -p "$F"
+    [ -d "$F/data" ] || cp -r "$J/data" "$F/data"
+    stamp "give-way stage: DAgger episodes of $k2_1000 and $init"
+    stage-sumo collect --driver policy --checkpoint "$k2_1000" --expert mixed --scenario all --episodes 40 --seed 11 $O
+    stage-sumo collect --driver policy --checkpoint "$k2_1000" --expert mixed --scenario "$MAPS" --episodes 40 --seed 31 $O
+    stage-sumo collect --driver policy --checkpoint "$k2_1000" --expert mixed --scenario left_turn,left_turn:random \
+        --episodes 30 --seed 12 $O
+    stage-sumo collect --driver policy --checkpoint "$init" --expert mixed --scenario left_turn,left_turn:random \
+        --episodes 120 --seed 11 $O
+    stage-sumo collect --driver policy --checkpoint "$init" --expert mixed --scenario all --episodes 60 --seed 12 $O
+    stage-sumo collect --driver policy --checkpoint "$init" --expert mixed \
+        --scenario right_turn,straight,right_turn:random,straight:random --episodes 40 --seed 13 $O
+    [ -f "$F/pairs/pairs.parquet" ] || stage-sumo score "$F/data" --pairs "$PAIRS" --out "$F/pairs" --seed 0
+    printf 'preset: cpu\ncorrection_weight: 3\ncorrection_threshold: 0.3\nbrake_correction_weight: 3\ngive_way_weight: 5\nlr_schedule: cosine\nnum_threads: 2\n' \
+        > "$F/train.yaml"
+    stamp "give-way stage: 1,000 steps from $init"
+    [ -f "$F/ckpt/last.pt" ] || stage-sumo train "$F/data" --pairs "$F/pairs/pairs.parquet" --out "$F/ckpt" \
+        --config "$F/train.yaml" --seed 0 --max-steps 1000 --init-from "$init" --no-progress
+    cp "$init" "$F/ckpt/snapshots/step_000000.pt"
+    stage-sumo select "$F/ckpt" --seeds 6 --first-seed 140000 --styles=-1,-0.5,0,0.5,1 \
+        --scenario "left_turn,right_turn,straight,$MAPS" --workers "$WORKERS" --no-progress
+}
+
 fresh_train() {  # $1 = the fresh stage's folder, $2 = its round, $3 = init checkpoint, $4 = steps
     local F=$1 ckpt="$1/ckpt$2"
     [ -f "$F/pairs$2/pairs.parquet" ] || stage-sumo score "$F/data" --pairs "$PAIRS" --out "$F/pairs$2" --seed 0
@@ -248,8 +285,9 @@ if [ "$BUNDLE" = 1 ]; then
         fresh_data "$RUN/ckpt$BEST/best.pt" fresh "--observations-like $RUN/ckpt$BEST/best.pt"
         fresh_data "$RUN/fresh/ckpt2/best.pt" fresh150 "--observations-like $RUN/fresh/ckpt2/best.pt --history-range-m 150"
         fresh_data "$RUN/fresh150/ckpt2/best.pt" junction "" 2000 1
-        stamp "bundling the junction stage's best"
-        python "$(dirname "$0")/bundle_model.py" "$RUN/junction" "$RUN/junction/ckpt2" "$RUN/junction/pairs2"
+        give_way_stage "$RUN/junction"
+        stamp "bundling the give-way stage's best"
+        python "$(dirname "$0")/bundle_model.py" "$RUN/giveway" "$RUN/giveway/ckpt" "$RUN/giveway/pairs"
     else
         stamp "bundling round $BEST"
         python "$(dirname "$0")/bundle_model.py" "$RUN" "$RUN/ckpt$BEST" "$RUN/pairs$BEST"

@@ -1,4 +1,4 @@
-"""Shadow-expert labels near the left turn's line: rows within 4 m of the conflict area, 1-3.5 m/s, a priority
+"""Shadow-expert labels near the left turn's line: rows 0.05-4 m short of the conflict area, 1-3.5 m/s, a priority
 vehicle 0.9-2.6 s away (give-way), by what moved the car (label = the expert drove, policy = a DAgger row).
 
     python docs/results/issue11/left_turn_near_line_labels.py DATA
@@ -12,7 +12,7 @@ for e in m["episodes"]:
     t = pq.read_table(f"{root}/{e['file']}", columns=["obs_ego", "throttle", "brake", "executed_action"])
     ego = np.stack(t.column("obs_ego").to_numpy(zero_copy_only=False))
     jm, arr, gw, v = ego[:, 14], ego[:, 15], ego[:, 16], ego[:, 0]
-    c = (gw > 0.5) & (jm < 4) & (arr > 0.9) & (arr < 2.6) & (v > 1.0) & (v < 3.5)
+    c = (gw > 0.5) & (jm > 0.05) & (jm < 4) & (arr > 0.9) & (arr < 2.6) & (v > 1.0) & (v < 3.5)
     kind = np.asarray(t.column("executed_action").to_pylist())
     thr, brk = t.column("throttle").to_numpy(), t.column("brake").to_numpy()
     for k in set(kind[c]):
