@@ -30,8 +30,8 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 
 from training.errors import DatasetError
-from training.packed_images import PackedBinaryImages, is_binary
-from training.processing import is_image_feature
+from training.packed_images import PackedBinaryImages
+from training.processing import element_names, is_image_feature
 
 EPISODES_FORMAT = "stage-sumo-episodes"
 """For messages; the manifest's format and version are checked by `scoring.load_manifest`."""
@@ -260,8 +260,7 @@ def load_episode_dataset(data_dir: str | Path) -> EpisodeDataset:
                 raise DatasetError(f"{file}: column {spec_entry['column']!r} has NaN or infinite values")
             storage = parts[name]
             if isinstance(storage, PackedBinaryImages):
-                if is_binary(values):
-                    storage.store(offset, values)
+                if storage.store(offset, values):
                     continue
                 storage = parts[name] = storage.dense()  # not 0/255 after all: hold this feature densely
             storage[offset:offset + rows] = values
@@ -576,12 +575,10 @@ def give_way_stops(dataset: EpisodeDataset, distance_m: float, arrival_s: float,
     The fixed left turn's failures are policies that creep in on a 1-2.5 s gap a few metres short of the
     area where their teacher says brake (docs/results/issue11, tenth session); such rows are ~0.8 % of a
     dataset. Raises DatasetError when the ego vector does not name the junction features."""
-    from training.processing import element_names
-
     ego = dataset.observation_spec.get("ego")
     names = element_names(ego) if ego is not None else []
     missing = [f for f in GIVE_WAY_FEATURES if f not in names]
-    if missing or ego is None or len(names) != int(np.prod(ego["shape"])):
+    if missing or len(names) != int(np.prod(ego["shape"])):
         raise DatasetError(f"{dataset.data_dir}: give_way_weight needs the ego features {', '.join(GIVE_WAY_FEATURES)} "
                            "(observation spec 5); this dataset's ego vector does not name them")
     values = dataset.observations["ego"]

@@ -17,11 +17,6 @@ ON = 255
 """The one non-zero value a packable image holds (the BEV's channels are 0/255)."""
 
 
-def is_binary(values: np.ndarray) -> bool:
-    """Every value is 0 or ON (what packing can hold without loss)."""
-    return values.dtype == np.uint8 and bool(np.all((values == 0) | (values == ON)))
-
-
 class PackedBinaryImages:
     """[N, *shape] uint8 images of 0/ON values, stored as bits; indexing unpacks the rows asked for.
 
@@ -42,20 +37,21 @@ class PackedBinaryImages:
         return np.dtype(np.uint8)
 
     @property
-    def ndim(self) -> int:
-        return 1 + len(self.image_shape)
-
-    @property
     def nbytes(self) -> int:
         return int(self._bits.nbytes)
 
     def __len__(self) -> int:
         return len(self._bits)
 
-    def store(self, start: int, values: np.ndarray) -> None:
-        """Write rows start.. from dense images; the caller has checked `is_binary(values)`."""
+    def store(self, start: int, values: np.ndarray) -> bool:
+        """Write rows start.. from dense uint8 images; False (nothing written) when a value is neither 0 nor ON,
+        which bits cannot hold."""
         flat = values.reshape(len(values), self._pixels)
-        self._bits[start:start + len(values)] = np.packbits(flat == ON, axis=1)
+        on = flat == ON
+        if values.dtype != np.uint8 or not (on | (flat == 0)).all():
+            return False
+        self._bits[start:start + len(values)] = np.packbits(on, axis=1)
+        return True
 
     def __getitem__(self, index) -> np.ndarray:
         if isinstance(index, tuple):

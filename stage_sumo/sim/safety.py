@@ -160,9 +160,9 @@ class SafetyMonitor:
         self._movements = self._route_movements()
         self._lane_lines: dict = {}
         self._line_stack = PolylineStack()
+        """The lane polylines `_lane_line` made, stacked for the compiled TTC (`_lane_path_index`)."""
         self._stack_index: dict[str, int] = {}
         """lane id -> its line's index in `_line_stack` (-1: not a lane of the map), filled as lanes are met."""
-        """The lane polylines `_lane_line` made, stacked for the compiled TTC (`_lane_path_index`)."""
         self.reset()
 
     def _route_movements(self) -> dict[str, list[_Movement]]:
