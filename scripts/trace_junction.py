@@ -2,6 +2,7 @@
 
     python scripts/trace_junction.py --seed 130003 --style -0.5 [--checkpoint CKPT] [--scenario left_turn]
     python scripts/trace_junction.py --scenario straight --seed 100016 --style 1 --steps 0:60
+    python scripts/trace_junction.py --scenario right_turn:random --seed 100013 --style -1  (that seed's map)
 
 Drives the policy (controls executed, z = 0) for one episode and prints, at every step within `--within-m` of
 the next conflict area (or, with `--steps A:B`, at steps A to B-1 wherever the car is): the junction features
@@ -45,9 +46,15 @@ def main(argv=None) -> int:
     from stage_sumo.drivers.factory import POLICY_DRIVER, DriverSpec, make_driver
     from stage_sumo.drivers.recovery import expert_aggressiveness
     from stage_sumo.drivers.scripted import ScriptedDriver
+    from stage_sumo.errors import UserError
+    from stage_sumo.scenarios.resolve import resolve_scenario
     from stage_sumo.sim.world import World
 
     torch.set_num_threads(1)
+    try:  # a name, a folder, or FAMILY:random (the map of this episode seed), as every command takes it
+        scenario = resolve_scenario(args.scenario).scenario(args.seed)
+    except UserError as error:
+        sys.exit(f"error: {error}")
     policy = load_policy_or_fail(args.checkpoint)
     driver = make_driver(DriverSpec(POLICY_DRIVER, style=args.style, execute="controls"), policy=policy)
     expert = ScriptedDriver(aggressiveness=expert_aggressiveness(args.style))
@@ -55,7 +62,7 @@ def main(argv=None) -> int:
           f"{expert_aggressiveness(args.style):.3f}")
     print(" step  speed  offset  to_area_m  arrival_s  give_way  ttc_s  (with)        | policy steer  thr  brk "
           "| expert steer  thr  brk")
-    with World(args.scenario) as world:
+    with World(scenario) as world:
         state = world.reset(args.seed)
         driver.reset(world, args.seed)
         expert.reset(world, args.seed)
