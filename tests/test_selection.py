@@ -90,6 +90,45 @@ def test_pick_best_prefers_completion_then_the_worse_scenario_then_the_later_ste
     assert strict_completion({"outcome": "completed", "route_completion": 1.0}) == 1.0
 
 
+def test_a_candidate_that_flattens_the_knob_is_passed_over_when_another_keeps_it():
+    rows = [{"step": 1, "acr_pct": 95.0, "by_scenario_pct": {"a": 95.0}, "rho_by_scenario": {"a": 0.95, "b": 0.93}},
+            {"step": 2, "acr_pct": 97.0, "by_scenario_pct": {"a": 97.0}, "rho_by_scenario": {"a": 0.95, "b": 0.88}},
+            {"step": 3, "acr_pct": 99.0, "by_scenario_pct": {"a": 99.0}, "rho_by_scenario": {"a": 0.95, "b": None}}]
+    assert pick_best(rows)["step"] == 3  # completion alone
+    assert pick_best(rows, min_rho=0.9)["step"] == 1  # 2 drives safer with a flatter knob; 3's rho is undefined
+    assert pick_best(rows[1:], min_rho=0.9)["step"] == 3  # none keeps it: completion among all
+
+
+def test_selection_reports_each_scenarios_rho_from_its_own_episodes(tmp_path):
+    """ρ(style, rule aggressiveness) per scenario, from the very episodes the candidate drove (the cache), so
+    `--min-rho` judges the knob on validation seeds and not on the evaluation."""
+    from stage_sumo.evaluation.metrics import spearman
+
+    ckpt = tmp_path / "run"
+    _snapshot(ckpt / "snapshots" / "step_000100.pt", step=100, val_loss=0.5)
+    config = SelectionConfig(scenarios=("straight",), styles=(-1.0, 1.0), seeds_per_scenario=2, max_steps=80,
+                             min_rho=0.5)
+    report = select_best(ckpt, config, progress=False)
+    row = report["candidates"][0]
+    cached = [json.loads(f.read_text()) for f in (ckpt / "selection_cache").glob("*.json")]
+    assert len(cached) == 4
+    expected = spearman([c["style"] for c in cached], [c["summary"]["aggressiveness_score"] for c in cached])
+    assert row["rho_by_scenario"]["straight"] == pytest.approx(expected)
+    assert row["rho_by_scenario"]["straight"] > 0.5  # the bundled model's knob: +1 drives more aggressively than -1
+    saved = json.loads((ckpt / "selection.json").read_text())
+    assert saved["min_rho"] == 0.5 and "rho(style, rule aggressiveness) >= 0.5" in saved["criterion"]
+
+
+@pytest.mark.parametrize("extra", [["--min-rho", "0.9", "--styles", "0"], ["--min-rho", "2"]])
+def test_min_rho_needs_two_styles_and_a_correlation(tmp_path, capsys, extra):
+    from stage_sumo.cli import main
+
+    (tmp_path / "ckpt").mkdir()
+    assert main(["select", str(tmp_path / "ckpt"), *extra]) == 2
+    err = capsys.readouterr().err.strip()
+    assert "--min-rho" in err and len(err.splitlines()) == 1
+
+
 def test_generated_map_scenarios_are_scored_per_family(tmp_path):
     """`--scenario straight:random` episodes name their own map; the per-scenario ACR must still count them
     (it was NaN, and selection.json could not be written)."""

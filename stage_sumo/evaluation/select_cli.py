@@ -15,8 +15,9 @@ examples:
 Candidates: CKPT_DIR/snapshots/step_*.pt (written at every validation pass) and last.pt. Each is
 driven on the same validation seeds (disjoint from the training data's seeds and from the seeds
 `stage-sumo eval` uses); the highest strict Average Completion Rate wins (ties: the worse
-scenario, then the later step) and is copied to CKPT_DIR/best.pt; CKPT_DIR/selection.json has
-every candidate's numbers. Episodes are cached in CKPT_DIR/selection_cache (reruns resume).
+scenario, then the later step; with --min-rho R, among the candidates whose Spearman rho(style,
+rule aggressiveness) is >= R in every scenario) and is copied to CKPT_DIR/best.pt;
+CKPT_DIR/selection.json has every candidate's numbers, rho per scenario included. Episodes are cached in CKPT_DIR/selection_cache (reruns resume).
 """
 
 
@@ -34,6 +35,9 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--candidates", type=int, default=None, metavar="N",
                    help="only the N most recent snapshots (default: all)")
     p.add_argument("--max-steps", type=int, default=None, help="cap episode length (quick runs)")
+    p.add_argument("--min-rho", type=float, default=None, metavar="R",
+                   help="keep the knob: choose among the candidates whose Spearman rho(style, rule aggressiveness) "
+                        "is >= R in every scenario (all of them if none is; needs two styles or more)")
     p.add_argument("--no-progress", action="store_true")
     p.set_defaults(func=run)
 
@@ -60,8 +64,12 @@ def run(args) -> int:
         raise UserError("--seeds, --workers and --candidates must be >= 1")
     if args.first_seed is not None and not 0 <= args.first_seed < SEED_RANGE:
         raise UserError(f"--first-seed must be in [0, {SEED_RANGE}), got {args.first_seed}")
+    styles = _styles(args.styles)
+    if args.min_rho is not None and (not -1.0 <= args.min_rho <= 1.0 or len(set(styles)) < 2):
+        raise UserError(f"--min-rho must be in [-1, 1] and needs two --styles or more, got {args.min_rho} with "
+                        f"--styles={args.styles}")
     scenarios = tuple(ref.spec for ref in resolve_scenarios(args.scenario))
-    config = SelectionConfig(scenarios=scenarios, styles=_styles(args.styles), seeds_per_scenario=args.seeds,
+    config = SelectionConfig(scenarios=scenarios, styles=styles, seeds_per_scenario=args.seeds, min_rho=args.min_rho,
                              workers=args.workers, max_steps=args.max_steps, latest_candidates=args.candidates,
                              excluded_seeds=frozenset(training_seeds(ckpt_dir)),
                              first_seed=VALIDATION_FIRST_SEED if args.first_seed is None else args.first_seed)
@@ -69,7 +77,9 @@ def run(args) -> int:
     for row in sorted(report["candidates"], key=lambda r: r["step"]):
         mark = "*" if row["checkpoint"] == report["best"]["checkpoint"] else " "
         scen = "  ".join(f"{k} {v:5.1f}" for k, v in row["by_scenario_pct"].items())
-        print(f"{mark} step {row['step']:6d}  ACR {row['acr_pct']:5.1f} %   {scen}")
+        rhos = [v for v in row["rho_by_scenario"].values() if v is not None]
+        rho = f"   min rho {min(rhos):+.2f}" if rhos else ""
+        print(f"{mark} step {row['step']:6d}  ACR {row['acr_pct']:5.1f} %   {scen}{rho}")
     print(f"best.pt <- {report['best']['checkpoint']} (step {report['best']['step']}); details: "
           f"{ckpt_dir / 'selection.json'}")
     return 0

@@ -16,6 +16,7 @@ an evaluation of up to EVAL_SEED_RESERVE episodes would use, so the three sets a
 from __future__ import annotations
 
 import hashlib
+import math
 import shutil
 from collections import Counter
 from dataclasses import dataclass
@@ -26,6 +27,7 @@ import numpy as np
 
 from stage_sumo.checkpoints import FIRST_EVAL_SEED
 from stage_sumo.errors import UserError
+from stage_sumo.evaluation.metrics import spearman
 
 VALIDATION_FIRST_SEED = 60_000
 EVAL_SEED_RESERVE = 1_000
@@ -62,6 +64,12 @@ class SelectionConfig:
     """Where the validation seeds start. A block that many selections have chosen among flatters their winner
     (the bundled model: 97.0 % on 60000-60005, which chose it, 95.5 % on a fresh block): compare rounds of
     selection on a block none of them was chosen on."""
+    min_rho: float | None = None
+    """Keep the knob: a candidate whose Spearman ρ(style, rule aggressiveness) on the validation episodes falls under
+    this in any scenario is chosen only when no candidate keeps it (`pick_best`). None: completion alone. Why: a
+    3,000-step warm start drove safer by driving styles −1 … 0 alike on the straight roads (validation ρ 0.88 there
+    against 0.97; docs/results/issue11, eleventh session); ranked by completion alone it would have won. Needs at
+    least two styles."""
 
     def seed_list(self) -> list[int]:
         reserved = set(range(FIRST_EVAL_SEED, FIRST_EVAL_SEED + EVAL_SEED_RESERVE)) | set(self.excluded_seeds)
@@ -122,21 +130,33 @@ def closed_loop_scores(candidates: list[Path], config: SelectionConfig, cache_di
     for path, jobs in jobs_by_candidate.items():
         summaries = [results[job.key]["summary"] for job in jobs]
         values = np.array([completion(s) for s in summaries])
-        by_scenario = {}
+        by_scenario, rho = {}, {}
         for ref in scenarios:  # by the job's scenario: a FAMILY:random episode's summary names its own map
-            mine = [value for job, value in zip(jobs, values) if job.scenario == ref.spec]
-            by_scenario[ref.name] = float(np.mean(mine) * 100)
+            mine = [k for k, job in enumerate(jobs) if job.scenario == ref.spec]
+            by_scenario[ref.name] = float(np.mean(values[mine]) * 100)
+            value = spearman([jobs[k].style for k in mine], [summaries[k]["aggressiveness_score"] for k in mine])
+            rho[ref.name] = None if math.isnan(value) else value  # one style, or a constant score: undefined
         rows.append({"checkpoint": str(path), "step": _step_of(path), "acr_pct": float(values.mean() * 100),
                      "min_episode_pct": float(values.min() * 100), "by_scenario_pct": by_scenario,
+                     "rho_by_scenario": rho,
                      "outcomes": dict(Counter(s["outcome"] for s in summaries)), "episodes": len(summaries)})
     return rows
 
 
-def pick_best(rows: list[dict]) -> dict:
-    """Highest ACR; ties by the worse scenario's ACR, then the later step (more training, same driving)."""
+def keeps_knob(row: dict, min_rho: float | None) -> bool:
+    """Every scenario's validation ρ(style, rule aggressiveness) is at least `min_rho` (an undefined ρ fails it)."""
+    if min_rho is None:
+        return True
+    return all(value is not None and value >= min_rho for value in row.get("rho_by_scenario", {}).values())
+
+
+def pick_best(rows: list[dict], min_rho: float | None = None) -> dict:
+    """Highest ACR among the candidates that keep the knob (`keeps_knob`; all of them when none does); ties by
+    the worse scenario's ACR, then the later step (more training, same driving)."""
     if not rows:
         raise UserError("no candidate checkpoints to select from (train with keep_snapshots)")
-    return max(rows, key=lambda r: (round(r["acr_pct"], 6), round(min(r["by_scenario_pct"].values()), 6), r["step"]))
+    eligible = [r for r in rows if keeps_knob(r, min_rho)] or rows
+    return max(eligible, key=lambda r: (round(r["acr_pct"], 6), round(min(r["by_scenario_pct"].values()), 6), r["step"]))
 
 
 def select_best(ckpt_dir: Path, config: SelectionConfig, completion: Callable[[dict], float] = strict_completion,
@@ -147,9 +167,14 @@ def select_best(ckpt_dir: Path, config: SelectionConfig, completion: Callable[[d
     if not candidates:
         raise UserError(f"{ckpt_dir}: no snapshots/step_*.pt or last.pt to select from")
     rows = closed_loop_scores(candidates, config, ckpt_dir / "selection_cache", completion, progress)
-    best = pick_best(rows)
+    best = pick_best(rows, config.min_rho)
     _copy_atomic(Path(best["checkpoint"]), ckpt_dir / "best.pt")
-    report = {"criterion": f"{completion.__name__} Average Completion Rate on validation seeds",
+    criterion = f"{completion.__name__} Average Completion Rate on validation seeds"
+    if config.min_rho is not None:
+        kept = any(keeps_knob(r, config.min_rho) for r in rows)
+        criterion += (f", among the candidates with rho(style, rule aggressiveness) >= {config.min_rho} in every scenario"
+                      + ("" if kept else " (none had it: among all)"))
+    report = {"criterion": criterion, "min_rho": config.min_rho,
               "seeds": config.seed_list(), "styles": list(config.styles), "scenarios": list(config.scenarios),
               "best": best, "candidates": rows}
     from stage_sumo.files import write_json_atomic
