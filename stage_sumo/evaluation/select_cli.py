@@ -17,7 +17,8 @@ driven on the same validation seeds (disjoint from the training data's seeds and
 `stage-sumo eval` uses); the highest strict Average Completion Rate wins (ties: the worse
 scenario, then the later step; with --min-rho R, among the candidates whose Spearman rho(style,
 rule aggressiveness) is >= R in every scenario) and is copied to CKPT_DIR/best.pt;
-CKPT_DIR/selection.json has every candidate's numbers, rho per scenario included. Episodes are cached in CKPT_DIR/selection_cache (reruns resume).
+CKPT_DIR/selection.json has every candidate's numbers, rho per scenario included. Episodes are
+cached in CKPT_DIR/selection_cache (reruns resume).
 """
 
 

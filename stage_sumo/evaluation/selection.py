@@ -147,7 +147,7 @@ def keeps_knob(row: dict, min_rho: float | None) -> bool:
     """Every scenario's validation ρ(style, rule aggressiveness) is at least `min_rho` (an undefined ρ fails it)."""
     if min_rho is None:
         return True
-    return all(value is not None and value >= min_rho for value in row.get("rho_by_scenario", {}).values())
+    return all(value is not None and value >= min_rho for value in row["rho_by_scenario"].values())
 
 
 def pick_best(rows: list[dict], min_rho: float | None = None) -> dict:
