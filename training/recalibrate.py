@@ -21,11 +21,31 @@ import torch
 
 from training.checkpoint import DIGEST_KEY, checkpoint_config_values, load_checkpoint, save_checkpoint
 from training.configuration import StageConfig
-from training.data import load_episode_dataset
+from training.data import EpisodeDataset, load_episode_dataset
 from training.errors import TrainingError
 from training.modeling import StagePolicyModel
 from training.processing import Normalizer
 from training.train import style_calibration
+
+
+def calibration_for(payload: dict, dataset: EpisodeDataset, config: StageConfig, source: str | Path) -> dict:
+    """The style calibration of `payload`'s weights over its own training split of `dataset` (the one it was
+    trained on; `source` names both in errors)."""
+    train_episodes = payload["training_state"].get("train_episodes")
+    if not train_episodes:
+        raise TrainingError(f"{source}: has no training split recorded (a bundled copy?); use the training run's checkpoint")
+    known = set(dataset.episode_ids)
+    missing = [e for e in train_episodes if e not in known]
+    if missing:
+        raise TrainingError(f"{dataset.data_dir}: not the dataset of {source} (episode {missing[0]!r} is missing)")
+    wanted = np.isin(np.asarray(dataset.episode_ids), np.asarray(train_episodes))
+    train_samples = np.flatnonzero(wanted[dataset.sample_episode()])
+    model = StagePolicyModel(config, payload["observation_spec"])
+    model.load_state_dict(payload["model_state"])
+    normalizer = Normalizer.from_state_dict(payload["normalization"])
+    thresholds = payload["style_calibration"].get("score_thresholds")
+    return style_calibration(model, normalizer, dataset, train_samples, config,
+                             tuple(thresholds) if thresholds else None, torch.device("cpu"))
 
 
 def recalibrate(checkpoint: str | Path, data_dir: str | Path, unit: str = "episode",
@@ -33,22 +53,7 @@ def recalibrate(checkpoint: str | Path, data_dir: str | Path, unit: str = "episo
     payload = load_checkpoint(checkpoint)
     config = dataclasses.replace(StageConfig.from_dict(checkpoint_config_values(payload), source=f"{checkpoint} (config)"),
                                  calibration_unit=unit)
-    train_episodes = payload["training_state"].get("train_episodes")
-    if not train_episodes:
-        raise TrainingError(f"{checkpoint}: has no training split recorded (a bundled copy?); use the training run's checkpoint")
-    dataset = load_episode_dataset(data_dir)
-    known = set(dataset.episode_ids)
-    missing = [e for e in train_episodes if e not in known]
-    if missing:
-        raise TrainingError(f"{data_dir}: not the checkpoint's dataset (episode {missing[0]!r} is missing)")
-    wanted = np.isin(np.asarray(dataset.episode_ids), np.asarray(train_episodes))
-    train_samples = np.flatnonzero(wanted[dataset.sample_episode()])
-    model = StagePolicyModel(config, payload["observation_spec"])
-    model.load_state_dict(payload["model_state"])
-    normalizer = Normalizer.from_state_dict(payload["normalization"])
-    thresholds = payload["style_calibration"].get("score_thresholds")
-    calibration = style_calibration(model, normalizer, dataset, train_samples, config,
-                                    tuple(thresholds) if thresholds else None, torch.device("cpu"))
+    calibration = calibration_for(payload, load_episode_dataset(data_dir), config, checkpoint)
     payload.pop(DIGEST_KEY)
     payload["config"] = config.to_dict()
     payload["style_calibration"] = calibration

@@ -59,6 +59,17 @@ EVAL_BATCH = 256
 #: Fields a resumed run may change; any other difference from the checkpoint's config is an error.
 RESUMABLE_FIELDS = ("max_steps", "log_interval", "eval_interval", "device", "num_threads", "keep_snapshots")
 
+#: Config fields a warm start (`--init-from`) may change: how the network is trained, not which network it
+#: is (`training.interpolate` reads the same set to decide whether two checkpoints are one network).
+WARM_START_FREE_FIELDS = frozenset(RESUMABLE_FIELDS) | frozenset({
+    "learning_rate", "warmup_steps", "lr_schedule", "final_lr_fraction", "batch_size", "pair_fraction",
+    "weight_decay", "seed", "eval_max_samples", "eval_max_pairs", "calibration_max_samples", "val_fraction",
+    "pref_weight", "kl_weight", "dropout", "correction_weight", "correction_threshold", "hide_ego_motion",
+    "onset_weight", "onset_threshold", "onset_window_steps", "brake_correction_weight", "give_way_weight",
+    "give_way_distance_m", "give_way_arrival_s", "style_condition", "style_refresh_interval",
+    "style_episode_samples",
+})
+
 
 @dataclass
 class ProcessGroup:
@@ -359,14 +370,8 @@ def _check_initial(initial: dict, config: StageConfig, observation_spec: dict, p
     or inputs that gained trailing elements or image channels (returned: name -> (old, new) size;
     `training.widening`)."""
     saved = StageConfig.from_dict(checkpoint_config_values(initial), source=str(path))
-    free = set(RESUMABLE_FIELDS) | {"learning_rate", "warmup_steps", "lr_schedule", "final_lr_fraction",
-                                    "batch_size", "pair_fraction", "weight_decay", "seed", "eval_max_samples", "eval_max_pairs",
-                                    "calibration_max_samples", "val_fraction", "pref_weight", "kl_weight", "dropout",
-                                    "correction_weight", "correction_threshold", "hide_ego_motion",
-                                    "onset_weight", "onset_threshold", "onset_window_steps", "brake_correction_weight",
-                                    "give_way_weight", "give_way_distance_m", "give_way_arrival_s", "style_condition", "style_refresh_interval", "style_episode_samples"}
     for field in dataclasses.fields(StageConfig):
-        if field.name not in free and getattr(saved, field.name) != getattr(config, field.name):
+        if field.name not in WARM_START_FREE_FIELDS and getattr(saved, field.name) != getattr(config, field.name):
             raise ConfigError(f"{path}: field {field.name!r} is {getattr(saved, field.name)!r} in the checkpoint but "
                               f"{getattr(config, field.name)!r} now; --init-from needs the same network")
     try:
@@ -448,7 +453,7 @@ class TrainingData:
     score_thresholds: tuple[float, float] | None
 
 
-def _load_training_data(data_dir: Path, pairs_path: Path | None, scores_path: Path | None, config: StageConfig,
+def load_training_data(data_dir: Path, pairs_path: Path | None, scores_path: Path | None, config: StageConfig,
                         saved: dict | None, dataset: EpisodeDataset | None = None) -> TrainingData:
     """Read and check the data (the episodes unless given, read from data_dir); a resumed run must find
     the validation episodes its checkpoint names."""
@@ -481,7 +486,7 @@ def _train(data_dir: Path, pairs_path: Path | None, scores_path: Path | None, ou
     device = group.device
 
     # --- data: episodes, pairs, split, per-sample style classes, normalisation (training split only)
-    data = _load_training_data(data_dir, pairs_path, scores_path, config, saved, preloaded)
+    data = load_training_data(data_dir, pairs_path, scores_path, config, saved, preloaded)
     dataset, pairs, split, style_class = data.dataset, data.pairs, data.split, data.style_class
     train_arrays = dataset.gather(split.train_samples, images=False)
     normalizer = Normalizer.fit(train_arrays["observation"], dataset.observation_spec, train_arrays["trajectory"],
