@@ -19,8 +19,9 @@ from pathlib import Path
 from training.checkpoint import DIGEST_KEY, SEEN_EPISODE_KEYS, load_checkpoint, save_checkpoint
 
 MODELS = Path(__file__).resolve().parent.parent / "stage_sumo" / "models"
-KEPT_TRAINING_STATE = ("step", *SEEN_EPISODE_KEYS)
-"""What the bundled model keeps of `training_state`: its step and the episodes it saw (the seed guard's input)."""
+KEPT_TRAINING_STATE = ("step", *SEEN_EPISODE_KEYS, "interpolated_from")
+"""What the bundled model keeps of `training_state`: its step, the episodes it saw (the seed guard's input) and,
+for weights interpolated between two checkpoints (`training.interpolate`), which two and how."""
 
 
 def main(run_dir: str, ckpt_dir: str | None = None, pairs_dir: str | None = None) -> None:
@@ -46,6 +47,8 @@ def main(run_dir: str, ckpt_dir: str | None = None, pairs_dir: str | None = None
         "reproduce": "scripts/train_bundled_model.sh",
         "executed_actions": _executed_counts(manifest),
     }
+    if "interpolated_from" in payload["training_state"]:
+        summary["interpolated_from"] = payload["training_state"]["interpolated_from"]
     selection = ckpt / "selection.json"
     if selection.is_file():
         report = json.loads(selection.read_text())

@@ -22,7 +22,9 @@
 #      car as an input), with left-turn DAgger episodes and the decoder conditioned on each episode's style
 #      (StageConfig.style_condition "episode", the default since 2026-12-24); then the give-way stage
 #      (`give_way_stage` below): more DAgger episodes of the junction stage's best and a warm start with the
-#      expert's give-way stops drawn more often (StageConfig.give_way_weight), whose best is bundled
+#      expert's give-way stops drawn more often (StageConfig.give_way_weight); then the robust fine-tune stage
+#      (`robust_fine_tune_stage` below): two more DAgger rounds, a 3,000-step warm start from the give-way
+#      stage's best on all of it, and the weights halfway between the two (training.interpolate), bundled
 # Every stage resumes (collect skips finished episodes, train/select skip what is done), so an
 # interrupted run is continued by running the same command again.
 # Usage: scripts/train_bundled_model.sh [RUN_DIR]
@@ -31,7 +33,9 @@
 #      MAP_ROUND, MAP_EPISODES, MAP_NOISY_EPISODES, MAP_DAGGER_EPISODES (per family),
 #      CORRECTION_WEIGHT (1: no corrections round), CORRECTION_THRESHOLD, HIDDEN_MOTION_ROUNDS (0: none),
 #      FRESH (0: no fresh-data rounds)
-# The bundled model is the give-way stage's 1,000-step warm start (RUN/giveway/ckpt) from the junction stage's
+# The bundled model is the robust fine-tune stage's interpolation (RUN/robust/ckpt) between the give-way stage's
+# best (bundled before it) and the 2,000-step snapshot of a 3,000-step warm start from that best; the give-way
+# stage is a 1,000-step warm start (RUN/giveway/ckpt) from the junction stage's
 # round 2 at 2,000 steps (RUN/junction/ckpt2, bundled before it), built on the 150 m stage's
 # round 2 (RUN/fresh150/ckpt2, bundled before it), built on fresh round 2 (RUN/fresh/ckpt2), built on the corrections round, round 5 (DAGGER_ROUNDS=4; its run named the folder ckpt5c),
 # by FRESH=1; FRESH=0 stops at round 5 and bundles the best round.
@@ -41,7 +45,8 @@
 # 0-5 about 3 h 10 min (several sessions), the first fresh-data stage about 40 min (collection 12 + 4.5 min, training
 # 9 + 7.5 min, selection 4 min), the 150 m stage 42 min (collection 16 + 5.3 min, training 8.6 + 7.3, selection 4.4),
 # the junction stage 29 min (collection 12.6 + 3.9 min, training 5.2 + 4.8 min, selection 2 min), the give-way
-# stage about 31 min (collection ~16 min over two sessions, training 8 min, selection 7 min).
+# stage about 31 min (collection ~16 min over two sessions, training 8 min, selection 7 min), the robust fine-tune
+# stage about 37 min (collection 5.3 + 4.7 min, training 6.3 + 15.4 min, interpolation 5 min).
 # Every round before the junction stage was trained with the decoder conditioned on each sample's own style value
 # (style_condition "sample", the only way then); a run today trains them with today's default, "episode".
 # HIDDEN_MOTION_ROUNDS=2 adds rounds 6-7 (folders ckpt6m, ckpt7m in that run): compared, not better (88.9 / 82.2 %
@@ -237,6 +242,42 @@ give_way_stage() {  # $1 = the junction stage's folder
         --scenario "left_turn,right_turn,straight,$MAPS" --workers "$WORKERS" --no-progress
 }
 
+robust_fine_tune_stage() {  # $1 = the give-way stage's folder; $2 = alpha
+    # The robust fine-tune stage (2026-12-25, twelfth session; docs/results/issue11/README.md, Q): the give-way
+    # stage's data and 290 DAgger episodes of its best (G; 200 on the straight roads, where G pulled out into
+    # conflicts); a 1,000-step warm start from G on them (N); 240 DAgger episodes of N; a 3,000-step warm start
+    # from G on all of it (P), whose 2,000-step snapshot drove more safely than G with a flatter knob on the
+    # straight roads; the bundled model is the weights between the two, (1 - alpha) G + alpha P@2000
+    # (`python -m training.interpolate`, WiSE-FT). The recorded run (over two sessions): collection 5.3 + 4.7 min,
+    # training 6 + 15 min, the interpolation 5 min.
+    local Gf=$1 alpha=$2 F="$RUN/robust" G="$1/ckpt/best.pt" O
+    O="--workers $WORKERS --no-progress --out $F/data"
+    mkdir -p "$F"
+    [ -d "$F/data" ] || cp -r "$Gf/data" "$F/data"
+    [ -f "$F/train.yaml" ] || cp "$Gf/train.yaml" "$F/train.yaml"
+    stamp "robust fine-tune stage: DAgger episodes of $G"
+    stage-sumo collect --driver policy --checkpoint "$G" --expert mixed --scenario straight,straight:random \
+        --episodes 100 --seed 14 $O
+    stage-sumo collect --driver policy --checkpoint "$G" --expert mixed \
+        --scenario left_turn,left_turn:random,right_turn:random --episodes 30 --seed 15 $O
+    [ -f "$F/pairs_n/pairs.parquet" ] || stage-sumo score "$F/data" --pairs "$PAIRS" --out "$F/pairs_n" --seed 0
+    stamp "robust fine-tune stage: N, 1,000 steps from $G"
+    [ -f "$F/ckpt_n/last.pt" ] || stage-sumo train "$F/data" --pairs "$F/pairs_n/pairs.parquet" --out "$F/ckpt_n" \
+        --config "$F/train.yaml" --seed 0 --max-steps 1000 --init-from "$G" --no-progress
+    stamp "robust fine-tune stage: DAgger episodes of N"
+    stage-sumo collect --driver policy --checkpoint "$F/ckpt_n/snapshots/step_001000.pt" --expert mixed \
+        --scenario "all,$MAPS" --episodes 40 --seed 16 $O
+    [ -f "$F/pairs/pairs.parquet" ] || stage-sumo score "$F/data" --pairs "$PAIRS" --out "$F/pairs" --seed 0
+    stamp "robust fine-tune stage: P, 3,000 steps from $G"
+    [ -f "$F/ckpt_p/last.pt" ] || stage-sumo train "$F/data" --pairs "$F/pairs/pairs.parquet" --out "$F/ckpt_p" \
+        --config "$F/train.yaml" --seed 0 --max-steps 3000 --init-from "$G" --no-progress
+    stamp "robust fine-tune stage: (1 - $alpha) G + $alpha P@2000"
+    mkdir -p "$F/ckpt"
+    cp "$F/ckpt_p/metrics.jsonl" "$F/ckpt/metrics.jsonl"
+    [ -f "$F/ckpt/best.pt" ] || python -m training.interpolate "$G" "$F/ckpt_p/snapshots/step_002000.pt" "$F/data" \
+        --pairs "$F/pairs/pairs.parquet" --alpha "$alpha" --out "$F/ckpt/best.pt"
+}
+
 fresh_train() {  # $1 = the fresh stage's folder, $2 = its round, $3 = init checkpoint, $4 = steps
     local F=$1 ckpt="$1/ckpt$2"
     [ -f "$F/pairs$2/pairs.parquet" ] || stage-sumo score "$F/data" --pairs "$PAIRS" --out "$F/pairs$2" --seed 0
@@ -286,8 +327,9 @@ if [ "$BUNDLE" = 1 ]; then
         fresh_data "$RUN/fresh/ckpt2/best.pt" fresh150 "--observations-like $RUN/fresh/ckpt2/best.pt --history-range-m 150"
         fresh_data "$RUN/fresh150/ckpt2/best.pt" junction "" 2000 1
         give_way_stage "$RUN/junction"
-        stamp "bundling the give-way stage's best"
-        python "$(dirname "$0")/bundle_model.py" "$RUN/giveway" "$RUN/giveway/ckpt" "$RUN/giveway/pairs"
+        robust_fine_tune_stage "$RUN/giveway" 0.5
+        stamp "bundling the robust fine-tune stage"
+        python "$(dirname "$0")/bundle_model.py" "$RUN/robust" "$RUN/robust/ckpt" "$RUN/robust/pairs"
     else
         stamp "bundling round $BEST"
         python "$(dirname "$0")/bundle_model.py" "$RUN" "$RUN/ckpt$BEST" "$RUN/pairs$BEST"

@@ -226,10 +226,10 @@ def test_bundled_model_records_its_training_episodes():
 
     seen = methods.training_episodes(BUNDLED_MODEL)
     summary = json.loads(BUNDLED_MODEL.with_suffix(".json").read_text())
-    assert summary["data"]["counts"]["episodes"] == 2350  # the episodes it was trained/validated on...
+    assert summary["data"]["counts"]["episodes"] == 2880  # the episodes it was trained/validated on...
     # ...and the 420 that only its warm starts' data held (training_state.inherited_episodes), as (scenario, seed):
-    # one seed of a generated left turn was driven both by a scripted driver and by a policy (2,350 + 420 - 1)
-    assert len(seen) == 2769
+    # one seed of a generated left turn was driven both by a scripted driver and by a policy (2,880 + 420 - 1)
+    assert len(seen) == 3299
     first = plan_jobs(CollectConfig(driver="mixed", scenarios=("straight",), episodes=1, seed=0, out=BUNDLED_MODEL))[0]
     assert ("straight", first.seed) in seen  # the first episode of scripts/train_bundled_model.sh
     bundled = methods.resolve_methods(None, None, None)

@@ -117,18 +117,30 @@ def test_shadow_expert_labels_the_policys_states_and_takes_over_on_drift(world):
     from training import load_policy
 
     policy = load_policy(BUNDLED_MODEL)
-    # a tight bound so a takeover certainly happens in 6 s
-    takeover = TakeoverConfig(max_lane_offset_m=0.05, takeover_s=0.5)
 
-    def make():
+    def make(takeover):
         return ShadowExpertDriver(PolicyDriver(policy), lambda a: ScriptedDriver("normal", aggressiveness=a),
                                   takeover=takeover)
 
-    driver = make()
+    # how far from its lane's centre the policy gets in these 6 s when nothing takes over (a bound no state
+    # reaches); a bound at half of that is certainly crossed, whichever model is bundled, and the run is the
+    # same as this one up to that step (same seed)
+    never = TakeoverConfig(max_lane_offset_m=1e9, max_heading_error_rad=1e9, min_ttc_s=-1.0,
+                           max_decel_caused_mps2=1e9, expert_brake_alarm=2.0)
+    free = _record(world, make(never))
+    assert set(free["executed_action"]) == {"policy"}
+    reached = float(np.abs(free["lane_offset"]).max())
+    assert reached > 0.0
+    takeover = dataclasses.replace(never, max_lane_offset_m=reached / 2, takeover_s=0.5)
+
+    driver = make(takeover)
     rows = _record(world, driver)
     kinds = set(rows["executed_action"])
     assert kinds == {"policy", "label"}, kinds
     assert driver.takeovers and all(reason for _, reason in driver.takeovers)
+    assert driver.takeovers[0][1] == "lane_offset"
+    first = int(np.flatnonzero(rows["executed_action"].to_numpy() == "label")[0])
+    np.testing.assert_array_equal(_executed(rows.iloc[:first]), _executed(free.iloc[:first]))
     expected_a = expert_aggressiveness(episode_style(SEED))
     assert rows["aggressiveness"].iloc[0] == pytest.approx(expected_a, abs=1e-9)
     by_policy = rows["executed_action"] == "policy"
@@ -144,7 +156,7 @@ def test_shadow_expert_labels_the_policys_states_and_takes_over_on_drift(world):
     shadow = ScriptedDriver("normal", aggressiveness=expected_a)
     np.testing.assert_array_equal(_replayed_labels(world, rows, shadow), _labels(rows))
     # deterministic: the same seed gives the same episode
-    np.testing.assert_array_equal(_executed(_record(world, make())), _executed(rows))
+    np.testing.assert_array_equal(_executed(_record(world, make(takeover))), _executed(rows))
 
 
 @pytest.mark.parametrize("argv, message", [
