@@ -29,13 +29,12 @@ import torch
 from training.checkpoint import (DIGEST_KEY, checkpoint_config_values, load_checkpoint, payload_digest,
                                  save_checkpoint, seen_episode_ids)
 from training.configuration import StageConfig
-from training.errors import TrainingError
 from training.data import load_episode_dataset
+from training.errors import TrainingError
 from training.modeling import StagePolicyModel
 from training.processing import Normalizer
 from training.recalibrate import calibration_for
 from training.train import WARM_START_FREE_FIELDS, default_scores_path, evaluate, load_training_data
-
 
 
 def interpolated_state(base: dict[str, torch.Tensor], tuned: dict[str, torch.Tensor],
@@ -62,7 +61,8 @@ def interpolated_state(base: dict[str, torch.Tensor], tuned: dict[str, torch.Ten
 def _check_same_network(base: dict, tuned: dict) -> None:
     if base["variant"] != tuned["variant"]:
         raise TrainingError(f"variant {base['variant']!r} in BASE, {tuned['variant']!r} in TUNED")
-    configs = [StageConfig.from_dict(checkpoint_config_values(p), source=which) for p, which in ((base, "BASE"), (tuned, "TUNED"))]
+    configs = [StageConfig.from_dict(checkpoint_config_values(payload), source=which)
+               for payload, which in ((base, "BASE"), (tuned, "TUNED"))]
     for field in dataclasses.fields(StageConfig):
         values = [getattr(c, field.name) for c in configs]
         if field.name not in WARM_START_FREE_FIELDS and values[0] != values[1]:
