@@ -20,7 +20,6 @@ PAIRS are TUNED's dataset and pairs). Written atomically.
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import sys
 from pathlib import Path
 
@@ -34,7 +33,7 @@ from training.errors import TrainingError
 from training.modeling import StagePolicyModel
 from training.processing import Normalizer
 from training.recalibrate import calibration_for
-from training.train import WARM_START_FREE_FIELDS, default_scores_path, evaluate, load_training_data
+from training.train import default_scores_path, evaluate, load_training_data, network_field_difference
 
 
 def interpolated_state(base: dict[str, torch.Tensor], tuned: dict[str, torch.Tensor],
@@ -61,13 +60,12 @@ def interpolated_state(base: dict[str, torch.Tensor], tuned: dict[str, torch.Ten
 def _check_same_network(base: dict, tuned: dict) -> None:
     if base["variant"] != tuned["variant"]:
         raise TrainingError(f"variant {base['variant']!r} in BASE, {tuned['variant']!r} in TUNED")
-    configs = [StageConfig.from_dict(checkpoint_config_values(payload), source=which)
-               for payload, which in ((base, "BASE"), (tuned, "TUNED"))]
-    for field in dataclasses.fields(StageConfig):
-        values = [getattr(c, field.name) for c in configs]
-        if field.name not in WARM_START_FREE_FIELDS and values[0] != values[1]:
-            raise TrainingError(f"config field {field.name!r} is {values[0]!r} in BASE but {values[1]!r} in TUNED: "
-                                "not one network")
+    a, b = (StageConfig.from_dict(checkpoint_config_values(payload), source=which)
+            for payload, which in ((base, "BASE"), (tuned, "TUNED")))
+    name = network_field_difference(a, b)
+    if name is not None:
+        raise TrainingError(f"config field {name!r} is {getattr(a, name)!r} in BASE but {getattr(b, name)!r} in TUNED: "
+                            "not one network")
     if base["observation_spec"] != tuned["observation_spec"]:
         raise TrainingError("the observation specs differ: not one network's inputs")
     for group in sorted(set(base["normalization"]) | set(tuned["normalization"])):

@@ -60,7 +60,7 @@ EVAL_BATCH = 256
 RESUMABLE_FIELDS = ("max_steps", "log_interval", "eval_interval", "device", "num_threads", "keep_snapshots")
 
 #: Config fields a warm start (`--init-from`) may change: how the network is trained, not which network it
-#: is (`training.interpolate` reads the same set to decide whether two checkpoints are one network).
+#: is (`network_field_difference`; `training.interpolate` asks it too whether two checkpoints are one network).
 WARM_START_FREE_FIELDS = frozenset(RESUMABLE_FIELDS) | frozenset({
     "learning_rate", "warmup_steps", "lr_schedule", "final_lr_fraction", "batch_size", "pair_fraction",
     "weight_decay", "seed", "eval_max_samples", "eval_max_pairs", "calibration_max_samples", "val_fraction",
@@ -365,15 +365,22 @@ def inherited_episodes(initial: dict, split) -> list[str]:
     return sorted(seen - set(split.train_episodes) - set(split.val_episodes))
 
 
+def network_field_difference(a: StageConfig, b: StageConfig) -> str | None:
+    """The first config field in which `a` and `b` are not one network (outside WARM_START_FREE_FIELDS), or None."""
+    differing = (field.name for field in dataclasses.fields(StageConfig)
+                 if field.name not in WARM_START_FREE_FIELDS and getattr(a, field.name) != getattr(b, field.name))
+    return next(differing, None)
+
+
 def _check_initial(initial: dict, config: StageConfig, observation_spec: dict, path) -> dict[str, tuple[int, int]]:
     """`--init-from` needs the same network (every config field but the schedule and bookkeeping) and inputs,
     or inputs that gained trailing elements or image channels (returned: name -> (old, new) size;
     `training.widening`)."""
     saved = StageConfig.from_dict(checkpoint_config_values(initial), source=str(path))
-    for field in dataclasses.fields(StageConfig):
-        if field.name not in WARM_START_FREE_FIELDS and getattr(saved, field.name) != getattr(config, field.name):
-            raise ConfigError(f"{path}: field {field.name!r} is {getattr(saved, field.name)!r} in the checkpoint but "
-                              f"{getattr(config, field.name)!r} now; --init-from needs the same network")
+    name = network_field_difference(saved, config)
+    if name is not None:
+        raise ConfigError(f"{path}: field {name!r} is {getattr(saved, name)!r} in the checkpoint but "
+                          f"{getattr(config, name)!r} now; --init-from needs the same network")
     try:
         return grown_features(initial["observation_spec"], observation_spec)
     except DatasetError as err:
