@@ -8,9 +8,9 @@ that a step costs a fixed, small number of calls whatever the traffic:
 - BEV vehicles: every box inside the image rasterised over its pixel window, compiled too.
 - lidar: the beam march through the drivable raster (the spec's road edge, stopping at each
   beam's first off-road sample) and the ray/box slab test, one compiled call.
-- route: interpolation and the ego-frame transform, compiled; history: the past rows of the
-  chosen vehicles gathered in Python through each snapshot's id index (converted to floats once
-  per snapshot), then transformed into the ego frame by a compiled loop.
+- route: interpolation and the ego-frame transform, compiled; history: every snapshot written
+  once into a ring as it arrives (`observations.tracks`), the chosen vehicles' rows gathered and
+  transformed into the ego frame by one compiled loop.
 Everything is sized by the `ObservationConfig`, nothing by constants.
 """
 
@@ -20,9 +20,10 @@ import math
 
 import numpy as np
 
-from stage_sumo.observations.kernels import bev_map_layers, history_cells, lidar_scan, rasterise_boxes, route_points
+from stage_sumo.observations.kernels import bev_map_layers, history_from_tracks, lidar_scan, rasterise_boxes, route_points
 from stage_sumo.observations.reference import ReferenceObservationBuilder, stop_line_boxes
 from stage_sumo.observations.spec import BEV_CHANNELS, ObservationConfig
+from stage_sumo.observations.tracks import HistoryTracks
 from stage_sumo.sim.roadmap import DRIVABLE_BIT, MARKING_BIT, ROUTE_BIT
 from stage_sumo.sim.world import TrafficSnapshot, World, WorldState
 
@@ -42,6 +43,7 @@ class ObservationBuilder(ReferenceObservationBuilder):
         self._fwd_rows = np.ascontiguousarray(self._bev_fwd[:, 0])  # fwd depends on the row only
         self._left_cols = np.ascontiguousarray(self._bev_left[0, :])  # left on the column only
         self._route_offsets = self.config.route_spacing_m * np.arange(1, self.config.route_points + 1)
+        self._tracks = HistoryTracks(self.config.history_steps)
 
     # -- pieces -------------------------------------------------------------
     def bev(self, world: World, s: WorldState) -> np.ndarray:
@@ -98,36 +100,20 @@ class ObservationBuilder(ReferenceObservationBuilder):
 
     def history(self, world: World, s: WorldState) -> np.ndarray:
         c = self.config
-        steps = c.history_steps
         ego = s.ego
-        history = world.history
-        # The last `steps` states, read from the deque's right end (it holds the whole episode: no copy of it).
-        past = [history[i] for i in range(max(len(history) - steps, 0), len(history))]
-        offset = steps - len(past)
+        position = self._tracks.update(world.history)
         t = s.traffic
         chosen: list[str] = []
         if len(t) and c.history_vehicles:  # nearest vehicles now within the range, nearest first
             dist = np.hypot(t.x - ego.x, t.y - ego.y)
             order = np.argsort(dist, kind="stable")[: c.history_vehicles]
             chosen = [t.ids[i] for i in order[dist[order] <= c.history_range_m]]
-        # Rows (entity, time) and their world values; each snapshot's id index finds a vehicle's row.
-        cells = [offset + k for k in range(len(past))]  # entity 0, the ego
-        values = []  # flat: x, y, heading, speed per cell
-        for p in past:
-            values += (p.ego.x, p.ego.y, p.ego.heading, p.ego.speed)
-        if chosen:
-            bases = [e * steps + offset for e in range(1, len(chosen) + 1)]
-            for k, ps in enumerate(past):
-                index, rows = ps.traffic.index, ps.traffic.motion_rows
-                for base, vid in zip(bases, chosen):
-                    j = index.get(vid)
-                    if j is not None:
-                        cells.append(base + k)
-                        values += rows[j]
-        out = np.zeros(((1 + c.history_vehicles) * steps, 4), dtype=np.float32)
-        if not values:
-            return out.reshape(1 + c.history_vehicles, steps, 4)
-        history_cells(np.fromiter(values, dtype=np.float64, count=len(values)).reshape(-1, 4),
-                      np.fromiter(cells, dtype=np.int64, count=len(cells)), ego.x, ego.y, math.cos(ego.heading),
-                      math.sin(ego.heading), ego.heading, out)
-        return out.reshape(1 + c.history_vehicles, steps, 4)
+        slots = np.empty(1 + c.history_vehicles, dtype=np.int64)
+        slots[0] = 0  # the ego's slot
+        slots[1:] = -1
+        slots[1:1 + len(chosen)] = self._tracks.slots(chosen)
+        out = np.zeros((1 + c.history_vehicles, c.history_steps, 4), dtype=np.float32)
+        if position >= 0:
+            history_from_tracks(self._tracks.ring, self._tracks.stamps, slots, position, ego.x, ego.y,
+                                math.cos(ego.heading), math.sin(ego.heading), ego.heading, out)
+        return out

@@ -144,19 +144,50 @@ def _divide(a, b):
 
 
 @compiled()
-def history_cells(values, cells, ego_x, ego_y, cos_h, sin_h, ego_heading, out):
-    """Write (x, y, heading, speed) world rows `values` [K, 4] into the cells `cells` [K] of out [cells, 4]
-    (float32) in the current ego frame: position rotated by (cos_h, sin_h) (math's), heading relative to the
-    ego wrapped to [-pi, pi) as `geometry.wrap_angle`, speed as it is."""
+def write_track_rows(ring, stamps, last_seen, slots, column, position, x, y, heading, speed,
+                     ego_x, ego_y, ego_heading, ego_speed):
+    """One snapshot into the history ring (`observations.tracks`): the ego's (x, y, heading, speed) into slot
+    0 and vehicle j's into slots[j], all at `column`, each cell stamped with the snapshot's `position`."""
+    ring[0, column, 0] = ego_x
+    ring[0, column, 1] = ego_y
+    ring[0, column, 2] = ego_heading
+    ring[0, column, 3] = ego_speed
+    stamps[0, column] = position
+    last_seen[0] = position
+    for j in range(len(slots)):
+        s = slots[j]
+        ring[s, column, 0] = x[j]
+        ring[s, column, 1] = y[j]
+        ring[s, column, 2] = heading[j]
+        ring[s, column, 3] = speed[j]
+        stamps[s, column] = position
+        last_seen[s] = position
+
+
+@compiled()
+def history_from_tracks(ring, stamps, slots, position, ego_x, ego_y, cos_h, sin_h, ego_heading, out):
+    """The history [E, T, 4] (float32, zeroed by the caller) of entities `slots` [E] (-1: none) from the
+    ring: time k holds the snapshot at position `position - T + 1 + k` where its cell carries that stamp,
+    in the current ego frame: position rotated by (cos_h, sin_h) (math's), heading relative to the ego
+    wrapped to [-pi, pi) as `geometry.wrap_angle`, speed as it is (the reference's arithmetic)."""
     two_pi = 2 * np.pi
-    for k in range(len(cells)):
-        dx = values[k, 0] - ego_x
-        dy = values[k, 1] - ego_y
-        row = cells[k]
-        out[row, 0] = dx * cos_h + dy * sin_h
-        out[row, 1] = dy * cos_h - dx * sin_h
-        out[row, 2] = (values[k, 2] - ego_heading + np.pi) % two_pi - np.pi
-        out[row, 3] = values[k, 3]
+    steps = out.shape[1]
+    first = position - steps + 1
+    for k in range(steps):
+        q = first + k
+        if q < 0:
+            continue
+        column = q % steps
+        for e in range(len(slots)):
+            s = slots[e]
+            if s < 0 or stamps[s, column] != q:
+                continue
+            dx = ring[s, column, 0] - ego_x
+            dy = ring[s, column, 1] - ego_y
+            out[e, k, 0] = dx * cos_h + dy * sin_h
+            out[e, k, 1] = dy * cos_h - dx * sin_h
+            out[e, k, 2] = (ring[s, column, 2] - ego_heading + np.pi) % two_pi - np.pi
+            out[e, k, 3] = ring[s, column, 3]
 
 
 @compiled()

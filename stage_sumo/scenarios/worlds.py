@@ -10,7 +10,7 @@ from __future__ import annotations
 
 from collections import OrderedDict
 
-from stage_sumo.scenarios.resolve import ScenarioSource, resolve_scenario
+from stage_sumo.scenarios.resolve import ScenarioSource, map_seed_of, resolve_scenario
 
 KEEP_WORLDS = 4
 """Loaded worlds kept per process (a road map with its rasters is a few MB)."""
@@ -23,7 +23,7 @@ class EpisodeWorlds:
         self.config = config
         self.gui = gui
         self.keep = keep
-        self._worlds: OrderedDict[str, object] = OrderedDict()
+        self._worlds: OrderedDict[tuple, object] = OrderedDict()
         self._active = None
 
     def get(self, source: ScenarioSource | str, seed: int):
@@ -31,13 +31,14 @@ class EpisodeWorlds:
 
         if isinstance(source, str):
             source = resolve_scenario(source)
-        scenario = source.scenario(seed)
-        key = str(scenario.folder)
+        # A world loaded for this source (and, per episode, this map) is the one: found without reading
+        # its scenario.yaml again (that read cost more than a reset's SUMO load on the fixed maps).
+        key = (source.spec, map_seed_of(seed) if source.per_episode else None)
         world = self._worlds.pop(key, None)
         if self._active is not None and self._active is not world:
             self._active.close()
         if world is None:
-            world = World(scenario, config=self.config, gui=self.gui)
+            world = World(source.scenario(seed), config=self.config, gui=self.gui)
         self._worlds[key] = world
         while len(self._worlds) > self.keep:
             _, old = self._worlds.popitem(last=False)

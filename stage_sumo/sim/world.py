@@ -120,14 +120,8 @@ class TrafficSnapshot:
 
     @cached_property
     def index(self) -> dict[str, int]:
-        """Vehicle id -> position in the arrays (the history lookups need it every step)."""
+        """Vehicle id -> position in the arrays (the reference history and the scripts look vehicles up by id)."""
         return {vid: i for i, vid in enumerate(self.ids)}
-
-    @cached_property
-    def motion_rows(self) -> list[tuple[float, float, float, float]]:
-        """(x, y, heading, speed) per vehicle as Python floats, converted once per snapshot (the observation
-        history reads each past snapshot's rows for ten steps)."""
-        return list(zip(self.x.tolist(), self.y.tolist(), self.heading.tolist(), self.speed.tolist()))
 
     @cached_property
     def heading_cos(self) -> np.ndarray:
