@@ -13,6 +13,8 @@ import pandas as pd
 import pyarrow.parquet as pq
 
 from collect_fixtures import REPO, run_cli
+from stage_sumo.observations.spec import EGO_FEATURES, observation_spec_version_of
+from training.checkpoint import load_checkpoint
 
 
 def episode_files(out):
@@ -211,7 +213,9 @@ def test_observations_like_a_checkpoint_start_a_dataset_in_its_spec(tmp_path):
                 "--observations-like", bundled, "--no-progress")
     assert r.returncode == 0, r.stderr
     m = manifest(out)
-    assert m["observation_spec_version"] == 5 and m["observation_spec"]["ego"]["shape"] == [17]
+    bundled_spec = load_checkpoint(bundled)["observation_spec"]
+    assert m["observation_spec_version"] == observation_spec_version_of(bundled_spec) >= 5
+    assert m["observation_spec"]["ego"]["shape"] == bundled_spec["ego"]["shape"]
     assert m["observation_spec"]["history"]["range_m"] == 150.0  # the bundled model's view
 
     synthetic = write_synthetic_data(tmp_path / "synthetic", episodes=4, steps=30, pairs=50)
@@ -287,4 +291,4 @@ def test_a_dataset_started_with_an_earlier_observation_spec_grows_in_that_spec(t
     fresh = run_cli("collect", "--driver", "aggressive", "--scenario", "straight", "--episodes", "1",
                     "--out", str(tmp_path / "new"), "--no-progress")
     assert fresh.returncode == 0, fresh.stderr
-    assert manifest(tmp_path / "new")["observation_spec"]["ego"]["shape"] == [17]
+    assert manifest(tmp_path / "new")["observation_spec"]["ego"]["shape"] == [len(EGO_FEATURES)]

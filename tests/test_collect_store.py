@@ -190,7 +190,7 @@ def test_a_new_dataset_has_the_documented_manifest(store):
     assert on_disk["project_version"] == __version__
     assert on_disk["step_length_s"] == 0.1 and on_disk["future_steps"] == 10
     assert on_disk["observation_spec"] == observation_spec()
-    assert on_disk["observation_spec_version"] == 5
+    assert on_disk["observation_spec_version"] == 6
     assert on_disk["target_spec"]["column"] == "target_traj"
     assert on_disk["target_spec"]["shape"] == [10, 2] and on_disk["target_spec"]["dtype"] == "float32"
     assert "ego frame" in on_disk["target_spec"]["description"]

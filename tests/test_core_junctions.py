@@ -130,10 +130,10 @@ def test_the_junction_ahead_says_when_the_oncoming_car_reaches_the_conflict_area
     the ego waits before the junction, comes true (the car's front reaches the area when it said), the
     distance is the ego's path to the area, and the observation's ego vector carries both, capped."""
     from stage_sumo.observations import ObservationBuilder, ObservationConfig
-    from stage_sumo.observations.spec import JUNCTION_FEATURES
+    from stage_sumo.observations.spec import EGO_FEATURES, JUNCTION_FEATURES
 
     config = ObservationConfig()
-    tail = slice(-len(JUNCTION_FEATURES), None)
+    tail = [EGO_FEATURES.index(name) for name in JUNCTION_FEATURES]
     with empty_world("left_turn") as world:
         world.reset(seed=5)
         first = world.state.safety.junction
@@ -175,6 +175,61 @@ def test_the_junction_ahead_says_when_the_oncoming_car_reaches_the_conflict_area
         assert world.state.safety.junction.priority_arrival_s == math.inf  # it has passed; nobody else comes
 
 
+def wait_before_the_left_turn(world) -> RouteFollower:
+    """Drive the ego of an empty left turn up to 8 m before its conflict area and stop it there."""
+    follower = RouteFollower(world, target_speed=6.0)
+    while world.state.safety.junction.distance_m > 8.0:
+        world.step(follower.action())
+        assert world.state.outcome is None and world.state.step < 400
+    follower.target_speed = 0.0
+    for _ in range(20):
+        world.step(follower.action())
+    return follower
+
+
+def test_the_next_arrival_is_the_car_behind_the_first():
+    """Two oncoming cars 20 m apart at 10 m/s: while both come, the next arrival is the second car's, 2 s after
+    the first's; while the first is in the area it counts the second down (the first time says only 0 s); once
+    the first has passed, the second is the first arrival and nobody is next. The observation carries it,
+    capped as the first arrival is."""
+    from stage_sumo.observations import ObservationBuilder, ObservationConfig
+    from stage_sumo.observations.spec import EGO_FEATURES
+
+    config = ObservationConfig()
+    first_at, next_at = EGO_FEATURES.index("priority_arrival_s"), EGO_FEATURES.index("next_priority_arrival_s")
+    with empty_world("left_turn") as world:
+        world.reset(seed=5)
+        follower = wait_before_the_left_turn(world)
+        world.sumo.route.add("oncoming_test", ["E2C", "C2W"])
+        for vid, pos in (("lead", "40"), ("behind", "20")):
+            world.sumo.vehicle.add(vid, "oncoming_test", typeID="idm", depart="now", departPos=pos, departSpeed="10")
+            world.sumo.vehicle.setSpeedMode(vid, 0)  # keeps 10 m/s whatever it sees
+            world.sumo.vehicle.setSpeed(vid, 10.0)
+        builder = ObservationBuilder(config)
+        phases = {"both coming": 0, "lead inside": 0, "lead passed": 0}
+        countdown = []
+        for _ in range(250):
+            state = world.step(follower.action())
+            j = state.safety.junction
+            ego = builder.build(world)["ego"]
+            assert ego[first_at] == pytest.approx(min(j.priority_arrival_s, config.priority_horizon_s), abs=1e-4)
+            assert ego[next_at] == pytest.approx(min(j.next_priority_arrival_s, config.priority_horizon_s), abs=1e-4)
+            assert j.next_priority_arrival_s >= j.priority_arrival_s
+            both = {"lead", "behind"} <= set(state.traffic.ids)
+            if both and j.priority_arrival_s > 0.0 and math.isfinite(j.next_priority_arrival_s):
+                phases["both coming"] += 1
+                assert j.next_priority_arrival_s - j.priority_arrival_s == pytest.approx(2.0, abs=0.15)
+            elif both and j.priority_arrival_s == 0.0 and 0.0 < j.next_priority_arrival_s < math.inf:
+                phases["lead inside"] += 1
+                countdown.append(j.next_priority_arrival_s)
+            elif phases["lead inside"] and 0.0 < j.priority_arrival_s < math.inf:
+                phases["lead passed"] += 1
+                assert j.next_priority_arrival_s == math.inf  # nobody behind the second
+        assert phases["both coming"] > 20 and phases["lead inside"] > 3 and phases["lead passed"] > 0, phases
+        assert all(b < a for a, b in zip(countdown, countdown[1:]))  # the car behind draws closer, step by step
+        assert world.state.safety.junction.next_priority_arrival_s == math.inf
+
+
 def test_a_straight_road_has_no_junction_ahead_and_observes_the_caps():
     from stage_sumo.observations import ObservationBuilder, ObservationConfig
 
@@ -185,4 +240,4 @@ def test_a_straight_road_has_no_junction_ahead_and_observes_the_caps():
             world.step(Action(0.0, 0.3, 0.0))
         assert world.state.safety.junction.distance_m == math.inf
         ego = ObservationBuilder(config).build(world)["ego"]
-        assert list(ego[-3:]) == [config.junction_range_m, config.priority_horizon_s, 0.0]
+        assert list(ego[-4:]) == [config.junction_range_m, config.priority_horizon_s, 0.0, config.priority_horizon_s]

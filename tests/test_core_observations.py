@@ -39,7 +39,7 @@ def test_bev_sizes_follow_the_config():
         world.reset(seed=1)
         obs = ObservationBuilder(config).build(world)
     assert obs["bev"].shape == (5, 32, 32)
-    assert obs["ego"].shape == (17,)
+    assert obs["ego"].shape == (18,)
     assert obs["lidar"].shape == (36,)
     assert obs["route"].shape == (5, 2)
     assert obs["history"].shape == (3, 10, 4)
@@ -47,16 +47,19 @@ def test_bev_sizes_follow_the_config():
 
 def test_earlier_specs_get_their_own_observations_value_for_value():
     """Checkpoints trained before signals were observed (spec 2) get the 9-value ego vector and the 4-channel
-    BEV, and those trained before the junction features (spec 4) the 14-value one: value for value the first
-    entries of the current observations; each spec's config is rebuilt from its shapes."""
+    BEV, those trained before the junction features (spec 4) the 14-value one, and those trained before the
+    next arrival (spec 5) the 17-value one: value for value the first entries of the current observations;
+    each spec's config is rebuilt from its shapes."""
     from stage_sumo.observations import observation_config_for
     from stage_sumo.observations.spec import observation_spec_version_of
 
-    old, spec4, new = (ObservationConfig(traffic_signals=False, junction_features=False),
-                       ObservationConfig(junction_features=False), ObservationConfig())
+    old, spec4, spec5, new = (ObservationConfig(traffic_signals=False, junction_features=False),
+                              ObservationConfig(junction_features=False), ObservationConfig(next_arrival=False),
+                              ObservationConfig())
     assert observation_spec(old)["ego"]["shape"] == [9] and observation_spec(old)["bev"]["shape"] == [4, 64, 64]
-    assert observation_spec(spec4)["ego"]["shape"] == [14] and observation_spec(new)["ego"]["shape"] == [17]
-    for config, version in ((old, 2), (spec4, 4), (new, 5)):
+    assert observation_spec(spec4)["ego"]["shape"] == [14] and observation_spec(spec5)["ego"]["shape"] == [17]
+    assert observation_spec(new)["ego"]["shape"] == [18]
+    for config, version in ((old, 2), (spec4, 4), (spec5, 5), (new, 6)):
         assert observation_spec_version_of(observation_spec(config)) == version
         assert observation_config_for(observation_spec(config)) == config
     with World("left_turn") as world:
@@ -64,11 +67,12 @@ def test_earlier_specs_get_their_own_observations_value_for_value():
         follower = RouteFollower(world, target_speed=8.0)
         for _ in range(20):
             world.step(follower.action())
-        obs_old, obs_4, obs_new = (ObservationBuilder(c).build(world) for c in (old, spec4, new))
+        obs_old, obs_4, obs_5, obs_new = (ObservationBuilder(c).build(world) for c in (old, spec4, spec5, new))
         junction = world.state.safety.junction
     assert obs_old["ego"].shape == (9,) and obs_old["bev"].shape == (4, 64, 64)
     np.testing.assert_array_equal(obs_old["ego"], obs_new["ego"][:9])
     np.testing.assert_array_equal(obs_4["ego"], obs_new["ego"][:14])
+    np.testing.assert_array_equal(obs_5["ego"], obs_new["ego"][:17])
     np.testing.assert_array_equal(obs_old["bev"], obs_new["bev"][:4])
     # No signal on left_turn: flags 0, the stop line at the range, nothing drawn.
     np.testing.assert_array_equal(obs_new["ego"][9:14], [0, 0, 0, 0, new.signal_range_m])

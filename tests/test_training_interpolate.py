@@ -2,13 +2,16 @@
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 import torch
 
-from training_fixtures import synthetic_data, tiny_config  # noqa: F401  (pytest fixture)
+from training_fixtures import grown_copy, synthetic_data, tiny_config  # noqa: F401  (pytest fixture)
 
 from training.checkpoint import load_checkpoint, save_checkpoint, seen_episode_ids
+from training.data import load_episode_dataset
 from training.inference import load_policy
 from training.interpolate import main
 from training.train import train
@@ -88,3 +91,42 @@ def test_alpha_outside_the_segment_is_refused(base_and_tuned, synthetic_data, tm
     base_path, tuned_path = base_and_tuned
     code, captured = _interpolate(capsys, base_path, tuned_path, synthetic_data, alpha, tmp_path / "x.pt")
     assert code == 2 and "--alpha" in captured.err and not (tmp_path / "x.pt").exists()
+
+
+def test_a_warm_start_across_a_widening_interpolates_from_the_widened_base(synthetic_data, tmp_path, capsys):
+    """TUNED warm-started from BASE onto an ego vector with 2 more elements (as spec 6 onto the spec-5 bundled
+    model): alpha 0 drives as BASE does on its own inputs, alpha 1 is TUNED, alpha 0.5 gives the new inputs half
+    of TUNED's weights (BASE had none); a dataset cut short, not grown, is still refused."""
+    first = tmp_path / "base"
+    train(synthetic_data.data_dir, synthetic_data.pairs_path, first, tiny_config(max_steps=6), progress=False)
+    grown = grown_copy(synthetic_data.data_dir, tmp_path / "grown", {"ego": 2})
+    tuned = tmp_path / "tuned"
+    train(grown, synthetic_data.pairs_path, tuned, tiny_config(max_steps=6, learning_rate=3e-3), progress=False,
+          init_from=first / "last.pt")
+    data = dataclasses.replace(synthetic_data, data_dir=grown)
+    outs = {}
+    for alpha in (0.0, 0.5, 1.0):
+        outs[alpha] = tmp_path / f"alpha_{alpha}.pt"
+        code, captured = _interpolate(capsys, first / "last.pt", tuned / "last.pt", data, alpha, outs[alpha])
+        assert code == 0, captured.err
+    key = "vector_projections.ego.0.weight"
+    tuned_weight = load_checkpoint(tuned / "last.pt")["model_state"][key]
+    assert float(tuned_weight[:, -2:].abs().max()) > 1e-4  # the warm start learnt weights for the new inputs
+    torch.testing.assert_close(load_checkpoint(outs[0.5])["model_state"][key][:, -2:], tuned_weight[:, -2:] / 2,
+                               rtol=1e-6, atol=1e-8)
+    torch.testing.assert_close(load_checkpoint(outs[1.0])["model_state"][key], tuned_weight, rtol=0, atol=0)
+    base_policy, at_zero = load_policy(first / "last.pt"), load_policy(outs[0.0])
+    wide = {name: values[:32] for name, values in load_episode_dataset(grown).observations.items()}
+    narrow = dict(wide, ego=wide["ego"][:, :-2])
+    for style in (-1.0, 1.0):
+        a, b = base_policy.act_batch(narrow, style), at_zero.act_batch(wide, style)
+        for field in ("steer", "throttle", "brake"):
+            np.testing.assert_allclose(getattr(a, field), getattr(b, field), atol=1e-5)
+
+    shrunk = grown_copy(synthetic_data.data_dir, tmp_path / "shrunk", {"ego": -2})
+    other = tmp_path / "other"
+    train(shrunk, synthetic_data.pairs_path, other, tiny_config(max_steps=2), progress=False)
+    code, captured = _interpolate(capsys, first / "last.pt", other / "last.pt",
+                                  dataclasses.replace(synthetic_data, data_dir=shrunk), 0.5,
+                                  tmp_path / "no.pt")
+    assert code == 2 and "observation specs differ" in captured.err and not (tmp_path / "no.pt").exists()

@@ -9,15 +9,13 @@ dataset that differs in any other way is refused with the checkpoint named.
 from __future__ import annotations
 
 import json
-import shutil
 
 import numpy as np
-import pyarrow as pa
 import pyarrow.parquet as pq
 import pytest
 import torch
 
-from training_fixtures import synthetic_data, tiny_config  # noqa: F401  (pytest fixture)
+from training_fixtures import grown_copy, synthetic_data, tiny_config  # noqa: F401  (pytest fixture)
 
 from training.checkpoint import load_checkpoint
 from training.data import load_episode_dataset
@@ -28,42 +26,10 @@ from training.train import train
 EXTRA = 3
 
 
-def _grown_copy(src, dst, grow: dict[str, int], seed: int = 0):
-    """The dataset with elements appended to observations (feature -> how many: vector elements of random
-    values, or image channels of random 0/255 pixels; negative: that many cut off a vector's end), as a new spec."""
-    shutil.copytree(src, dst)
-    manifest = json.loads((dst / "manifest.json").read_text())
-    rng = np.random.default_rng(seed)
-    for episode in manifest["episodes"]:
-        path = dst / episode["file"]
-        table = pq.read_table(path)
-        for feature, extra in grow.items():
-            entry = manifest["observation_spec"][feature]
-            shape = [int(v) for v in entry["shape"]]
-            image = entry["dtype"] == "uint8"
-            values = np.stack(table.column(entry["column"]).to_pylist()).reshape(-1, *shape)
-            if extra < 0:
-                wide = values[:, :shape[0] + extra]
-            elif image:
-                wide = np.concatenate([values, 255 * rng.integers(0, 2, (len(values), extra, *shape[1:]))], axis=1)
-            else:
-                wide = np.concatenate([values, rng.normal(5.0, 2.0, (len(values), extra))], axis=1)
-            wide = wide.astype(np.uint8 if image else np.float32)
-            flat = pa.array(wide.reshape(-1), pa.uint8() if image else pa.float32())
-            column = pa.FixedSizeListArray.from_arrays(flat, int(np.prod(wide.shape[1:])))
-            table = table.set_column(table.schema.get_field_index(entry["column"]), entry["column"], column)
-        pq.write_table(table, path)
-    for feature, extra in grow.items():
-        entry = manifest["observation_spec"][feature]
-        entry["shape"] = [int(entry["shape"][0]) + extra, *entry["shape"][1:]]
-    (dst / "manifest.json").write_text(json.dumps(manifest, indent=2))
-    return dst
-
-
 def test_a_warm_start_widens_onto_appended_elements_and_keeps_the_function(synthetic_data, tmp_path):
     first = tmp_path / "spec4"
     train(synthetic_data.data_dir, synthetic_data.pairs_path, first, tiny_config(max_steps=10), progress=False)
-    grown = _grown_copy(synthetic_data.data_dir, tmp_path / "data17", {"ego": EXTRA, "bev": 1})
+    grown = grown_copy(synthetic_data.data_dir, tmp_path / "data17", {"ego": EXTRA, "bev": 1})
     still = tmp_path / "still"
     train(grown, synthetic_data.pairs_path, still, tiny_config(max_steps=4, learning_rate=1e-12), progress=False,
           init_from=first / "last.pt")
@@ -102,7 +68,7 @@ def test_a_warm_start_widens_onto_appended_elements_and_keeps_the_function(synth
 def test_a_dataset_that_differs_otherwise_is_refused_naming_the_checkpoint(synthetic_data, tmp_path):
     first = tmp_path / "spec4"
     train(synthetic_data.data_dir, synthetic_data.pairs_path, first, tiny_config(max_steps=2), progress=False)
-    other = _grown_copy(synthetic_data.data_dir, tmp_path / "shrunk", {"ego": -2})
+    other = grown_copy(synthetic_data.data_dir, tmp_path / "shrunk", {"ego": -2})
     with pytest.raises(DatasetError, match="spec4/last.pt: trained on observations shaped"):
         train(other, synthetic_data.pairs_path, tmp_path / "out", tiny_config(max_steps=2), progress=False,
               init_from=first / "last.pt")

@@ -94,6 +94,7 @@ def test_junction_text_says_how_far_and_when_the_car_to_wait_for_comes():
     assert panel.format_junction(JunctionAhead(42.4, 3.14, True)) == "give way  42 m: next car in  3.1 s"
     assert panel.format_junction(JunctionAhead(0.0, 0.0, True)) == "give way   0 m: a car is in it"
     assert panel.format_junction(JunctionAhead(12.0, float("inf"), False)) == "junction  12 m: nobody to wait for"
+    assert panel.format_junction(JunctionAhead(3.0, 0.0, True, 1.2)) == "give way   3 m: a car is in it, another in  1.2 s"
 
 
 def test_windows_initialise_no_audio():

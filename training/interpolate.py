@@ -8,7 +8,9 @@ the two weight sets along the fine-tuning path, `(1 - alpha) * base + alpha * tu
 of Wortsman et al. (2022, "Robust fine-tuning of zero-shot models"): one network, one forward pass, whose
 behaviour lies between the two. It is only meaningful for two checkpoints of one network where TUNED was
 warm-started (`train --init-from`) from BASE, so both must share the config's network fields, the inputs and
-the normalisation; anything else is refused.
+the normalisation; anything else is refused. A warm start across a widening (TUNED's observations gained
+trailing elements, `training.widening`) counts: BASE is widened first, as the warm start did, so its new
+inputs enter through zero weights and the interpolation scales TUNED's weights for them by alpha.
 
 The result is an ordinary checkpoint: TUNED's config and training split, every episode either model saw in
 `inherited_episodes` (the seed guard of `eval` refuses them all), no optimiser state (it drives, it does not
@@ -29,11 +31,12 @@ from training.checkpoint import (DIGEST_KEY, checkpoint_config_values, load_chec
                                  save_checkpoint, seen_episode_ids)
 from training.configuration import StageConfig
 from training.data import load_episode_dataset
-from training.errors import TrainingError
+from training.errors import DatasetError, TrainingError
 from training.modeling import StagePolicyModel
 from training.processing import Normalizer
 from training.recalibrate import calibration_for
 from training.train import default_scores_path, evaluate, load_training_data, network_field_difference
+from training.widening import grown_features, widened_normalizer, widened_state
 
 
 def interpolated_state(base: dict[str, torch.Tensor], tuned: dict[str, torch.Tensor],
@@ -57,7 +60,26 @@ def interpolated_state(base: dict[str, torch.Tensor], tuned: dict[str, torch.Ten
     return out
 
 
-def _check_same_network(base: dict, tuned: dict) -> None:
+def widened_base(base: dict, tuned: dict) -> dict:
+    """BASE on TUNED's inputs: itself when they agree; widened as `train --init-from` widened it when TUNED's
+    observations gained trailing elements (weights: zero columns; normalisation: TUNED's for the new elements)."""
+    if base["observation_spec"] == tuned["observation_spec"]:
+        return base
+    try:
+        grown = grown_features(base["observation_spec"], tuned["observation_spec"])
+    except DatasetError:
+        grown = {}
+    if not grown:
+        raise TrainingError("the observation specs differ: not one network's inputs")
+    config = StageConfig.from_dict(checkpoint_config_values(tuned), source="TUNED")
+    model = StagePolicyModel(config, tuned["observation_spec"])
+    normalizer = widened_normalizer(Normalizer.from_state_dict(base["normalization"]),
+                                    Normalizer.from_state_dict(tuned["normalization"]), grown)
+    return {**base, "observation_spec": tuned["observation_spec"], "normalization": normalizer.state_dict(),
+            "model_state": widened_state(base["model_state"], model, grown)}
+
+
+def _check_same_config(base: dict, tuned: dict) -> None:
     if base["variant"] != tuned["variant"]:
         raise TrainingError(f"variant {base['variant']!r} in BASE, {tuned['variant']!r} in TUNED")
     a, b = (StageConfig.from_dict(checkpoint_config_values(payload), source=which)
@@ -66,6 +88,9 @@ def _check_same_network(base: dict, tuned: dict) -> None:
     if name is not None:
         raise TrainingError(f"config field {name!r} is {getattr(a, name)!r} in BASE but {getattr(b, name)!r} in TUNED: "
                             "not one network")
+
+
+def _check_same_inputs(base: dict, tuned: dict) -> None:
     if base["observation_spec"] != tuned["observation_spec"]:
         raise TrainingError("the observation specs differ: not one network's inputs")
     for group in sorted(set(base["normalization"]) | set(tuned["normalization"])):
@@ -80,7 +105,9 @@ def interpolate(base_path: str | Path, tuned_path: str | Path, data_dir: str | P
     if not 0.0 <= alpha <= 1.0:
         raise TrainingError(f"--alpha must be in [0, 1], got {alpha}")
     base, tuned = load_checkpoint(base_path), load_checkpoint(tuned_path)
-    _check_same_network(base, tuned)
+    _check_same_config(base, tuned)
+    base = widened_base(base, tuned)
+    _check_same_inputs(base, tuned)
     config = StageConfig.from_dict(checkpoint_config_values(tuned), source=f"{tuned_path} (config)")
     state = dict(tuned["training_state"])
     own = set(map(str, state.get("train_episodes") or [])) | set(map(str, state.get("val_episodes") or []))

@@ -30,11 +30,13 @@ def signal_features(signal: SignalStep, range_m: float) -> list[float]:
             float(signal.distance_m)]
 
 
-def junction_features(junction: JunctionAhead, range_m: float, horizon_s: float) -> list[float]:
-    """`JUNCTION_FEATURES` of the junction ahead: capped distance, capped priority arrival, give-way flag."""
+def junction_features(junction: JunctionAhead, range_m: float, horizon_s: float, next_arrival: bool) -> list[float]:
+    """`JUNCTION_FEATURES` of the junction ahead: capped distance, capped priority arrival, give-way flag; with
+    `next_arrival` then `NEXT_ARRIVAL_FEATURES`: the next vehicle's arrival, capped."""
     if not junction.distance_m <= range_m:
-        return [float(range_m), float(horizon_s), 0.0]
-    return [float(junction.distance_m), float(min(junction.priority_arrival_s, horizon_s)), float(junction.give_way)]
+        return [float(range_m), float(horizon_s), 0.0] + ([float(horizon_s)] if next_arrival else [])
+    values = [float(junction.distance_m), float(min(junction.priority_arrival_s, horizon_s)), float(junction.give_way)]
+    return values + ([float(min(junction.next_priority_arrival_s, horizon_s))] if next_arrival else [])
 
 
 def stop_line_boxes(signal: SignalStep, range_m: float) -> TrafficSnapshot:
@@ -89,7 +91,7 @@ class ReferenceObservationBuilder:
         if c.traffic_signals:
             values += signal_features(s.signal, c.signal_range_m)
         if c.junction_features:
-            values += junction_features(s.safety.junction, c.junction_range_m, c.priority_horizon_s)
+            values += junction_features(s.safety.junction, c.junction_range_m, c.priority_horizon_s, c.next_arrival)
         return np.array(values, dtype=np.float32)
 
     def bev(self, world: World, s: WorldState) -> np.ndarray:

@@ -19,16 +19,22 @@ vector with `junction_features`: path metres from the ego's front to its next co
 seconds until a vehicle it must give way to reaches that area (0: one is in it), and 1 when that area is a
 give-way now; `junction_range_m`, `priority_horizon_s` and 0 with no conflict area that near, the time capped
 at `priority_horizon_s`."""
+NEXT_ARRIVAL_FEATURES = ("next_priority_arrival_s",)
+"""After `JUNCTION_FEATURES` with `next_arrival`: seconds until the next vehicle the ego must give way to, another
+than the one `priority_arrival_s` times, reaches that area (`JunctionAhead.next_priority_arrival_s`), capped as
+`priority_arrival_s` is (and `priority_horizon_s` with no conflict area near)."""
 SIGNAL_EGO_FEATURES = BASE_EGO_FEATURES + SIGNAL_FEATURES
 """The ego vector of spec version 3 and 4."""
-EGO_FEATURES = SIGNAL_EGO_FEATURES + JUNCTION_FEATURES
+JUNCTION_EGO_FEATURES = SIGNAL_EGO_FEATURES + JUNCTION_FEATURES
+"""The ego vector of spec version 5."""
+EGO_FEATURES = JUNCTION_EGO_FEATURES + NEXT_ARRIVAL_FEATURES
 """The ego vector of the default (current) spec."""
 BASE_BEV_CHANNELS = ("drivable", "lane_markings", "route", "vehicles")
 BEV_CHANNELS = BASE_BEV_CHANNELS + ("stop_line",)
 """BEV channels of the default spec: `stop_line` draws the stop lines of the next signal's approach whose
 links say stop (red or amber), `sim.signals.STOP_LINE_DEPTH_M` deep across each lane."""
 HISTORY_FEATURES = ("x_m", "y_m", "heading_rad", "speed_mps")
-OBSERVATION_SPEC_VERSION = 5
+OBSERVATION_SPEC_VERSION = 6
 """Bumped when a default shape or meaning changes (written to every manifest as `observation_spec_version`).
 2: `history_vehicles` 4 -> 8 (the [9, 10, 4] history; see ObservationConfig.history_vehicles).
 3: traffic signals: the ego vector gains `SIGNAL_FEATURES` ([14]) and the BEV the `stop_line` channel
@@ -37,7 +43,9 @@ their shapes: `observation_config_for` rebuilds the config their spec describes.
 4: the history's vehicles come from 150 m around the ego instead of 100 (`ObservationConfig.history_range_m`,
 the spec's `history.range_m`); no shape changes, so a spec without `range_m` is one of 100 m.
 5: the ego vector gains `JUNCTION_FEATURES` ([17]): the time until a vehicle the ego must give way to reaches
-its next conflict area, which the learned driver could not read off the history (ObservationConfig.junction_features)."""
+its next conflict area, which the learned driver could not read off the history (ObservationConfig.junction_features).
+6: the ego vector gains `NEXT_ARRIVAL_FEATURES` ([18]): the same time for the next vehicle after that one
+(ObservationConfig.next_arrival)."""
 LEGACY_HISTORY_RANGE_M = 100.0
 """The history range of specs before version 4, which do not record one: the world's context radius then."""
 
@@ -76,6 +84,11 @@ class ObservationConfig:
     junction_features: bool = True
     """Observe the junction movement ahead: `JUNCTION_FEATURES` in the ego vector (spec version 5). False: the
     version-4 ego vector, for checkpoints trained on it."""
+    next_arrival: bool = True
+    """With `junction_features`: also `NEXT_ARRIVAL_FEATURES` (spec version 6). At the left turn the bundled
+    spec-5 model drove off as the oncoming car in the conflict area cleared it, into the car a second behind,
+    where its expert braked: the first arrival reads 0 s either way (docs/results/issue11). False: the
+    version-5 ego vector, for checkpoints trained on it."""
     junction_range_m: float = 100.0
     """A conflict area farther along the path than this is not observed (`junction_m` is capped here): the
     scripted drivers decide on a give-way from 40 m before it (`ScriptedDriverConfig.decision_distance_m`),
@@ -99,7 +112,9 @@ class ObservationConfig:
     @property
     def ego_features(self) -> tuple[str, ...]:
         base = SIGNAL_EGO_FEATURES if self.traffic_signals else BASE_EGO_FEATURES
-        return base + JUNCTION_FEATURES if self.junction_features else base
+        if not self.junction_features:
+            return base
+        return base + JUNCTION_FEATURES + (NEXT_ARRIVAL_FEATURES if self.next_arrival else ())
 
     @property
     def bev_channels(self) -> tuple[str, ...]:
@@ -132,7 +147,8 @@ def observation_spec(config: ObservationConfig | None = None) -> dict[str, dict]
                            + (f" (signal of the next link within {c.signal_range_m:g} m; stop_line_m capped there)"
                               if c.traffic_signals else "")
                            + (f" (next conflict area within {c.junction_range_m:g} m; junction_m capped there; "
-                              f"priority_arrival_s capped at {c.priority_horizon_s:g} s)" if c.junction_features else ""),
+                              f"priority_arrival_s{' and next_priority_arrival_s' if c.next_arrival else ''} capped at "
+                              f"{c.priority_horizon_s:g} s)" if c.junction_features else ""),
         },
         "route": {
             "column": "obs_route", "shape": [c.route_points, 2], "dtype": "float32",
@@ -153,7 +169,8 @@ def observation_config_for(spec: dict, owner: str = "the checkpoint") -> Observa
     A spec of version 2 or earlier (ego vector [9], BEV of 4 channels) gets the observations it was
     made with, without the traffic-signal entries of version 3 (`ObservationConfig.traffic_signals`); one
     without the history's `range_m` (version 3 or earlier) the 100 m history it was made with; one whose
-    ego vector lacks `JUNCTION_FEATURES` (version 4 or earlier) no junction entries.
+    ego vector lacks `JUNCTION_FEATURES` (version 4 or earlier) no junction entries, and one without
+    `NEXT_ARRIVAL_FEATURES` (version 5) no next arrival.
     `owner` names whose spec it is in the error raised when this version cannot produce it.
     """
     from stage_sumo.errors import UserError
@@ -162,11 +179,15 @@ def observation_config_for(spec: dict, owner: str = "the checkpoint") -> Observa
     history = spec["history"]["shape"]
     ego_size = int(spec["ego"]["shape"][0])
     signals = int(bev[0]) != len(BASE_BEV_CHANNELS)
-    junction = ego_size == len(SIGNAL_EGO_FEATURES if signals else BASE_EGO_FEATURES) + len(JUNCTION_FEATURES)
+    base = len(SIGNAL_EGO_FEATURES if signals else BASE_EGO_FEATURES)
+    junction = ego_size in (base + len(JUNCTION_FEATURES), base + len(JUNCTION_FEATURES) + len(NEXT_ARRIVAL_FEATURES))
+    # Without junction features the flag means nothing: left at its default, so the config equals the one made so.
+    next_arrival = not junction or ego_size == base + len(JUNCTION_FEATURES) + len(NEXT_ARRIVAL_FEATURES)
     config = ObservationConfig(bev_size_px=int(bev[1]), lidar_beams=int(spec["lidar"]["shape"][0]),
                                route_points=int(spec["route"]["shape"][0]), history_steps=int(history[1]),
                                history_vehicles=int(history[0]) - 1, traffic_signals=signals,
-                               history_range_m=history_range_of(spec), junction_features=junction)
+                               history_range_m=history_range_of(spec), junction_features=junction,
+                               next_arrival=next_arrival)
     mine = observation_spec(config)
     for name, entry in spec.items():
         if name not in mine or list(mine[name]["shape"]) != list(entry["shape"]):
@@ -181,11 +202,13 @@ def history_range_of(spec: dict) -> float:
 
 
 def observation_spec_version_of(spec: dict) -> int:
-    """The `OBSERVATION_SPEC_VERSION` whose defaults `spec` has (5: junction features; 4: 150 m history;
-    3: signals; 2: 8-vehicle history; 1)."""
+    """The `OBSERVATION_SPEC_VERSION` whose defaults `spec` has (6: the next arrival; 5: junction features;
+    4: 150 m history; 3: signals; 2: 8-vehicle history; 1)."""
     ego_size, bev_channels = int(spec["ego"]["shape"][0]), int(spec["bev"]["shape"][0])
     if ego_size == len(EGO_FEATURES) and bev_channels == len(BEV_CHANNELS):
         return OBSERVATION_SPEC_VERSION
+    if ego_size == len(JUNCTION_EGO_FEATURES) and bev_channels == len(BEV_CHANNELS):
+        return 5
     if ego_size == len(SIGNAL_EGO_FEATURES) and bev_channels == len(BEV_CHANNELS):
         return 4 if history_range_of(spec) == ObservationConfig.history_range_m else 3
     return 2 if int(spec["history"]["shape"][0]) == 1 + ObservationConfig.history_vehicles else 1

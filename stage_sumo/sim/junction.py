@@ -63,6 +63,12 @@ class FoeArrival:
     vehicle_id: str | None
 
 
+MATCH_LATERAL_M = 1.6
+MATCH_HEADING_RAD = math.radians(40.0)
+"""A vehicle is on a foe path within this distance of it and this angle to it (`JunctionModel.locate`)."""
+STOPPED_FOE_SPEED_MPS = 1.0
+"""A foe slower than this is waiting, not coming (`JunctionModel.arrivals`)."""
+
 NO_ARRIVAL = FoeArrival(math.inf, None)
 """Nobody coming to a conflict (shared: a FoeArrival is immutable)."""
 
@@ -85,6 +91,10 @@ class JunctionAhead:
     reaches one of those areas at its current speed (0: in one now; inf: none within the world's view)."""
     give_way: bool = False
     """One of those areas is shared with a movement that has the right of way over the ego's now."""
+    next_priority_arrival_s: float = math.inf
+    """The same for the next such vehicle, another than that first one: what the ego faces once the first has
+    passed (inf: nobody else). At the left turn a car often follows the one in the area by a second or two;
+    with the first time alone a driver cannot tell "go as it clears" from "wait for the one behind it"."""
 
 
 class JunctionModel:
@@ -212,8 +222,8 @@ class JunctionModel:
         """Arc length (on the ego's path) where the first conflict area begins."""
         return self.conflicts[0].ego_in_s
 
-    def locate(self, traffic, match_lateral_m: float = 1.6,
-               match_heading_rad: float = math.radians(40.0)) -> dict[int, tuple[np.ndarray, np.ndarray]]:
+    def locate(self, traffic, match_lateral_m: float = MATCH_LATERAL_M,
+               match_heading_rad: float = MATCH_HEADING_RAD) -> dict[int, tuple[np.ndarray, np.ndarray]]:
         """Foe path index -> (traffic positions on it, their centre's arc length), for foes with a conflict.
 
         A vehicle on a lane that several movements start from (straight on, or
@@ -240,8 +250,8 @@ class JunctionModel:
             out[foe_index] = (pick[ok], s[ok])
         return out
 
-    def arrivals(self, traffic, accel: np.ndarray | None = None, stopped_speed_mps: float = 1.0,
-                 match_lateral_m: float = 1.6, match_heading_rad: float = math.radians(40.0),
+    def arrivals(self, traffic, accel: np.ndarray | None = None, stopped_speed_mps: float = STOPPED_FOE_SPEED_MPS,
+                 match_lateral_m: float = MATCH_LATERAL_M, match_heading_rad: float = MATCH_HEADING_RAD,
                  priority_only: bool = False, yield_to: list[bool] | None = None,
                  located: dict | None = None) -> list[FoeArrival]:
         """For each conflict (same order as `conflicts`), the foe that reaches it first.
@@ -263,6 +273,17 @@ class JunctionModel:
         out = [NO_ARRIVAL] * len(self.conflicts)
         if len(traffic) == 0 or not self.conflicts:
             return out
+        for k, t, j in self._foe_times(traffic, accel, stopped_speed_mps, match_lateral_m, match_heading_rad,
+                                       priority_only, yield_to, located):
+            if t < out[k].time_s:
+                out[k] = FoeArrival(t, traffic.ids[j])
+        return out
+
+    def _foe_times(self, traffic, accel: np.ndarray | None = None, stopped_speed_mps: float = STOPPED_FOE_SPEED_MPS,
+                   match_lateral_m: float = MATCH_LATERAL_M, match_heading_rad: float = MATCH_HEADING_RAD,
+                   priority_only: bool = False, yield_to: list[bool] | None = None, located: dict | None = None):
+        """(conflict index, arrival time, traffic position) of every located foe that is coming to a conflict
+        (`arrivals`' rules), foe path by foe path, vehicle by vehicle, conflict by conflict."""
         if located is None:
             located = self.locate(traffic, match_lateral_m, match_heading_rad)
         # Python floats, converted once: the loop below visits a handful of scalars, and numpy's scalar
@@ -290,9 +311,7 @@ class JunctionModel:
                         continue
                     else:
                         t = arrival_time(c.foe_in_s - front, v, a)
-                    if t < out[k].time_s:
-                        out[k] = FoeArrival(t, traffic.ids[j])
-        return out
+                    yield k, t, j
 
     def ahead(self, front_s: float, rear_s: float, traffic, yield_to: list[bool],
               located: dict | None = None) -> JunctionAhead:
@@ -307,10 +326,17 @@ class JunctionModel:
         if not remaining:
             return JunctionAhead()
         distance = max(0.0, min(self.conflicts[k].ego_in_s for k in remaining) - front_s)
-        arrivals = self.arrivals(traffic, accel=None, yield_to=yield_to, located=located)
-        arrival = min(arrivals[k].time_s for k in remaining)
+        first = {}  # traffic position -> its soonest arrival at a remaining area
+        if len(traffic):
+            counted = set(remaining)
+            for k, t, j in self._foe_times(traffic, yield_to=yield_to, located=located):
+                if k in counted and t < first.get(j, math.inf):
+                    first[j] = t
+        times = sorted(first.values())
+        arrival = times[0] if times else math.inf
+        following = times[1] if len(times) > 1 else math.inf
         give_way = any(yield_to[self.conflicts[k].foe] for k in remaining)
-        return JunctionAhead(distance, arrival, give_way)
+        return JunctionAhead(distance, arrival, give_way, following)
 
 
 def watched_junctions(roadmap: RoadMap, path: LanePath, ego_width_m: float) -> list[JunctionModel]:

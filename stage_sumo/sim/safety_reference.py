@@ -17,7 +17,7 @@ import numpy as np
 
 from stage_sumo.sim.ego import EgoParams, EgoState
 from stage_sumo.sim.geometry import box_corners, boxes_overlap, boxes_overlap_pairwise, to_ego_frame, wrap_angle
-from stage_sumo.sim.junction import SAMPLE_STEP_M, JunctionModel
+from stage_sumo.sim.junction import MATCH_HEADING_RAD, MATCH_LATERAL_M, SAMPLE_STEP_M, JunctionModel
 from stage_sumo.sim.lanes import project_points_reference as project_points
 from stage_sumo.sim.safety import (PATH_LOOKAHEAD_S, PATH_MARGIN_M, PATH_MIN_LOOKAHEAD_M, TTC_STEP_S, EgoPath,
                                    SafetyMonitor, _ctrv, _reachable)
@@ -196,8 +196,8 @@ def in_area(jm: JunctionModel, k: int, traffic, idx: np.ndarray, s: np.ndarray) 
     return on_foe & (best <= jm.area_reach_m), where
 
 
-def locate(jm: JunctionModel, traffic, match_lateral_m: float = 1.6,
-           match_heading_rad: float = math.radians(40.0)) -> dict[int, tuple[np.ndarray, np.ndarray]]:
+def locate(jm: JunctionModel, traffic, match_lateral_m: float = MATCH_LATERAL_M,
+           match_heading_rad: float = MATCH_HEADING_RAD) -> dict[int, tuple[np.ndarray, np.ndarray]]:
     """`JunctionModel.locate`, every foe path checked against every vehicle's lane."""
     out: dict[int, tuple[np.ndarray, np.ndarray]] = {}
     if len(traffic) == 0:

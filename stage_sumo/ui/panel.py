@@ -38,13 +38,15 @@ def format_gap(gap_m: float, range_m: float | None = None) -> str:
 
 
 def format_junction(junction) -> str:
-    """The junction ahead (`WorldState.safety.junction`) in words: how far, and when the car to give way to arrives."""
+    """The junction ahead (`WorldState.safety.junction`) in words: how far, when the car to give way to arrives, and
+    when the one after it does."""
     if not math.isfinite(junction.distance_m):
         return "no junction ahead"
     kind = "give way" if junction.give_way else "junction"
     t = junction.priority_arrival_s
     who = "nobody to wait for" if not math.isfinite(t) else ("a car is in it" if t == 0.0 else f"next car in {t:4.1f} s")
-    return f"{kind} {junction.distance_m:3.0f} m: {who}"
+    then = junction.next_priority_arrival_s
+    return f"{kind} {junction.distance_m:3.0f} m: {who}" + (f", another in {then:4.1f} s" if math.isfinite(then) else "")
 
 
 def draw_control_bars(surface, font, x: int, y: int, action, colour=DIM, row_px: int = 24) -> int:
