@@ -26,6 +26,7 @@ import numpy as np
 from stage_sumo.checkpoints import load_policy_or_fail
 from stage_sumo.closed_loop import run_episode
 from stage_sumo.drivers.factory import POLICY_DRIVER, DriverSpec, make_driver
+from stage_sumo.drivers.shield import SHIELD_HELP
 from stage_sumo.drivers.policy import EXECUTE_HELP, EXECUTE_MODES
 from stage_sumo.drivers.recovery import expert_aggressiveness
 from stage_sumo.drivers.scripted import ScriptedDriver
@@ -50,6 +51,7 @@ def main(argv=None) -> int:
     parser.add_argument("--styles", default="-1,-0.5,0,0.5,1")
     parser.add_argument("--gap-s", type=float, default=4.0)
     parser.add_argument("--execute", default="controls", choices=EXECUTE_MODES, help=EXECUTE_HELP)
+    parser.add_argument("--shield", action="store_true", help=SHIELD_HELP)
     parser.add_argument("--expert", action="store_true", help="drive the scripted expert of each style instead")
     parser.add_argument("--json")
     args = parser.parse_args(argv)
@@ -64,7 +66,8 @@ def main(argv=None) -> int:
             if args.expert:
                 driver = ScriptedDriver(aggressiveness=expert_aggressiveness(style))
             else:
-                driver = make_driver(DriverSpec(POLICY_DRIVER, style=style, execute=args.execute), policy=policy)
+                driver = make_driver(DriverSpec(POLICY_DRIVER, style=style, execute=args.execute, shield=args.shield),
+                                     policy=policy)
             for seed in range(args.first_seed, args.first_seed + args.seeds):
                 trace = run_episode(world, driver, seed)
                 report = world.safety.report()
@@ -78,6 +81,7 @@ def main(argv=None) -> int:
     contested = [r for r in entered if r["accepted_gap_s"] < GAP_CAP_S]
     rho, rho_contested = _rho_style_gap(entered), _rho_style_gap(contested)
     summary = {"checkpoint": "scripted expert" if args.expert else (args.checkpoint or "bundled"), "gap_s": args.gap_s,
+               "shield": bool(args.shield),
                "rho_style_accepted_gap": rho, "rho_style_accepted_gap_contested": rho_contested,
                "contested_entries": len(contested), "by_style": {}}
     for style in styles:

@@ -9,6 +9,7 @@ from pathlib import Path
 from stage_sumo.checkpoints import (BUNDLED_MODEL, FIRST_EVAL_SEED, add_torch_threads_option, apply_torch_threads,
                                     load_policy_or_fail, threads_in_use)
 from stage_sumo.drivers.policy import EXECUTE_HELP, EXECUTE_MODES
+from stage_sumo.drivers.shield import SHIELD_HELP
 from stage_sumo.errors import UserError
 from stage_sumo.scenarios.resolve import SCENARIO_HELP
 
@@ -42,6 +43,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
                    "sequence of each episode); an existing file is kept unless --overwrite")
     p.add_argument("--overwrite", action="store_true", help="replace an existing --report file")
     p.add_argument("--execute", default="controls", choices=EXECUTE_MODES, help=EXECUTE_HELP)
+    p.add_argument("--shield", action="store_true", help=SHIELD_HELP)
     p.add_argument("--realtime-factor", type=float, default=1.0, help="window speed: 2 = twice real time")
     add_torch_threads_option(p)
     p.set_defaults(func=run)
@@ -115,7 +117,7 @@ def run(args: argparse.Namespace) -> int:
         windowed = False
 
     driver = make_driver(DriverSpec(POLICY_DRIVER, checkpoint=args.checkpoint, style=style, execute=args.execute,
-                                    show_extremes=windowed), policy=policy)
+                                    show_extremes=windowed, shield=args.shield), policy=policy)
     window = None
     if windowed:
         from stage_sumo.ui.drive_window import DriveWindow
@@ -152,6 +154,7 @@ def run(args: argparse.Namespace) -> int:
               f"mean speed {summary['mean_speed_mps']:.2f} m/s, policy step {summary.get('policy_step_ms', 0):.2f} ms")
     if args.report:
         write_json_atomic(Path(args.report), {"checkpoint": str(args.checkpoint or BUNDLED_MODEL),
-                                              "execute": args.execute, "torch_threads": threads_in_use(),
+                                              "execute": args.execute, "shield": args.shield,
+                                              "torch_threads": threads_in_use(),
                                               "episodes": episodes, "summary": summary})
     return 0

@@ -187,3 +187,21 @@ def test_the_bundled_model_drives_without_a_checkpoint(tmp_path):
         assert world.state.outcome == episode["outcome"]
         assert world.state.step == episode["steps"]
         assert world.state.progress_fraction == pytest.approx(episode["route_completion"], abs=1e-6)
+
+
+def test_the_shield_turns_the_bundled_models_left_turn_conflict_into_a_wait(tmp_path):
+    """left_turn seed 160000 at style 0.5: the bundled model alone takes a 1.5 s gap (a conflict); with `--shield`
+    it waits for a gap and completes, and the report says the shield drove. NOTE: if a new bundled model completes
+    this episode alone, choose a seed where it still conflicts."""
+    reports = {}
+    for name, flags in (("alone", ()), ("shield", ("--shield",))):
+        reports[name] = tmp_path / f"{name}.json"
+        proc = _cli("--style", "0.5", "--scenario", "left_turn", "--seed", "160000", "--headless",
+                    "--report", str(reports[name]), *flags)
+        assert proc.returncode == 0, proc.stderr
+    alone, shielded = (json.loads(reports[name].read_text()) for name in ("alone", "shield"))
+    assert alone["shield"] is False and shielded["shield"] is True
+    assert alone["episodes"][0]["outcome"] == "conflict"
+    episode = shielded["episodes"][0]
+    assert episode["outcome"] == "completed" and episode["conflicts"] == 0
+    assert episode["accepted_gap_s"] >= 2.5

@@ -172,6 +172,7 @@ def test_job_key_depends_on_content_not_paths():
     assert a.key == EpisodeJob("sweep", "stage", "left_turn", 100000, "/elsewhere/best.pt", "abc", style=0.5).key
     assert a.key != EpisodeJob("sweep", "stage", "left_turn", 100000, "/x/best.pt", "abd", style=0.5).key
     assert a.key != EpisodeJob("sweep", "stage", "left_turn", 100000, "/x/best.pt", "abc", style=1.0).key
+    assert a.key != EpisodeJob("sweep", "stage", "left_turn", 100000, "/x/best.pt", "abc", style=0.5, shield=True).key
     e1 = EpisodeJob("scripted", "scripted", "straight", 1, aggressiveness=0.5, encoders=(Encoder("stage", "/p", "s1"),))
     e2 = EpisodeJob("scripted", "scripted", "straight", 1, aggressiveness=0.5, encoders=(Encoder("stage", "/q", "s1"),))
     assert e1.key == e2.key

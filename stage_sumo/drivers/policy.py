@@ -59,6 +59,8 @@ class PolicyDriver:
     """Also plan for style -1 and +1 each step (the faint trajectories of the window)."""
     name: str = "policy"
     aggressiveness: float = math.nan
+    shield: object = None
+    """A `drivers.shield.GiveWayShield` filtering every action (None: the policy's actions as they are)."""
     last_trajectory: np.ndarray | None = field(default=None, init=False)
     extreme_trajectories: dict[float, np.ndarray] = field(default_factory=dict, init=False)
     step_times_s: list[float] = field(default_factory=list, init=False)
@@ -73,6 +75,8 @@ class PolicyDriver:
         self._s = None
         self.last_trajectory = None
         self.extreme_trajectories = {}
+        if self.shield is not None:
+            self.shield.reset()
 
     def act(self, world: World) -> Action:
         t0 = time.perf_counter()
@@ -96,6 +100,8 @@ class PolicyDriver:
             # the plan slows down harder than the controls: follow its braking, keep the controls' steer
             action = Action(controls.steer, throttle, brake) if brake > controls.brake + CAUTIOUS_BRAKE_MARGIN \
                 else controls
+        if self.shield is not None:
+            action = self.shield.filter(world, action)
         self.step_times_s.append(time.perf_counter() - t0)
         return action
 

@@ -7,6 +7,7 @@ import shlex
 
 from stage_sumo.checkpoints import add_torch_threads_option
 from stage_sumo.drivers.policy import EXECUTE_HELP, EXECUTE_MODES
+from stage_sumo.drivers.shield import SHIELD_HELP
 from stage_sumo.errors import UserError
 
 EXAMPLE = """\
@@ -67,6 +68,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
                    help="run the episodes on a Ray cluster: the running one (`ray start`; default), HOST:PORT, or "
                         "'local'; checkpoints must be at the same path on every node; needs the [ray] extra")
     p.add_argument("--execute", default="controls", choices=EXECUTE_MODES, help=EXECUTE_HELP)
+    p.add_argument("--shield", action="store_true", help=SHIELD_HELP + " (every policy; a report of its own)")
     add_torch_threads_option(p)
     p.add_argument("--max-steps", type=int, metavar="N", help="cap on episode length in steps (quick runs); "
                    "with --train-baselines: optimiser steps per variant (default: the config's)")
@@ -123,6 +125,8 @@ def _command(args: argparse.Namespace) -> str:
     for flag in ("styles", "aggressiveness"):
         if getattr(args, flag):
             parts += [f"--{flag}", *getattr(args, flag)]
+    if getattr(args, "shield", False):
+        parts.append("--shield")
     return " ".join(shlex.quote(p) for p in parts)
 
 
@@ -136,7 +140,8 @@ def _evaluate(args: argparse.Namespace) -> int:
             raise UserError(f"--{flag} is only for --train-baselines")
     options = {"seeds": args.seeds, "styles": _floats(args.styles, "--styles") or DEFAULT_STYLES,
                "aggressiveness": _floats(args.aggressiveness, "--aggressiveness") or DEFAULT_AGGRESSIVENESS,
-               "imitation_episodes": args.imitation_episodes, "execute": args.execute, "max_steps": args.max_steps,
+               "imitation_episodes": args.imitation_episodes, "execute": args.execute, "shield": args.shield,
+               "max_steps": args.max_steps,
                "workers": args.workers, "ray_address": args.ray, "torch_threads": args.torch_threads}
     if args.ray is not None:
         from stage_sumo.parallel import require_ray

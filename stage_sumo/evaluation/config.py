@@ -54,6 +54,8 @@ class EvalConfig:
     imitation_episodes: held-out `mixed` scripted episodes per scenario for the imitation test (B-ii).
     execute: how the policy's output is applied ("controls" as the paper, "trajectory", or "cautious":
         the controls, braking as the trajectory does where it brakes harder; drivers/policy.py).
+    shield: every policy drives inside the give-way shield (`drivers.shield`): what a deployed stack would
+        run; off, the policies alone (the paper's measure).
     max_steps: cap on episode length in steps (None: the scenario's own time limit). For quick runs.
     plan_every_steps: the figure draws the planned 1 s trajectory every this many steps.
     workers: processes (one SUMO each); results do not depend on it.
@@ -72,6 +74,7 @@ class EvalConfig:
     aggressiveness: tuple[float, ...] = DEFAULT_AGGRESSIVENESS
     imitation_episodes: int = 3
     execute: str = "controls"
+    shield: bool = False
     max_steps: int | None = None
     plan_every_steps: int = 20
     workers: int = 1

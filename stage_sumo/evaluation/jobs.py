@@ -45,7 +45,7 @@ class EpisodeJob:
     style: a constant style; style_schedule: the style per step instead (imitation).
     aggressiveness: the scripted driver's (None for `mixed`: drawn from the seed).
     encoders: style encoders run over the recorded episode (per-step styles in the result).
-    execute, max_steps: as `stage-sumo drive`; None = the scenario's own limit.
+    execute, shield, max_steps: as `stage-sumo drive`; None = the scenario's own limit.
     record_path: keep the driven path, speeds, plans and traffic snapshots (figure runs).
     plan_every_steps: with record_path, how often a plan and a snapshot are kept.
     source: the imitation source's job key (replays).
@@ -63,6 +63,7 @@ class EpisodeJob:
     aggressiveness: float | None = None
     encoders: tuple[Encoder, ...] = ()
     execute: str = "controls"
+    shield: bool = False
     max_steps: int | None = None
     record_path: bool = False
     plan_every_steps: int = 20
@@ -76,6 +77,8 @@ class EpisodeJob:
         """Digest of what the result depends on (checkpoint contents, not their paths)."""
         identity = asdict(self)
         identity.pop("checkpoint")
+        if not identity["shield"]:
+            identity.pop("shield")  # the keys of the runs from before the shield stay theirs
         identity["encoders"] = [(e.name, e.sha256) for e in self.encoders]
         text = json.dumps(identity, sort_keys=True, default=str)
         return hashlib.sha1(text.encode()).hexdigest()[:20]
@@ -136,7 +139,8 @@ def _driver(job: EpisodeJob):
     if job.method == SCRIPTED_AT:
         return make_driver(DriverSpec(SCRIPTED_AT, aggressiveness=float(job.aggressiveness)))
     first = job.style if job.style is not None else (job.style_schedule[0] if job.style_schedule else 0.0)
-    spec = DriverSpec(POLICY_DRIVER, checkpoint=job.checkpoint, style=float(np.clip(first, -1, 1)), execute=job.execute)
+    spec = DriverSpec(POLICY_DRIVER, checkpoint=job.checkpoint, style=float(np.clip(first, -1, 1)), execute=job.execute,
+                      shield=job.shield)
     return make_driver(spec, policy=_policy(job.checkpoint))
 
 

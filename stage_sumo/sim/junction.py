@@ -95,6 +95,9 @@ class JunctionAhead:
     """The same for the next such vehicle, another than that first one: what the ego faces once the first has
     passed (inf: nobody else). At the left turn a car often follows the one in the area by a second or two;
     with the first time alone a driver cannot tell "go as it clears" from "wait for the one behind it"."""
+    clear_m: float = math.inf
+    """Path metres the ego's front still travels until its rear has left the last of those areas (how far it
+    must go to be clear of them; `drivers.shield` times the crossing with it)."""
 
 
 class JunctionModel:
@@ -336,7 +339,8 @@ class JunctionModel:
         arrival = times[0] if times else math.inf
         following = times[1] if len(times) > 1 else math.inf
         give_way = any(yield_to[self.conflicts[k].foe] for k in remaining)
-        return JunctionAhead(distance, arrival, give_way, following)
+        clear = max(self.conflicts[k].ego_out_s for k in remaining) - rear_s
+        return JunctionAhead(distance, arrival, give_way, following, clear)
 
 
 def watched_junctions(roadmap: RoadMap, path: LanePath, ego_width_m: float) -> list[JunctionModel]:

@@ -39,7 +39,7 @@ def sweep_jobs(config: EvalConfig, methods: list[Method], scenarios: list[str]) 
                 for style in sweep_styles(method, config):
                     jobs.append(EpisodeJob(
                         "sweep", method.name, scenario, seed, method.checkpoint, method.sha256, style=float(style),
-                        execute=config.execute, max_steps=config.max_steps,
+                        execute=config.execute, shield=config.shield, max_steps=config.max_steps,
                         record_path=method.name == "stage" and seed == config.first_seed,
                         plan_every_steps=config.plan_every_steps))
     return jobs
@@ -75,5 +75,6 @@ def imitation_replay_jobs(config: EvalConfig, methods: list[Method], sources: li
                 jobs.append(EpisodeJob(
                     "imitation-replay", method.name, source.scenario, source.seed, method.checkpoint, method.sha256,
                     style_schedule=schedule, encoders=(encoder_of(method),), execute=config.execute,
-                    max_steps=config.max_steps, source=source.key, scenario_sha256=source.scenario_sha256))
+                    shield=config.shield, max_steps=config.max_steps, source=source.key,
+                    scenario_sha256=source.scenario_sha256))
     return jobs
