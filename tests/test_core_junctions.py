@@ -241,3 +241,25 @@ def test_a_straight_road_has_no_junction_ahead_and_observes_the_caps():
         assert world.state.safety.junction.distance_m == math.inf
         ego = ObservationBuilder(config).build(world)["ego"]
         assert list(ego[-4:]) == [config.junction_range_m, config.priority_horizon_s, 0.0, config.priority_horizon_s]
+
+
+def test_the_clear_distance_ends_where_the_experts_call_a_junction_clear():
+    """`clear_m`: the right turn's one area is a merge, clear 2 m into it (`MERGE_CLEAR_M`) with the ego's whole
+    length in; the left turn also crosses the oncoming lanes, so it ends past the last crossing area's exit."""
+    from stage_sumo.sim.junction import MERGE_CLEAR_M
+
+    for name in ("right_turn", "left_turn"):
+        with empty_world(name) as world:
+            world.reset(seed=2)
+            follower = RouteFollower(world, target_speed=6.0)
+            while world.state.safety.junction.distance_m > 10.0:
+                world.step(follower.action())
+                assert world.state.step < 300
+            junction = world.state.safety.junction
+            length = world.params.length_m
+            if name == "right_turn":
+                assert junction.clear_m - junction.distance_m == pytest.approx(MERGE_CLEAR_M + length, abs=0.05)
+            else:
+                model, s = world.safety._movement.model, world.safety._s
+                last_crossing = max(c.ego_out_s for c in model.conflicts if not c.merge)
+                assert junction.clear_m >= last_crossing - (s - length / 2) - 1e-6

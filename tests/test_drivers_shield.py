@@ -90,3 +90,24 @@ def test_too_late_to_stop_or_no_give_way_it_lets_the_action_through():
             assert shield.filter(world, action) is action
             world.step(action)
         assert not shield.vetoes
+
+
+def test_standing_inside_the_stop_margin_it_still_holds_the_ego():
+    """The shield stops the ego 0.5 m before the area; an ego already closer (the policy crept on) is still
+    held before the area itself, not let go as if it were too late (the bug that let it creep into a 1.7 s gap)."""
+    from types import SimpleNamespace
+
+    from stage_sumo.sim.ego import EgoParams
+    from stage_sumo.sim.junction import JunctionAhead
+
+    def world_at(distance_m, speed_mps, arrival_s):
+        junction = JunctionAhead(distance_m, arrival_s, True, float("inf"), distance_m + 6.5)
+        state = SimpleNamespace(step=7, speed_limit=13.9, safety=SimpleNamespace(junction=junction))
+        return SimpleNamespace(state=state, ego=SimpleNamespace(speed=speed_mps), params=EgoParams())
+
+    shield, go = GiveWayShield(), Action(0.0, 0.4, 0.0)
+    held = shield.filter(world_at(0.3, 1.0, 1.7), go)
+    assert held.throttle == 0.0 and held.brake > 0.0 and shield.vetoes == [7]
+    assert shield.filter(world_at(0.3, 1.0, 8.0), go) is go        # a gap every expert takes
+    assert shield.filter(world_at(0.3, 4.0, 1.7), go) is go        # 4 m/s in 0.3 m: too late to stop
+    assert shield.filter(world_at(60.0, 10.0, 0.5), go) is go      # beyond the watch distance

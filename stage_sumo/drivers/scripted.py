@@ -33,7 +33,7 @@ from stage_sumo.drivers.idm import free_road_accel, interaction_accel, stop_acce
 from stage_sumo.drivers.paths import feeding_lanes, lane_neighbours, route_lane_path, vehicles_on_path
 from stage_sumo.drivers.style import PRESET_AGGRESSIVENESS, DriverStyle, style_for
 from stage_sumo.sim.ego import Action
-from stage_sumo.sim.junction import JunctionModel, traffic_accel, watched_junctions
+from stage_sumo.sim.junction import MERGE_CLEAR_M, JunctionModel, traffic_accel, watched_junctions
 from stage_sumo.sim.lanes import LanePath
 from stage_sumo.sim.roadmap import RoadMap
 from stage_sumo.sim.signals import AMBER_STATES, GREEN_STATES, RED_STATES
@@ -71,7 +71,7 @@ class ScriptedDriverConfig:
     """Foes slower than this are waiting for their turn; they only block while inside a conflict zone."""
     accel_window_steps: int = 3
     """Foes' accelerations are estimated from their speed this many steps ago (world history)."""
-    merge_clear_m: float = 2.0
+    merge_clear_m: float = MERGE_CLEAR_M
     """A merge is cleared once the ego's rear is this far into the merge zone."""
     impatience_per_s: float = 0.02
     """After `patience_s` of waiting, the critical gap and margin shrink by this fraction per second..."""

@@ -17,7 +17,6 @@ It reads what the world measures for the policy's own observation (`WorldState.s
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 
 from stage_sumo.drivers.crossing import time_to_travel
@@ -76,8 +75,11 @@ class GiveWayShield:
         speed = world.ego.speed
         if junction.priority_arrival_s >= self.required_gap_s(speed, junction.clear_m, state.speed_limit):
             return action
+        # Stop the margin short of the area; where the ego already stands inside the margin, at the area itself.
         room = junction.distance_m - self.config.stop_margin_m
-        decel = speed * speed / (2.0 * room) if room > 0.0 else math.inf
+        if room <= 0.0:
+            room = junction.distance_m
+        decel = speed * speed / (2.0 * room)
         if decel > self.config.max_stop_decel_mps2:
             return action  # too late to stop before the area: committed
         brake = min(1.0, decel / world.params.max_brake_mps2) if speed > 0.0 else 1.0

@@ -66,6 +66,9 @@ class FoeArrival:
 MATCH_LATERAL_M = 1.6
 MATCH_HEADING_RAD = math.radians(40.0)
 """A vehicle is on a foe path within this distance of it and this angle to it (`JunctionModel.locate`)."""
+MERGE_CLEAR_M = 2.0
+"""A merge is cleared once the ego's rear is this far into the merge zone: a foe then arrives behind the ego
+and follows it (the scripted drivers' rule, `ScriptedDriverConfig.merge_clear_m`; `JunctionAhead.clear_m`)."""
 STOPPED_FOE_SPEED_MPS = 1.0
 """A foe slower than this is waiting, not coming (`JunctionModel.arrivals`)."""
 
@@ -96,8 +99,9 @@ class JunctionAhead:
     passed (inf: nobody else). At the left turn a car often follows the one in the area by a second or two;
     with the first time alone a driver cannot tell "go as it clears" from "wait for the one behind it"."""
     clear_m: float = math.inf
-    """Path metres the ego's front still travels until its rear has left the last of those areas (how far it
-    must go to be clear of them; `drivers.shield` times the crossing with it)."""
+    """Path metres the ego's front still travels until it is clear of those areas: its rear out of each crossing
+    area, `MERGE_CLEAR_M` into each merge area (the scripted drivers' rule; `drivers.shield` times the crossing
+    with it)."""
 
 
 class JunctionModel:
@@ -339,7 +343,8 @@ class JunctionModel:
         arrival = times[0] if times else math.inf
         following = times[1] if len(times) > 1 else math.inf
         give_way = any(yield_to[self.conflicts[k].foe] for k in remaining)
-        clear = max(self.conflicts[k].ego_out_s for k in remaining) - rear_s
+        clear = max(0.0, max((c.ego_in_s + MERGE_CLEAR_M if c.merge else c.ego_out_s) - rear_s
+                             for c in (self.conflicts[k] for k in remaining)))
         return JunctionAhead(distance, arrival, give_way, following, clear)
 
 
