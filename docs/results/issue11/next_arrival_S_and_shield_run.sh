@@ -44,3 +44,9 @@ stamp done
 
 # --- the shield (/work/runT/cmp.sh: block 160000 as /work/runS/cmp.sh, with --shield)
 BLOCK=160000 /work/runT/cmp.sh Qshield=stage_sumo/models/stage_cpu.pt
+# then (after 2a04b0e: the merge clear point, the hold inside the stop margin), /work/runT/chain.sh in /tmp/runtreeT:
+#   BLOCK=160000 /work/runT/cmp.sh Qshield=stage_sumo/models/stage_cpu.pt
+#   stage-sumo eval --checkpoint stage_sumo/models/stage_cpu.pt --seeds 20 --imitation-episodes 0 \
+#     --scenario left_turn,right_turn,straight,left_turn:random,right_turn:random,straight:random --workers 2 \
+#     --torch-threads 1 --execute controls --aggressiveness 0.5 --shield --no-progress --out eval-Q-give-way-shield-20seeds
+#   python scripts/measure_left_turn_yield.py --seeds 20 --shield --json left_turn_yield_Q_give_way_shield_seeds100000-100019.json
