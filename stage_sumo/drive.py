@@ -134,6 +134,8 @@ def run(args: argparse.Namespace) -> int:
                 trace = run_episode(worlds.get(source, seed), driver, seed, on_step=on_step)
                 row = summarize(trace, style=trace.style[0] if trace.style else style)
                 row["scenario"] = source.label
+                if driver.shield is not None:
+                    row["shield_vetoes"] = len(driver.shield.vetoes)  # steps the shield braked on
                 if source.per_episode:
                     row["map"] = trace.scenario
                 episodes.append(row)

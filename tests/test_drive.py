@@ -204,4 +204,5 @@ def test_the_shield_turns_the_bundled_models_left_turn_conflict_into_a_wait(tmp_
     assert alone["episodes"][0]["outcome"] == "conflict"
     episode = shielded["episodes"][0]
     assert episode["outcome"] == "completed" and episode["conflicts"] == 0
+    assert episode["shield_vetoes"] > 0 and "shield_vetoes" not in alone["episodes"][0]
     assert episode["accepted_gap_s"] >= 2.5

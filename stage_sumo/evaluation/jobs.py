@@ -172,8 +172,8 @@ def run_job(job: EpisodeJob) -> dict:
     source = resolve_scenario(job.scenario)
     world = _world(job.scenario, job.seed)
     builders, key_of = _builders(job)
-    driver = InstrumentedDriver(_driver(job), builders, job.style_schedule,
-                                job.plan_every_steps if job.record_path else 0)
+    inner = _driver(job)
+    driver = InstrumentedDriver(inner, builders, job.style_schedule, job.plan_every_steps if job.record_path else 0)
     trace = run_episode(world, driver, job.seed, max_steps=job.max_steps)
     result = {
         "key": job.key, "tag": job.tag, "method": job.method, "scenario": source.label, "seed": job.seed,
@@ -183,6 +183,8 @@ def run_job(job: EpisodeJob) -> dict:
         "throttle_brake_counts": throttle_brake_counts(trace.throttle, trace.brake).tolist(),
         "styles_applied": [round(float(s), 6) for s in trace.style] if job.style_schedule is not None else None,
     }
+    if getattr(inner, "shield", None) is not None:
+        result["shield_vetoes"] = len(inner.shield.vetoes)  # steps the shield braked on
     encoded = {}
     for encoder in job.encoders:
         if not driver.poses:
