@@ -94,7 +94,16 @@ def test_junction_text_says_how_far_and_when_the_car_to_wait_for_comes():
     assert panel.format_junction(JunctionAhead(42.4, 3.14, True)) == "give way  42 m: next car in  3.1 s"
     assert panel.format_junction(JunctionAhead(0.0, 0.0, True)) == "give way   0 m: a car is in it"
     assert panel.format_junction(JunctionAhead(12.0, float("inf"), False)) == "junction  12 m: nobody to wait for"
-    assert panel.format_junction(JunctionAhead(3.0, 0.0, True, 1.2)) == "give way   3 m: a car is in it, another in  1.2 s"
+    assert panel.format_junction(JunctionAhead(3.0, 0.0, True, 1.2)) == "give way   3 m: a car is in it"
+    assert panel.format_next_car(JunctionAhead(3.0, 0.0, True, 1.2)) == "  then another in  1.2 s"
+    assert panel.format_next_car(JunctionAhead(3.0, 0.0, True)) == "" and panel.format_next_car(JunctionAhead()) == ""
+    from stage_sumo.drivers.shield import GiveWayShield
+
+    shield = GiveWayShield()
+    assert panel.format_shield(None, 10) == "shield off" and panel.format_shield(shield, 10) == "shield on"
+    shield.vetoes.append(9)  # it braked on the action that led to step 10
+    assert panel.format_shield(shield, 10) == "shield: braking for a give-way"
+    assert panel.format_shield(shield, 12) == "shield on"
 
 
 def test_windows_initialise_no_audio():

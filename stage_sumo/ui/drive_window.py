@@ -10,7 +10,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from stage_sumo.ui.panel import DIM, TEXT, draw_control_bars, format_gap, format_junction, open_window
+from stage_sumo.ui.panel import (DIM, TEXT, draw_control_bars, format_gap, format_junction, format_next_car,
+                                 format_shield, open_window)
 from stage_sumo.ui.topdown import PLAN, TopDownView
 
 WINDOW_SIZE = (800, 480)
@@ -134,10 +135,12 @@ class DriveWindow:
             (self.font, f"scenario {world.scenario.name}   t {state.t:5.1f} s"),
             (self.font, f"route {state.progress_fraction:4.0%}   gap {format_gap(state.gap, world.config.gap_range_m)}"),
             (self.font, format_junction(state.safety.junction)),
+            (self.font, format_next_car(state.safety.junction)),
+            (self.font, format_shield(getattr(driver, "shield", None), state.step)),
             (self.font, f"outcome {state.outcome or 'driving'}"),
         ]
         y = 20
-        for font, text in lines:
+        for font, text in lines:  # an empty line keeps its slot, so the panel does not jump
             self.screen.blit(font.render(text, True, TEXT), (x0, y))
             y += font.get_height() + 8
         y = draw_control_bars(self.screen, self.font, x0, y, state.action, colour=(200, 200, 200), row_px=26) + 8

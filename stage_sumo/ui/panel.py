@@ -38,15 +38,28 @@ def format_gap(gap_m: float, range_m: float | None = None) -> str:
 
 
 def format_junction(junction) -> str:
-    """The junction ahead (`WorldState.safety.junction`) in words: how far, when the car to give way to arrives, and
-    when the one after it does."""
+    """The junction ahead (`WorldState.safety.junction`) in words: how far, and when the car to give way to arrives."""
     if not math.isfinite(junction.distance_m):
         return "no junction ahead"
     kind = "give way" if junction.give_way else "junction"
     t = junction.priority_arrival_s
     who = "nobody to wait for" if not math.isfinite(t) else ("a car is in it" if t == 0.0 else f"next car in {t:4.1f} s")
-    then = junction.next_priority_arrival_s
-    return f"{kind} {junction.distance_m:3.0f} m: {who}" + (f", another in {then:4.1f} s" if math.isfinite(then) else "")
+    return f"{kind} {junction.distance_m:3.0f} m: {who}"
+
+
+def format_next_car(junction) -> str:
+    """The car after that one, when there is one (a line of its own: the panel is narrow); '' otherwise."""
+    if not math.isfinite(junction.distance_m) or not math.isfinite(junction.next_priority_arrival_s):
+        return ""
+    return f"  then another in {junction.next_priority_arrival_s:4.1f} s"
+
+
+def format_shield(shield, step: int) -> str:
+    """The give-way shield's state for the panel: off, watching, or braking (it vetoed the action that led to
+    `step`, the state on screen)."""
+    if shield is None:
+        return "shield off"
+    return "shield: braking for a give-way" if shield.vetoes and shield.vetoes[-1] == step - 1 else "shield on"
 
 
 def draw_control_bars(surface, font, x: int, y: int, action, colour=DIM, row_px: int = 24) -> int:
