@@ -50,3 +50,4 @@ BLOCK=160000 /work/runT/cmp.sh Qshield=stage_sumo/models/stage_cpu.pt
 #     --scenario left_turn,right_turn,straight,left_turn:random,right_turn:random,straight:random --workers 2 \
 #     --torch-threads 1 --execute controls --aggressiveness 0.5 --shield --no-progress --out eval-Q-give-way-shield-20seeds
 #   python scripts/measure_left_turn_yield.py --seeds 20 --shield --json left_turn_yield_Q_give_way_shield_seeds100000-100019.json
+BLOCK=180000 /work/runT/cmp.sh Qshield=stage_sumo/models/stage_cpu.pt   # a second block, after the eval seeds
