@@ -125,7 +125,7 @@ def _command(args: argparse.Namespace) -> str:
     for flag in ("styles", "aggressiveness"):
         if getattr(args, flag):
             parts += [f"--{flag}", *getattr(args, flag)]
-    if getattr(args, "shield", False):
+    if args.shield:
         parts.append("--shield")
     return " ".join(shlex.quote(p) for p in parts)
 

@@ -183,7 +183,7 @@ def run_job(job: EpisodeJob) -> dict:
         "throttle_brake_counts": throttle_brake_counts(trace.throttle, trace.brake).tolist(),
         "styles_applied": [round(float(s), 6) for s in trace.style] if job.style_schedule is not None else None,
     }
-    if getattr(inner, "shield", None) is not None:
+    if job.shield:
         result["shield_vetoes"] = len(inner.shield.vetoes)  # steps the shield braked on
     encoded = {}
     for encoder in job.encoders:

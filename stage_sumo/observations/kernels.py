@@ -144,8 +144,7 @@ def _divide(a, b):
 
 
 @compiled()
-def write_track_rows(ring, stamps, last_seen, slots, column, position, x, y, heading, speed,
-                     ego_x, ego_y, ego_heading, ego_speed):
+def write_track_rows(ring, stamps, slots, column, position, x, y, heading, speed, ego_x, ego_y, ego_heading, ego_speed):
     """One snapshot into the history ring (`observations.tracks`): the ego's (x, y, heading, speed) into slot
     0 and vehicle j's into slots[j], all at `column`, each cell stamped with the snapshot's `position`."""
     ring[0, column, 0] = ego_x
@@ -153,7 +152,6 @@ def write_track_rows(ring, stamps, last_seen, slots, column, position, x, y, hea
     ring[0, column, 2] = ego_heading
     ring[0, column, 3] = ego_speed
     stamps[0, column] = position
-    last_seen[0] = position
     for j in range(len(slots)):
         s = slots[j]
         ring[s, column, 0] = x[j]
@@ -161,7 +159,6 @@ def write_track_rows(ring, stamps, last_seen, slots, column, position, x, y, hea
         ring[s, column, 2] = heading[j]
         ring[s, column, 3] = speed[j]
         stamps[s, column] = position
-        last_seen[s] = position
 
 
 @compiled()

@@ -179,10 +179,11 @@ def observation_config_for(spec: dict, owner: str = "the checkpoint") -> Observa
     history = spec["history"]["shape"]
     ego_size = int(spec["ego"]["shape"][0])
     signals = int(bev[0]) != len(BASE_BEV_CHANNELS)
-    base = len(SIGNAL_EGO_FEATURES if signals else BASE_EGO_FEATURES)
-    junction = ego_size in (base + len(JUNCTION_FEATURES), base + len(JUNCTION_FEATURES) + len(NEXT_ARRIVAL_FEATURES))
+    spec5 = len(SIGNAL_EGO_FEATURES if signals else BASE_EGO_FEATURES) + len(JUNCTION_FEATURES)
+    spec6 = spec5 + len(NEXT_ARRIVAL_FEATURES)
+    junction = ego_size in (spec5, spec6)
     # Without junction features the flag means nothing: left at its default, so the config equals the one made so.
-    next_arrival = not junction or ego_size == base + len(JUNCTION_FEATURES) + len(NEXT_ARRIVAL_FEATURES)
+    next_arrival = ego_size != spec5
     config = ObservationConfig(bev_size_px=int(bev[1]), lidar_beams=int(spec["lidar"]["shape"][0]),
                                route_points=int(spec["route"]["shape"][0]), history_steps=int(history[1]),
                                history_vehicles=int(history[0]) - 1, traffic_signals=signals,

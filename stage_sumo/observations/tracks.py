@@ -67,7 +67,7 @@ class HistoryTracks:
         traffic, ego = state.traffic, state.ego
         slot = self._slot
         slots = np.fromiter((slot(vid, position) for vid in traffic.ids), dtype=np.int64, count=len(traffic))
-        write_track_rows(self.ring, self.stamps, self._last_seen, slots, position % self.steps, position,
+        write_track_rows(self.ring, self.stamps, slots, position % self.steps, position,
                          traffic.x, traffic.y, traffic.heading, traffic.speed, ego.x, ego.y, ego.heading, ego.speed)
 
     def _slot(self, vid: str, position: int) -> int:
