@@ -1,4 +1,5 @@
-"""The give-way shield on real SUMO: it stops a driver that would take a gap no expert takes, and only then."""
+"""The shield on real SUMO: it stops a driver that would take a gap no expert takes, brakes one that would run
+into the car ahead, steers back one that would pull out in front of a closing car, and only then."""
 
 from __future__ import annotations
 
@@ -7,7 +8,12 @@ import math
 import pytest
 
 from core_helpers import RouteFollower, empty_world
-from stage_sumo.drivers.shield import GiveWayShield, GiveWayShieldConfig
+from stage_sumo.drivers.control import speed_control, track_path
+from stage_sumo.drivers.paths import route_lane_path
+from stage_sumo.drivers.scripted import ScriptedDriver
+from stage_sumo.drivers.shield import (FollowingShield, GiveWayShield, GiveWayShieldConfig, LaneChangeShield,
+                                       Shield)
+from stage_sumo.scenarios import EpisodeWorlds, resolve_scenario
 from stage_sumo.sim.ego import Action
 
 STREAM_GAP_S = 2.0
@@ -102,8 +108,10 @@ def test_standing_inside_the_stop_margin_it_still_holds_the_ego():
 
     def world_at(distance_m, speed_mps, arrival_s):
         junction = JunctionAhead(distance_m, arrival_s, True, float("inf"), distance_m + 6.5)
-        state = SimpleNamespace(step=7, speed_limit=13.9, safety=SimpleNamespace(junction=junction))
-        return SimpleNamespace(state=state, ego=SimpleNamespace(speed=speed_mps), params=EgoParams())
+        state = SimpleNamespace(step=7, speed_limit=13.9, safety=SimpleNamespace(junction=junction), traffic=None)
+        monitor = SimpleNamespace(junction_ahead_other_turns=lambda ego, traffic: [])  # one way through only
+        return SimpleNamespace(state=state, ego=SimpleNamespace(speed=speed_mps, accel=0.0), params=EgoParams(),
+                               safety=monitor)
 
     shield, go = GiveWayShield(), Action(0.0, 0.4, 0.0)
     held = shield.filter(world_at(0.3, 1.0, 1.7), go)
@@ -111,3 +119,150 @@ def test_standing_inside_the_stop_margin_it_still_holds_the_ego():
     assert shield.filter(world_at(0.3, 1.0, 8.0), go) is go        # a gap every expert takes
     assert shield.filter(world_at(0.3, 4.0, 1.7), go) is go        # 4 m/s in 0.3 m: too late to stop
     assert shield.filter(world_at(60.0, 10.0, 0.5), go) is go      # beyond the watch distance
+
+
+def pull_out(shield: LaneChangeShield | None, behind_m: float = 25.0, max_steps: int = 300):
+    """The empty straight road: a driver that steers for the left lane at once (10 m/s), while a car in that
+    lane comes up from `behind_m` behind at 16 m/s."""
+    with empty_world("straight") as world:
+        world.reset(seed=2)
+        left = route_lane_path(world.roadmap, "A2B_1").line
+        world.sumo.route.add("passing_test", ["A2B", "B2D"])
+        world.sumo.vehicle.add("fast", "passing_test", typeID="idm", depart="now", departLane="1",
+                               departPos=f"{world.scenario.ego.depart_pos_m - behind_m}", departSpeed="16")
+        states, s = [world.state], None
+        while not states[-1].done and len(states) < max_steps:
+            steer, s = track_path(world.ego, left, world.params, s_hint=s)
+            action = Action(steer, *speed_control(world.ego.speed, 10.0, world.params))
+            if shield is not None:
+                vetoed = len(shield.vetoes)
+                filtered = shield.filter(world, action)
+                if len(shield.vetoes) > vetoed:
+                    assert (filtered.throttle, filtered.brake) == (action.throttle, action.brake)  # steer only
+                    assert world.state.lane_id == "A2B_0"  # before the ego is over the line, never after
+                else:
+                    assert filtered is action
+                action = filtered
+            states.append(world.step(action))
+        return states
+
+
+def test_a_pull_out_in_front_of_a_closing_car_is_steered_back_until_the_car_has_passed():
+    alone = pull_out(None)
+    assert sum(st.safety.conflict is not None for st in alone) > 0  # the car behind brakes hard for the ego
+
+    shield = LaneChangeShield()
+    shielded = pull_out(shield)
+    assert sum(st.safety.conflict is not None for st in shielded) == 0
+    assert shield.vetoes
+    # held in its lane while the car came by, then let over: the change itself is the driver's
+    first_over = next(k for k, st in enumerate(shielded) if st.lane_id == "A2B_1")
+    assert first_over > shield.vetoes[0] + 10 and shielded[-1].lane_id == "A2B_1"
+    fast = shielded[first_over].traffic
+    k = list(fast.ids).index("fast")
+    ego = shielded[first_over].ego
+    assert (fast.x[k] - ego.x) * math.cos(ego.heading) + (fast.y[k] - ego.y) * math.sin(ego.heading) > 0.0, \
+        "the ego moved over only once the fast car was ahead of it"
+
+
+def test_following_too_close_is_braked_to_the_boldest_experts_headway():
+    """A driver that holds 14 m/s behind a car doing 4 m/s: alone it runs into it; with the shield it brakes
+    (never steers), slows to the leader's speed and keeps a gap."""
+    def run(shield):
+        with empty_world("straight") as world:
+            world.reset(seed=2)
+            world.sumo.route.add("slow_test", ["A2B", "B2D"])
+            world.sumo.vehicle.add("slow", "slow_test", typeID="idm", depart="now", departLane="0", departPos="90",
+                                   departSpeed="4")
+            world.sumo.vehicle.setMaxSpeed("slow", 4.0)
+            world.sumo.vehicle.setLaneChangeMode("slow", 0)
+            follower, states = RouteFollower(world, target_speed=14.0), [world.state]
+            while not states[-1].done and len(states) < 250:
+                action = follower.action()
+                if shield is not None:
+                    filtered = shield.filter(world, action)
+                    if filtered is not action:
+                        assert filtered.steer == action.steer and filtered.throttle == 0.0
+                        assert filtered.brake > action.brake
+                    action = filtered
+                states.append(world.step(action))
+            return states
+
+    alone = run(None)
+    assert any(st.safety.conflict is not None for st in alone) or alone[-1].outcome == "collision"
+    shield = FollowingShield()
+    shielded = run(shield)
+    assert shield.vetoes and not any(st.safety.conflict is not None for st in shielded)
+    assert shielded[-1].outcome is None and shielded[-1].ego.speed == pytest.approx(4.0, abs=0.5)
+    c = shield.config
+    assert min(st.gap for st in shielded) > c.min_gap_m + c.time_headway_s * 4.0  # the boldest expert's, at 4 m/s
+
+
+def test_no_leader_or_no_lane_beside_the_action_passes_untouched():
+    with empty_world("straight") as world:
+        world.reset(seed=2)
+        follower, shield = RouteFollower(world, target_speed=14.0), Shield()
+        for _ in range(100):  # an empty road: nothing to brake for, and the left lane free
+            action = follower.action()
+            assert shield.filter(world, action) is action
+            world.step(action)
+        assert not shield.vetoes
+
+
+@pytest.mark.parametrize("scenario", ["straight", "straight:random"])
+def test_the_experts_own_driving_passes_the_following_and_lane_change_shields(scenario):
+    """The floors are below every scripted style: on the straight road, where the experts overtake and follow,
+    neither part changes a single one of their actions (the give-way part: docs/safety.md)."""
+    worlds, lane_changes = EpisodeWorlds(), 0
+    for seed, name in zip(range(300000, 300006), ["conservative", "normal", "aggressive"] * 2):
+        world = worlds.get(resolve_scenario(scenario), seed)
+        world.reset(seed)
+        expert, shield = ScriptedDriver(name), Shield()
+        expert.reset(world, seed)
+        while not world.state.done:
+            action = expert.act(world)
+            shield.filter(world, action)
+            world.step(action)
+        _, following, lane_change = shield.parts
+        assert not following.vetoes and not lane_change.vetoes, (seed, name)
+        assert world.state.outcome == "completed"
+        lane_changes += expert.lane_changes
+    assert lane_changes >= 3  # they did overtake: the lane-change part had changes to judge
+
+
+@pytest.mark.parametrize("target_lane", [1, 0])
+def test_the_gap_must_hold_for_every_turn_the_ego_can_still_take(target_lane):
+    """The right turn into a two-lane road, cars going straight on in its far lane 2 s apart. The world tracks
+    the turn that keeps the lane index, whose gap it sees as free; a driver turning wide into the far lane (or
+    tight: its sweep still makes them brake) conflicts alone. The shield holds the gap for both turns
+    (`SafetyMonitor.junction_ahead_other_turns`): it waits, then completes."""
+    def run(shield):
+        with empty_world("right_turn") as world:
+            world.reset(seed=2)
+            path = route_lane_path(world.roadmap, "S2C_0", {"C2E": target_lane}).line
+            world.sumo.route.add("far_lane_test", ["W2C", "C2E"])
+            now = world.sumo.simulation.getTime()
+            for k in range(4):
+                world.sumo.vehicle.add(f"far{k}", "far_lane_test", typeID="idm",
+                                       depart=f"{now + k * STREAM_GAP_S:.1f}",
+                                       departLane="1", departPos="0", departSpeed="12", arrivalLane="1")
+            states, s, tracked_gap_free = [world.state], None, 0
+            while not states[-1].done and len(states) < 600:
+                steer, s = track_path(world.ego, path, world.params, s_hint=s)
+                action = Action(steer, *speed_control(world.ego.speed, 6.0, world.params))
+                if shield is not None:
+                    vetoed = len(shield.vetoes)
+                    action = shield.filter(world, action)
+                    tracked = world.state.safety.junction
+                    if len(shield.vetoes) > vetoed and tracked.priority_arrival_s >= shield.config.min_gap_s:
+                        tracked_gap_free += 1
+                states.append(world.step(action))
+            return states, tracked_gap_free
+
+    alone, _ = run(None)
+    assert any(st.safety.conflict is not None for st in alone)
+    shield = GiveWayShield()
+    shielded, tracked_gap_free = run(shield)
+    assert shielded[-1].outcome == "completed" and not any(st.safety.conflict is not None for st in shielded)
+    assert shielded[-1].lane_id == f"C2E_{target_lane}"
+    assert tracked_gap_free > 0  # it braked where the tracked turn alone showed no short gap

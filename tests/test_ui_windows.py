@@ -97,12 +97,15 @@ def test_junction_text_says_how_far_and_when_the_car_to_wait_for_comes():
     assert panel.format_junction(JunctionAhead(3.0, 0.0, True, 1.2)) == "give way   3 m: a car is in it"
     assert panel.format_next_car(JunctionAhead(3.0, 0.0, True, 1.2)) == "  then another in  1.2 s"
     assert panel.format_next_car(JunctionAhead(3.0, 0.0, True)) == "" and panel.format_next_car(JunctionAhead()) == ""
-    from stage_sumo.drivers.shield import GiveWayShield
+    from stage_sumo.drivers.shield import Shield
 
-    shield = GiveWayShield()
+    shield = Shield()
+    give_way, _, lane_change = shield.parts
     assert panel.format_shield(None, 10) == "shield off" and panel.format_shield(shield, 10) == "shield on"
-    shield.vetoes.append(9)  # it braked on the action that led to step 10
+    give_way.vetoes.append(9)  # it braked on the action that led to step 10
     assert panel.format_shield(shield, 10) == "shield: braking for a give-way"
+    lane_change.vetoes.append(9)
+    assert panel.format_shield(shield, 10) == "shield: braking for a give-way and holding the lane"
     assert panel.format_shield(shield, 12) == "shield on"
 
 

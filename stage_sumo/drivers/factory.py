@@ -42,7 +42,7 @@ class DriverSpec:
         checkpoint: the checkpoint to load (None: the bundled model), unless `make_driver` is handed a policy.
         style, execute, show_extremes: as `PolicyDriver` (the starting style; controls or trajectory; the
             plans at style -1 and +1 for the window).
-        shield: the give-way shield around the policy's actions (`drivers.shield`); off by default.
+        shield: the give-way and lane-change shield around the policy's actions (`drivers.shield`); off by default.
         expert: None, the policy drives alone; a name of `EXPERTS`, a scripted expert runs in its shadow,
             labels every state and takes over beyond `takeover` (DAgger); `aggressiveness` then fixes the
             expert's instead of the preset's.
@@ -125,10 +125,10 @@ def _policy(spec: DriverSpec, policy):
 
         policy = load_policy_or_fail(spec.checkpoint)
     if spec.expert is None:
-        from stage_sumo.drivers.shield import GiveWayShield
+        from stage_sumo.drivers.shield import Shield
 
         return PolicyDriver(policy, style=spec.style, execute=spec.execute, show_extremes=spec.show_extremes,
-                            shield=GiveWayShield() if spec.shield else None)
+                            shield=Shield() if spec.shield else None)
     from stage_sumo.drivers.recovery import ShadowExpertDriver
     from stage_sumo.drivers.scripted import ScriptedDriver
 

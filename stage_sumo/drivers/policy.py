@@ -60,7 +60,7 @@ class PolicyDriver:
     name: str = "policy"
     aggressiveness: float = math.nan
     shield: object = None
-    """A `drivers.shield.GiveWayShield` filtering every action (None: the policy's actions as they are)."""
+    """A `drivers.shield.Shield` (or one of its parts) filtering every action (None: the actions as they are)."""
     last_trajectory: np.ndarray | None = field(default=None, init=False)
     extreme_trajectories: dict[float, np.ndarray] = field(default_factory=dict, init=False)
     step_times_s: list[float] = field(default_factory=list, init=False)

@@ -29,8 +29,9 @@ import numpy as np
 
 from stage_sumo.drivers.control import TrackingConfig, combine, speed_control, track_path
 from stage_sumo.drivers.crossing import time_to_clear
-from stage_sumo.drivers.idm import free_road_accel, interaction_accel, stop_accel, traffic_follower_accel
-from stage_sumo.drivers.paths import feeding_lanes, lane_neighbours, route_lane_path, vehicles_on_path
+from stage_sumo.drivers.idm import free_road_accel, interaction_accel, stop_accel
+from stage_sumo.drivers.lane_gaps import gap_path, lane_change_safe
+from stage_sumo.drivers.paths import lane_neighbours, route_lane_path, vehicles_on_path
 from stage_sumo.drivers.style import PRESET_AGGRESSIVENESS, DriverStyle, style_for
 from stage_sumo.sim.ego import Action
 from stage_sumo.sim.junction import MERGE_CLEAR_M, JunctionModel, traffic_accel, watched_junctions
@@ -219,9 +220,7 @@ class ScriptedDriver:
             junctions = watched_junctions(rm, path, ego_width)
             s, kappa = path.curvature_profile
             limit = np.array([path.speed_limit_at(v) for v in s])
-            feeders = feeding_lanes(rm, path.lane_ids[0])
-            gap_path = LanePath.build(rm, [*feeders, *path.lane_ids]) if feeders else path
-            data = _PathData(path, junctions, s, kappa, limit, gap_path)
+            data = _PathData(path, junctions, s, kappa, limit, gap_path(rm, path))
             self._path_cache[key] = data
         return data
 
@@ -513,39 +512,4 @@ class ScriptedDriver:
 
     def _lane_safe(self, world, target: _PathData, near, strict: bool) -> bool:
         """Front and rear gaps in the target lane: headways by style, or only the bare minimum when `strict`."""
-        cfg, sty, p, ego = self.config, self.style, world.params, world.ego
-        traffic = world.state.traffic
-        pv = vehicles_on_path(target.gap_path, traffic, p.width_m, near=near)
-        s_t = target.gap_path.line.project(ego.x, ego.y).s
-        front, rear = lane_neighbours(pv, s_t)
-        v = ego.speed
-        ttc_min = cfg.lane_change_abort_ttc_s if strict else cfg.lane_change_ttc_s
-        headway_scale = cfg.lane_change_abort_headway_fraction if strict else 1.0
-        if front is not None:
-            gap = pv.s[front] - s_t - p.length_m / 2 - pv.half_extent_along[front]
-            vf = float(pv.along_speed[front])
-            if gap < sty.min_gap_m + v * sty.lane_change_front_headway_s * headway_scale:
-                return False
-            if v > vf and gap / (v - vf) < ttc_min:
-                return False
-        if rear is not None:
-            gap = s_t - pv.s[rear] - p.length_m / 2 - pv.half_extent_along[rear]
-            vr = float(pv.along_speed[rear])
-            if gap < sty.min_gap_m + vr * sty.lane_change_rear_headway_s * headway_scale:
-                return False
-            if vr > v and gap / (vr - v) < ttc_min:
-                return False
-            idm = world.scenario.traffic.idm
-            # The ego is over the line `lane_change_cross_s` from now, at the speed its braking (a slow
-            # leader in its own lane) leaves it; the follower is assumed to cruise at its desired speed
-            # (at least the lane's limit), the most it brakes for a car cutting in.
-            cross = cfg.lane_change_cross_s
-            v_cross = max(v + min(ego.accel, 0.0) * cross, 0.0)
-            gap_over_line = gap - (vr - (v + v_cross) / 2) * cross
-            limit = target.gap_path.speed_limit_at(float(pv.s[rear]))
-            follower = traffic_follower_accel(vr, max(vr, limit), gap_over_line, v_cross, idm.accel, idm.decel,
-                                              idm.tau, idm.min_gap, idm.delta)
-            if not strict and follower < -cfg.lane_change_max_rear_decel_mps2:
-                return False
-        return True
-
+        return lane_change_safe(world, target.gap_path, self.style, self.config, near, strict)

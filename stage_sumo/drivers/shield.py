@@ -1,32 +1,50 @@
-"""A give-way shield around a learned driver: the scripted experts' competence floor, enforced.
+"""A shield around a learned driver: the scripted experts' competence floor, enforced at give-ways and lane changes.
 
 Why: trained by imitation, the policy now and then drives into a give-way on a gap that none of its
-experts would take. In the bundled model's evaluation the left-turn conflicts were gaps of 1.0-2.4 s
-(`accepted_gap_s`), where every scripted style, however aggressive or impatient, waits for at least
-2.5 s and for the time it needs to clear the junction plus 0.6 s (`ScriptedDriverConfig`'s floors).
-A deployed stack does not leave that one decision to a network that is right most of the time: it
-checks it against a rule and vetoes it (a safety filter, or runtime assurance, around a learned
-controller).
+experts would take (in the bundled model's evaluation the left-turn conflicts were gaps of 1.0-2.4 s,
+`accepted_gap_s`, where every scripted style waits for at least 2.5 s and for the time it needs to
+clear the junction plus 0.6 s, `ScriptedDriverConfig`'s floors), or pulls out in front of a car in
+the next lane that no expert would cut in front of (most of its straight-road conflicts). A deployed
+stack does not leave those decisions to a network that is right most of the time: it checks them
+against a rule and vetoes them (a safety filter, or runtime assurance, around a learned controller).
 
-The shield only ever brakes, and only before a give-way: while a vehicle the ego must give way to
-arrives at the conflict area sooner than that floor, and the ego can still stop before the area, it
-brakes to stop there (at least as hard as the policy does, its steer untouched). Everywhere else,
-and above the floor, the policy's action passes unchanged, so the style knob still sets the gap.
-It reads what the world measures for the policy's own observation (`WorldState.safety.junction`).
+* `GiveWayShield` only ever brakes, and only before a give-way: while a vehicle the ego must give way
+  to arrives at the conflict area sooner than that floor, and the ego can still stop before the area,
+  it brakes to stop there (at least as hard as the policy does, its steer untouched).
+* `LaneChangeShield` only ever steers, and only while the ego pulls toward the lane beside it: where
+  that lane fails the experts' gap rule (`drivers.lane_gaps`) at the boldest style's headways, it
+  steers the ego back to its own lane's centre line (throttle and brake untouched).
+* `Shield` is both, the one `--shield` turns on.
+
+Everywhere else, and above the floors, the policy's action passes unchanged, so the style knob still sets
+the gap and the overtakes. They read what the world measures (`WorldState.safety.junction`, the lane match).
 """
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
+import numpy as np
+
+from stage_sumo.drivers.control import track_path
 from stage_sumo.drivers.crossing import time_to_travel
+from stage_sumo.drivers.idm import interaction_accel
+from stage_sumo.drivers.lane_gaps import gap_path, lane_change_safe
+from stage_sumo.drivers.paths import lane_neighbours, route_lane_path, vehicles_on_path
 from stage_sumo.drivers.scripted import ScriptedDriverConfig
-from stage_sumo.drivers.style import style_for
+from stage_sumo.drivers.style import STYLE_JITTER, style_for
 from stage_sumo.sim.ego import Action
 
 SHIELD_HELP = ("brake where the policy would take a give-way gap no scripted expert takes (under 2.5 s, or under its "
-               "time to clear + 0.6 s) while it can still stop: the give-way shield, docs/safety.md")
+               "time to clear + 0.6 s) while it can still stop, and steer it back into its lane where it would pull "
+               "out in front of a car no expert cuts in front of: the shield, docs/safety.md")
 """The `--shield` help of every command that drives a policy (drive, eval)."""
+
+SHIELD_VERSION = 2
+"""What the shield does, in a shielded eval job's key (bump it with any change to a rule: shielded results
+rerun). 1: the give-way part alone, braking from the first short gap; 2: give-way as late as it can and for
+every turn the ego can still take, following and lane change."""
 
 _BOLDEST = style_for(1.0)
 """The most aggressive scripted style's mean parameters: the shield assumes the ego crosses as briskly as it."""
@@ -42,17 +60,36 @@ class GiveWayShieldConfig:
     """Nor is one that arrives less than this after the ego would be clear of the area."""
     crossing_accel_mps2: float = _BOLDEST.max_accel_mps2
     """The acceleration the crossing is timed with (the boldest expert's), from the ego's current speed."""
+    response_s: float = 0.5
+    """A braking ego goes on braking this long before it accelerates into a gap (its response)."""
     watch_distance_m: float = ScriptedDriverConfig.decision_distance_m
     """The shield watches from this close to the conflict area (the experts judge gaps from this far)."""
     stop_margin_m: float = ScriptedDriverConfig.stop_line_margin_m
     """Where the shield stops the ego: this far before the conflict area."""
-    max_stop_decel_mps2: float = 6.0
-    """A stop that needs harder braking than this is too late: the ego is committed, the policy drives on
-    (braking hard inside the area would leave it standing in the priority vehicle's way)."""
+    brake_from_mps2: float = _BOLDEST.comfortable_decel_mps2
+    """The policy may approach as it likes until stopping there takes this much braking (the boldest style's
+    comfortable deceleration, 3.5 m/s²: every expert that means to stop is braking by then)..."""
+    brake_within_s: float = 1.0
+    """...or until it is this many seconds from its stop point at its speed (close by, gentle braking is late);
+    from there on the shield brakes at what the stop takes. The least intrusive veto: a policy that brakes in
+    time is never touched."""
+    hold_below_mps: float = ScriptedDriverConfig.waiting_speed_mps
+    """Slower than this (waiting, or creeping up to the area) the ego is held where it is, however little room is
+    left: no throttle, full brake (a policy that holds still of its own accord is not touched)."""
+    every_turn: bool = True
+    """Hold the gap for every turn the ego can still take from its approach lane, not only the one the world
+    tracks (`SafetyMonitor.junction_ahead_other_turns`)."""
+    max_stop_decel_mps2: float = 7.0
+    """A stop before the area that needs harder braking than this (the ego's 8 m/s² less a margin for its
+    response) is too late: the ego is committed, the policy drives on (braking inside the area would leave it
+    standing in the priority vehicle's way). A policy that brakes hard on the approach and then goes for a gap
+    that has shrunk meanwhile is still stopped where that is possible at all."""
 
 
 class GiveWayShield:
-    """`filter(world, action) -> action`; `vetoes`: the steps it braked on (for the episode's record)."""
+    """`filter(world, action) -> action`; `vetoes`: the steps it changed the action on (the episode's record)."""
+
+    veto_label = "braking for a give-way"
 
     def __init__(self, config: GiveWayShieldConfig | None = None):
         self.config = config or GiveWayShieldConfig()
@@ -61,27 +98,262 @@ class GiveWayShield:
     def reset(self) -> None:
         self.vetoes = []
 
-    def required_gap_s(self, speed_mps: float, clear_m: float, speed_limit_mps: float) -> float:
-        """Seconds a priority vehicle must be away for the ego to cross now: the floor, or clearing + margin."""
+    def required_gap_s(self, speed_mps: float, clear_m: float, speed_limit_mps: float,
+                       accel_mps2: float = 0.0) -> float:
+        """Seconds a priority vehicle must be away for the ego to cross now: the floor, or clearing + margin.
+
+        An ego that is braking (`accel_mps2` < 0) keeps braking for `response_s` before it can accelerate:
+        a policy that brakes on the approach and goes at the last moment needs the longer gap that takes."""
         c = self.config
-        clearing = time_to_travel(clear_m, speed_mps, c.crossing_accel_mps2, max(speed_limit_mps, speed_mps))
+        cap = max(speed_limit_mps, speed_mps)
+        lag = 0.0
+        if accel_mps2 < 0.0 and speed_mps > 0.0:
+            lag = min(c.response_s, speed_mps / -accel_mps2)
+            travelled = speed_mps * lag + 0.5 * accel_mps2 * lag * lag
+            speed_mps, clear_m = speed_mps + accel_mps2 * lag, clear_m - travelled
+        clearing = lag + time_to_travel(clear_m, speed_mps, c.crossing_accel_mps2, cap)
         return max(c.min_gap_s, clearing + c.min_post_encroachment_s)
+
+    def _short_gap(self, junction, speed: float, speed_limit: float, accel: float) -> bool:
+        """A give-way within the watch distance, the ego's front still before its area, and too short a gap."""
+        return (junction.give_way and 0.0 < junction.distance_m <= self.config.watch_distance_m
+                and junction.priority_arrival_s < self.required_gap_s(speed, junction.clear_m, speed_limit, accel))
 
     def filter(self, world, action: Action) -> Action:
         state = world.state
+        speed, accel = world.ego.speed, world.ego.accel
         junction = state.safety.junction
-        if not (junction.give_way and 0.0 < junction.distance_m <= self.config.watch_distance_m):
-            return action  # no give-way near, or the ego is already in the area
-        speed = world.ego.speed
-        if junction.priority_arrival_s >= self.required_gap_s(speed, junction.clear_m, state.speed_limit):
-            return action
-        # Stop the margin short of the area; where the ego already stands inside the margin, at the area itself.
-        room = junction.distance_m - self.config.stop_margin_m
-        if room <= 0.0:
+        if not self._short_gap(junction, speed, state.speed_limit, accel):
+            # The world tracks the turn that keeps the lane index; the policy may turn wide instead, into a
+            # lane other traffic has the right of way on: the gap must hold for every turn it can still take.
+            if not (self.config.every_turn and 0.0 < junction.distance_m <= self.config.watch_distance_m):
+                return action
+            others = world.safety.junction_ahead_other_turns(world.ego, state.traffic)
+            junction = next((j for j in others if self._short_gap(j, speed, state.speed_limit, accel)), None)
+            if junction is None:
+                return action
+        if speed < self.config.hold_below_mps:  # waiting, or creeping: keep it where it is
+            if action.throttle == 0.0:
+                return action
+            self.vetoes.append(int(state.step))
+            return Action(action.steer, 0.0, 1.0)
+        # Stop the margin short of the area; where that takes too hard a stop (or the ego is inside the margin
+        # already), at the area itself; where even that does, it is too late: committed.
+        c = self.config
+        room = junction.distance_m - c.stop_margin_m
+        if room <= 0.0 or speed * speed / (2.0 * room) > c.max_stop_decel_mps2:
             room = junction.distance_m
         decel = speed * speed / (2.0 * room)
-        if decel > self.config.max_stop_decel_mps2:
-            return action  # too late to stop before the area: committed
-        brake = min(1.0, decel / world.params.max_brake_mps2) if speed > 0.0 else 1.0
+        if decel > c.max_stop_decel_mps2:
+            return action
+        if decel < c.brake_from_mps2 and room >= speed * c.brake_within_s:
+            return action  # not late yet: the policy may still brake of its own accord
+        brake = min(1.0, decel / world.params.max_brake_mps2)
+        if action.throttle == 0.0 and action.brake >= brake:
+            return action  # it brakes enough of its own accord: nothing to veto
         self.vetoes.append(int(state.step))
         return Action(action.steer, 0.0, max(action.brake, brake))
+
+
+class _RouteLanes:
+    """The route's lane chain from a lane, and its gap path (`lane_gaps.gap_path`), cached per network."""
+
+    def __init__(self):
+        self._paths: dict[tuple[str, str], tuple] = {}
+
+    def get(self, roadmap, lane_id: str):
+        key = (str(roadmap.net_file), lane_id)
+        paths = self._paths.get(key)
+        if paths is None:
+            if any(k[0] != key[0] for k in self._paths):
+                self._paths.clear()  # another map: the old one's paths are dead weight
+            path = route_lane_path(roadmap, lane_id)
+            paths = self._paths[key] = (path, gap_path(roadmap, path))
+        return paths
+
+
+def _route_lane(world):
+    """The normal route lane the ego is matched to, or None (inside a junction, off the route, off the road)."""
+    lane = world.roadmap.lanes.get(world.state.lane_id)
+    if lane is None or lane.internal or lane.edge_id not in world.roadmap.route_edges:
+        return None
+    return lane
+
+
+def _near(world, range_m: float):
+    traffic, ego = world.state.traffic, world.ego
+    return np.hypot(traffic.x - ego.x, traffic.y - ego.y) < range_m if len(traffic) else None
+
+
+@dataclass(frozen=True)
+class LaneChangeShieldConfig:
+    """When the ego counts as pulling out, and the rule its target lane must pass (the experts' own)."""
+
+    pull_out_m: float = 0.5
+    """The ego pulls toward the lane beside it once its lateral offset, `lookahead_s` ahead, is beyond this
+    (the experts' own lane keeping stays within 0.31 m of the centre on 99.9 % of the steps)..."""
+    lookahead_s: float = 0.5
+    """...the offset extrapolated with the ego's lateral speed (speed x sin(heading error)), so a brisk swerve
+    is caught before it is far out, while..."""
+    min_outward_mps: float = 0.1
+    """...moving outward at least this fast (not the heading's jitter as the ego settles back in its lane)..."""
+    reaching_over_m: float = 0.9
+    """...or it is this far from the centre and not coming back (its side reaching over the line: half a 3.5 m
+    lane less half the ego's 1.8 m), however slowly it drifts..."""
+    release_m: float = 0.3
+    """...and once vetoed, it is held until it is back within this of its lane's centre (or the lane beside
+    has become safe), so the policy's drift is not let out again at the next step."""
+    perception_range_m: float = ScriptedDriverConfig.perception_range_m
+    """Vehicles farther than this are not considered (as the experts')."""
+    rule: ScriptedDriverConfig = ScriptedDriverConfig()
+    """The gap rule's time-to-collision, follower deceleration and crossing time (`drivers.lane_gaps`)."""
+
+
+class LaneChangeShield:
+    """`filter(world, action) -> action`; `vetoes`: the steps it steered the ego back on.
+
+    The target lane's gaps are judged by `lane_gaps.lane_change_safe` at the boldest style's mean headways as
+    the experts judge theirs: a new pull-out by the rule an expert starts a change by (a pull-out no expert
+    would start is steered back), one under way by the strict rule an expert aborts by. Once the ego's centre
+    has crossed the line it is in the new lane (the lane match says so) and coming to its centre: a change that
+    far along is the policy's to finish. No lane beside (the road's edge) or a junction's internal lane: it has
+    no say.
+    """
+
+    veto_label = "holding the lane"
+
+    def __init__(self, config: LaneChangeShieldConfig | None = None):
+        self.config = config or LaneChangeShieldConfig()
+        self.vetoes: list[int] = []
+        self.lanes = _RouteLanes()
+        self._held_side = self._under_way_side = 0
+
+    def reset(self) -> None:
+        self.vetoes = []
+        self._held_side = self._under_way_side = 0
+
+    def pulling_side(self, state, speed_mps: float) -> int:
+        """+1 pulling out to the left, -1 to the right, 0 keeping (or coming back to) the lane; a held ego stays
+        held until it is back within `release_m` (the hysteresis)."""
+        c = self.config
+        lateral_speed = speed_mps * math.sin(state.heading_error)
+        ahead = state.lane_offset + lateral_speed * c.lookahead_s
+        side = 1 if ahead > 0 else -1
+        outward = lateral_speed * side
+        if (abs(ahead) > c.pull_out_m and outward > c.min_outward_mps) or \
+                (abs(state.lane_offset) > c.reaching_over_m and outward >= 0.0):
+            return side
+        if self._held_side and state.lane_offset * self._held_side > c.release_m:
+            return self._held_side
+        return 0
+
+    def filter(self, world, action: Action) -> Action:
+        state, roadmap = world.state, world.roadmap
+        lane = _route_lane(world)
+        side = self.pulling_side(state, world.ego.speed) if lane is not None else 0
+        beside = roadmap.neighbour_lane(lane, side) if side else None
+        if beside is None:
+            self._held_side = self._under_way_side = 0
+            return action
+        # A new pull-out must pass the rule an expert starts a change by; one under way, the one it aborts by.
+        under_way = side == self._under_way_side
+        near = _near(world, self.config.perception_range_m)
+        if lane_change_safe(world, self.lanes.get(roadmap, beside.id)[1], _BOLDEST, self.config.rule, near,
+                            strict=under_way):
+            self._held_side, self._under_way_side = 0, side
+            return action
+        own, _ = self.lanes.get(roadmap, lane.id)
+        steer, _ = track_path(world.ego, own.line, world.params)
+        self._held_side, self._under_way_side = side, 0
+        self.vetoes.append(int(state.step))
+        return Action(steer, action.throttle, action.brake)
+
+
+@dataclass(frozen=True)
+class FollowingShieldConfig:
+    """How close behind a leader the shield lets the ego drive: the boldest expert's following, less its jitter."""
+
+    time_headway_s: float = _BOLDEST.time_headway_s * math.exp(-2 * STYLE_JITTER["time_headway_s"])
+    min_gap_m: float = _BOLDEST.min_gap_m * math.exp(-2 * STYLE_JITTER["min_gap_m"])
+    """The boldest style's headway and standstill gap, two standard deviations of their per-episode jitter
+    shorter (0.77 s, 1.5 m): an expert of that episode keeps at least these."""
+    max_accel_mps2: float = _BOLDEST.max_accel_mps2
+    comfortable_decel_mps2: float = _BOLDEST.comfortable_decel_mps2
+    """The IDM+ interaction term (`idm.interaction_accel`) is computed with the boldest style's own values."""
+    min_braking_mps2: float = 0.5
+    """The interaction term must ask for at least this deceleration before the shield acts (it is zero at the
+    headway itself and slightly negative just inside it: no veto for a rounding of the gap)."""
+    leader_range_m: float = ScriptedDriverConfig.leader_range_m
+    perception_range_m: float = ScriptedDriverConfig.perception_range_m
+
+
+class FollowingShield:
+    """`filter(world, action) -> action`; `vetoes`: the steps it braked on.
+
+    The leader is the nearest vehicle ahead driving the ego's way on the route's chain from its lane; where the
+    boldest expert's IDM+ would brake behind it, the shield brakes at least that hard (throttle off, steer
+    untouched). Inside a junction or off the route it has no say.
+    """
+
+    veto_label = "braking for the car ahead"
+
+    def __init__(self, config: FollowingShieldConfig | None = None):
+        self.config = config or FollowingShieldConfig()
+        self.vetoes: list[int] = []
+        self.lanes = _RouteLanes()
+
+    def reset(self) -> None:
+        self.vetoes = []
+
+    def required_decel_mps2(self, speed_mps: float, gap_m: float, leader_speed_mps: float) -> float:
+        """The deceleration the boldest expert would brake with behind this leader (0: none)."""
+        c = self.config
+        accel = interaction_accel(speed_mps, gap_m, leader_speed_mps, c.max_accel_mps2, c.comfortable_decel_mps2,
+                                  c.time_headway_s, c.min_gap_m)
+        return -accel if accel <= -c.min_braking_mps2 else 0.0
+
+    def filter(self, world, action: Action) -> Action:
+        lane = _route_lane(world)
+        if lane is None or len(world.state.traffic) == 0:
+            return action
+        ego, p = world.ego, world.params
+        path, _ = self.lanes.get(world.roadmap, lane.id)
+        pv = vehicles_on_path(path, world.state.traffic, p.width_m, near=_near(world, self.config.perception_range_m))
+        s_ego = path.line.project(ego.x, ego.y).s
+        front, _ = lane_neighbours(pv, s_ego)
+        if front is None:
+            return action
+        gap = pv.s[front] - s_ego - p.length_m / 2 - pv.half_extent_along[front]
+        if gap > self.config.leader_range_m:
+            return action
+        decel = self.required_decel_mps2(ego.speed, float(gap), float(pv.along_speed[front]))
+        brake = min(1.0, decel / p.max_brake_mps2)
+        if decel == 0.0 or (action.throttle == 0.0 and action.brake >= brake):
+            return action
+        self.vetoes.append(int(world.state.step))
+        return Action(action.steer, 0.0, max(action.brake, brake))
+
+
+class Shield:
+    """The give-way, following and lane-change shields in turn (`--shield`); `vetoes`: the steps any changed."""
+
+    def __init__(self, give_way: GiveWayShield | None = None, following: FollowingShield | None = None,
+                 lane_change: LaneChangeShield | None = None):
+        self.parts = (give_way or GiveWayShield(), following or FollowingShield(), lane_change or LaneChangeShield())
+
+    def reset(self) -> None:
+        for part in self.parts:
+            part.reset()
+
+    def filter(self, world, action: Action) -> Action:
+        for part in self.parts:
+            action = part.filter(world, action)
+        return action
+
+    @property
+    def vetoes(self) -> list[int]:
+        return sorted({step for part in self.parts for step in part.vetoes})
+
+    def vetoed_at(self, step: int) -> list[str]:
+        """What the shield did at `step` (its parts' `veto_label`s), [] where the policy's action passed."""
+        return [part.veto_label for part in self.parts if part.vetoes and part.vetoes[-1] == step]

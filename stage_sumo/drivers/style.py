@@ -96,6 +96,9 @@ _RANGES: dict[str, tuple[float, float, float]] = {
     "steer_noise": (0.004, 0.012, 0.1),
 }
 
+STYLE_JITTER: dict[str, float] = {name: jitter for name, (_, _, jitter) in _RANGES.items()}
+"""Each parameter's relative per-episode jitter (the std of its log): how far one episode's expert strays."""
+
 
 def style_for(aggressiveness: float, rng: np.random.Generator | None = None) -> DriverStyle:
     """The style of one episode; `rng=None` gives the un-jittered style (used by tests and docs)."""

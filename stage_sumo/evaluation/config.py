@@ -54,8 +54,8 @@ class EvalConfig:
     imitation_episodes: held-out `mixed` scripted episodes per scenario for the imitation test (B-ii).
     execute: how the policy's output is applied ("controls" as the paper, "trajectory", or "cautious":
         the controls, braking as the trajectory does where it brakes harder; drivers/policy.py).
-    shield: every policy drives inside the give-way shield (`drivers.shield`): what a deployed stack would
-        run; off, the policies alone (the paper's measure).
+    shield: every policy drives inside the shield (`drivers.shield`: give-way, following, lane change): what a
+        deployed stack would run; off, the policies alone (the paper's measure).
     max_steps: cap on episode length in steps (None: the scenario's own time limit). For quick runs.
     plan_every_steps: the figure draws the planned 1 s trajectory every this many steps.
     workers: processes (one SUMO each); results do not depend on it.

@@ -77,7 +77,11 @@ class EpisodeJob:
         """Digest of what the result depends on (checkpoint contents, not their paths)."""
         identity = asdict(self)
         identity.pop("checkpoint")
-        if not identity["shield"]:
+        if identity["shield"]:
+            from stage_sumo.drivers.shield import SHIELD_VERSION
+
+            identity["shield"] = SHIELD_VERSION  # results of an older shield rerun
+        else:
             identity.pop("shield")  # the keys of the runs from before the shield stay theirs
         identity["encoders"] = [(e.name, e.sha256) for e in self.encoders]
         text = json.dumps(identity, sort_keys=True, default=str)

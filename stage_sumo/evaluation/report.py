@@ -82,7 +82,7 @@ def _setup(results: dict, config: EvalConfig) -> list[str]:
              f"- scenarios: {', '.join(results['scenarios'])}; seeds {seeds[0]}–{seeds[-1]} ({len(seeds)} per "
              f"scenario, never used in training: checked against each checkpoint's episode list)",
              f"- styles: {', '.join(f'{s:+.1f}' for s in config.styles)}; policy output executed as "
-             f"`{config.execute}`{' inside the give-way shield (drivers/shield.py)' if config.shield else ''}; "
+             f"`{config.execute}`{' inside the shield (drivers/shield.py)' if config.shield else ''}; "
              f"episode cap: {config.max_steps or 'the scenario time limit'}",
              f"- episodes driven: {run['episodes']} ({run['episodes_cached']} reused from an interrupted run), "
              f"wall time {run['wall_s'] / 60:.1f} min with {config.workers} worker(s)", ""]

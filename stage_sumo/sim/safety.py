@@ -249,6 +249,29 @@ class SafetyMonitor:
         half = self.params.length_m / 2
         return m.model.ahead(self._s + half, self._s - half, traffic, yields, located)
 
+    def junction_ahead_other_turns(self, ego: EgoState, traffic) -> list[JunctionAhead]:
+        """`SafetyStep.junction` for each other movement from the tracked movement's approach lane.
+
+        Until the ego is in a conflict area the tracked movement is a guess (the one keeping the lane index,
+        then the internal lane the ego's centre is on, and a tight and a wide turn's internal lanes overlap at
+        their start): a driver may still turn into another lane of the next edge, where other vehicles have
+        the right of way. For the give-way shield, which must hold a gap for whichever turn the policy takes;
+        [] with no other movement. The ego is placed on each by projection."""
+        m = self._movement
+        if m is None:
+            return []
+        options = self._movements.get(m.path.lane_ids[0], [])
+        if len(options) < 2:
+            return []
+        half = self.params.length_m / 2
+        out = []
+        for o in options:
+            if o is m:
+                continue
+            s = o.path.line.project(ego.x, ego.y, self._s - 10.0, self._s + 10.0).s
+            out.append(o.model.ahead(s + half, s - half, traffic, o.model.yields_to(self.signal_state_of)))
+        return out
+
     def _tally_step(self, step: SafetyStep, in_conflict: set[str]) -> None:
         tl = self.tally
         tl.min_ttc_s = min(tl.min_ttc_s, step.min_ttc_s)

@@ -55,11 +55,12 @@ def format_next_car(junction) -> str:
 
 
 def format_shield(shield, step: int) -> str:
-    """The give-way shield's state for the panel: off, watching, or braking (it vetoed the action that led to
-    `step`, the state on screen)."""
+    """The shield's state for the panel: off, watching, or what it did to the action that led to `step`, the
+    state on screen (braking for a give-way, holding the lane)."""
     if shield is None:
         return "shield off"
-    return "shield: braking for a give-way" if shield.vetoes and shield.vetoes[-1] == step - 1 else "shield on"
+    done = shield.vetoed_at(step - 1)
+    return f"shield: {' and '.join(done)}" if done else "shield on"
 
 
 def draw_control_bars(surface, font, x: int, y: int, action, colour=DIM, row_px: int = 24) -> int:
