@@ -354,6 +354,25 @@ def test_spawn_blockers_are_the_overlapping_and_the_fast_close_followers():
     assert spawn_blockers(100.0, 20.0, 0.0, 8.0, 4.5, order) == ["a", "c"]
 
 
+def test_a_follower_whose_idm_would_brake_hard_is_a_spawn_blocker_too():
+    """Seed 210004 of the left turn: a car 15.5 m behind the ego's rear at 14.6 m/s, the ego appearing at 9 m/s.
+    Keeping 5 m takes only 1.5 m/s² of braking, but SUMO's IDM brakes at 9 m/s² there: with the traffic's IDM
+    it is a blocker; a car as close at the ego's own speed is not."""
+    from stage_sumo.sim.scenario import IdmSpec
+    from stage_sumo.sim.world import spawn_blockers
+
+    fast = _vehicle_behind(15.5, 0.0, 4.5, speed=14.6)
+    level = _vehicle_behind(15.5, 0.0, 4.5, speed=9.0)
+    assert spawn_blockers(100.0, 20.0, 0.0, 9.0, 4.5, [fast]) == []  # the kinematic rule alone lets it stay
+    assert spawn_blockers(100.0, 20.0, 0.0, 9.0, 4.5, [fast], IdmSpec()) == ["v"]
+    assert spawn_blockers(100.0, 20.0, 0.0, 9.0, 4.5, [level], IdmSpec()) == []
+    with World("left_turn") as world:
+        world.reset(seed=210004)
+        for _ in range(5):
+            state = world.step(Action(0.0, 0.3, 0.0))
+            assert state.safety.conflict is None and state.safety.max_decel_caused < 4.5
+
+
 def test_warm_up_runs_the_traffic_for_exactly_its_seconds():
     import dataclasses
 

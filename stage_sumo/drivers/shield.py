@@ -29,7 +29,7 @@ import numpy as np
 
 from stage_sumo.drivers.control import track_path
 from stage_sumo.drivers.crossing import time_to_travel
-from stage_sumo.drivers.idm import interaction_accel
+from stage_sumo.sim.idm import interaction_accel
 from stage_sumo.drivers.lane_gaps import gap_path, lane_change_safe
 from stage_sumo.drivers.paths import lane_neighbours, route_lane_path, vehicles_on_path
 from stage_sumo.drivers.scripted import ScriptedDriverConfig

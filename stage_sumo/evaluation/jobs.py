@@ -19,9 +19,10 @@ import numpy as np
 
 ENCODE_BATCH = 256
 """Samples per style-encoder forward pass (bounds memory for long episodes)."""
-MEASURES_VERSION = "safety-1"
+MEASURES_VERSION = "safety-2"
 """Episodes are driven with conflicts and wrong-way driving recorded, not ended on, so that one run gives
-both the strict and the lenient completion (docs/safety.md)."""
+both the strict and the lenient completion (docs/safety.md). safety-2: the spawn also clears a vehicle that
+departs in the ego's insertion step (an unavoidable conflict at 0.1 s before): cached episodes rerun."""
 
 
 @dataclass(frozen=True)

@@ -30,7 +30,8 @@ from stage_sumo.sim.geometry import heading_to_sumo_angle, numpy_cos_sin
 from stage_sumo.sim.netbuild import build_network
 from stage_sumo.sim.roadmap import RoadMap
 from stage_sumo.sim.safety import SafetyEvent, SafetyMonitor, SafetyStep
-from stage_sumo.sim.scenario import Scenario, load_scenario
+from stage_sumo.sim.idm import traffic_follower_accel
+from stage_sumo.sim.scenario import IdmSpec, Scenario, load_scenario
 from stage_sumo.sim.signals import RouteSignals, SignalStep
 from stage_sumo.sim.sumo_home import sumo_binary
 from stage_sumo.sim.traffic import EGO_ID, EGO_TYPE, IDM_TYPE, additional_file, plan_traffic, route_id
@@ -182,7 +183,7 @@ class WorldState:
 
 
 def spawn_blockers(x: float, y: float, heading: float, speed: float, ego_length_m: float,
-                   vehicles: list[tuple[str, float, float, float, float]]) -> list[str]:
+                   vehicles: list[tuple[str, float, float, float, float]], idm: IdmSpec | None = None) -> list[str]:
     """The vehicles an ego appearing at centre (x, y), `heading` (rad) and `speed` would hit or force to brake
     hard, in the order given. `vehicles`: (id, front x, front y, SUMO angle in degrees, speed) each.
 
@@ -190,7 +191,9 @@ def spawn_blockers(x: float, y: float, heading: float, speed: float, ego_length_
     in the ego's lane (within 30 degrees of its heading, < 2 m across, up to `SPAWN_FOLLOWER_CHECK_M`
     behind its rear) that is faster than the ego would have to brake harder than comfortable to keep
     `SPAWN_MIN_GAP_M` (a conflict that no driver of the ego could avoid); closer than that gap it goes
-    whatever its speed.
+    whatever its speed. With the traffic's `idm`, so does a follower whose own IDM (SUMO's model, cruising at
+    its speed) would brake harder than its comfortable deceleration behind the new ego: the kinematic
+    check alone let a car 15 m behind at 14.6 m/s stay and brake at 9 m/s² for an ego doing 9.
     """
     cos_h, sin_h = math.cos(heading), math.sin(heading)
     blockers = []
@@ -208,6 +211,10 @@ def spawn_blockers(x: float, y: float, heading: float, speed: float, ego_length_
         room = behind - SPAWN_MIN_GAP_M
         if room <= 0.0 or (closing > 0.0 and closing * closing / (2.0 * room) > SPAWN_FOLLOWER_DECEL_MPS2):
             blockers.append(vid)
+        elif idm is not None and traffic_follower_accel(
+                vehicle_speed, vehicle_speed, behind, speed, idm.accel, idm.decel, idm.tau, idm.min_gap,
+                idm.delta) < -idm.decel:
+            blockers.append(vid)  # its IDM would brake harder than comfortable (to 9 m/s² at 18 m, 14.6 vs 9 m/s)
     return blockers
 
 
@@ -369,8 +376,9 @@ class World:
         """Remove the background vehicles that the ego's appearance would hit or force to brake hard
         (`spawn_blockers`)."""
         veh = self.sumo.vehicle
-        vehicles = [(vid, *veh.getPosition(vid), veh.getAngle(vid), veh.getSpeed(vid)) for vid in veh.getIDList()]
-        for vid in spawn_blockers(x, y, heading, speed, self.params.length_m, vehicles):
+        vehicles = [(vid, *veh.getPosition(vid), veh.getAngle(vid), veh.getSpeed(vid)) for vid in veh.getIDList()
+                    if vid != EGO_ID]
+        for vid in spawn_blockers(x, y, heading, speed, self.params.length_m, vehicles, self.scenario.traffic.idm):
             veh.remove(vid)
 
     def _place_ego_and_step(self, first: bool = False) -> bool:
@@ -382,6 +390,9 @@ class World:
         try:
             if first:
                 self.sumo.simulationStep()  # inserts the ego
+                # ...and whatever departs in the same step (a flow's vehicle entering the ego's road just behind
+                # it, at full speed): the check before the insertion could not see those.
+                self._remove_blockers(ego.x, ego.y, ego.heading, ego.speed)
                 veh.setSpeedMode(EGO_ID, 0)
                 veh.setLaneChangeMode(EGO_ID, 0)
                 veh.subscribeContext(EGO_ID, tc.CMD_GET_VEHICLE_VARIABLE, self.config.context_range_m, list(_SUBSCRIBED))

@@ -1,8 +1,10 @@
-"""Intelligent Driver Model terms (Treiber et al. 2000), in the IDM+ form: the minimum of free and interaction.
+"""Intelligent Driver Model terms (Treiber et al. 2000): the scripted drivers' IDM+ and the traffic's own IDM.
 
 IDM+ (Schakel et al. 2010) takes min(free-road, interaction) instead of their
 sum, which keeps the time headway the driver asked for in dense traffic; stop
-lines are handled as a standing virtual leader.
+lines are handled as a standing virtual leader. `traffic_follower_accel` is what
+SUMO's IDM background vehicles do: the world asks it where the ego may appear,
+the drivers whether a lane change leaves the new follower braking hard.
 """
 
 from __future__ import annotations
