@@ -22,8 +22,9 @@ from stage_sumo.sim.safety import SafetyMonitor
 from stage_sumo.sim.safety_reference import ReferenceSafetyMonitor, monitor_for, record_frames, replay
 from stage_sumo.sim.world import TrafficSnapshot, World, WorldConfig
 
-STRAIGHT_MAP_SEED = 301801
-"""A 4-lane two-way generated map whose aggressive episode changes lanes beside passing traffic."""
+STRAIGHT_MAP_SEED = 301813
+"""A 4-lane two-way generated map whose aggressive episode changes lanes beside passing traffic (301801 was, until
+the spawn began removing the follower whose IDM braked hard for the new ego: it left no collision course)."""
 
 
 def fields(step) -> tuple:

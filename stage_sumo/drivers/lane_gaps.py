@@ -11,9 +11,9 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from stage_sumo.sim.idm import traffic_follower_accel
 from stage_sumo.drivers.paths import feeding_lanes, lane_neighbours, vehicles_on_path
 from stage_sumo.drivers.style import DriverStyle
+from stage_sumo.sim.idm import traffic_follower_accel
 from stage_sumo.sim.lanes import LanePath
 from stage_sumo.sim.roadmap import RoadMap
 

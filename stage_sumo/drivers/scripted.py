@@ -29,11 +29,11 @@ import numpy as np
 
 from stage_sumo.drivers.control import TrackingConfig, combine, speed_control, track_path
 from stage_sumo.drivers.crossing import time_to_clear
-from stage_sumo.sim.idm import free_road_accel, interaction_accel, stop_accel
 from stage_sumo.drivers.lane_gaps import gap_path, lane_change_safe
 from stage_sumo.drivers.paths import lane_neighbours, route_lane_path, vehicles_on_path
 from stage_sumo.drivers.style import PRESET_AGGRESSIVENESS, DriverStyle, style_for
 from stage_sumo.sim.ego import Action
+from stage_sumo.sim.idm import free_road_accel, interaction_accel, stop_accel
 from stage_sumo.sim.junction import MERGE_CLEAR_M, JunctionModel, traffic_accel, watched_junctions
 from stage_sumo.sim.lanes import LanePath
 from stage_sumo.sim.roadmap import RoadMap

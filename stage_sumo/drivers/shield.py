@@ -29,12 +29,12 @@ import numpy as np
 
 from stage_sumo.drivers.control import track_path
 from stage_sumo.drivers.crossing import time_to_travel
-from stage_sumo.sim.idm import interaction_accel
 from stage_sumo.drivers.lane_gaps import gap_path, lane_change_safe
 from stage_sumo.drivers.paths import lane_neighbours, route_lane_path, vehicles_on_path
 from stage_sumo.drivers.scripted import ScriptedDriverConfig
 from stage_sumo.drivers.style import STYLE_JITTER, style_for
 from stage_sumo.sim.ego import Action
+from stage_sumo.sim.idm import interaction_accel
 
 SHIELD_HELP = ("brake where the policy would take a give-way gap no scripted expert takes (under 2.5 s, or under its "
                "time to clear + 0.6 s) while it can still stop, and steer it back into its lane where it would pull "
