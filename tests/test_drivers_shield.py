@@ -78,6 +78,25 @@ def test_the_floor_includes_the_time_to_clear():
         math.sqrt(2 * 25.0 / shield.config.crossing_accel_mps2) + shield.config.min_post_encroachment_s, rel=1e-6)
 
 
+def test_a_braking_ego_needs_the_gap_its_response_takes():
+    """A policy that brakes hard on the approach and then goes has let the gap shrink: the crossing is timed
+    with `response_s` of further braking first (block 200000's left-turn conflicts, all vetoed too late)."""
+    from stage_sumo.drivers.crossing import time_to_travel
+
+    shield = GiveWayShield()
+    c = shield.config
+    rolling = shield.required_gap_s(6.0, 16.0, 13.9)
+    braking = shield.required_gap_s(6.0, 16.0, 13.9, accel_mps2=-4.0)
+    # 0.5 s more at -4 m/s²: 2.5 m covered, 4 m/s left, then the boldest acceleration over the other 13.5 m
+    assert braking == pytest.approx(0.5 + time_to_travel(13.5, 4.0, c.crossing_accel_mps2, 13.9)
+                                    + c.min_post_encroachment_s)
+    assert braking > rolling + 0.3
+    # stopping within the response: 0.25 s to a stand, 0.125 m on, then from rest
+    assert shield.required_gap_s(1.0, 10.0, 13.9, accel_mps2=-4.0) == pytest.approx(
+        0.25 + math.sqrt(2 * 9.875 / c.crossing_accel_mps2) + c.min_post_encroachment_s)
+    assert shield.required_gap_s(6.0, 16.0, 13.9, accel_mps2=1.0) == rolling  # accelerating: as before
+
+
 def test_too_late_to_stop_or_no_give_way_it_lets_the_action_through():
     with empty_world("left_turn") as world:
         world.reset(seed=2)
