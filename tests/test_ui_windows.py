@@ -105,8 +105,9 @@ def test_junction_text_says_how_far_and_when_the_car_to_wait_for_comes():
     give_way.vetoes.append(9)  # it braked on the action that led to step 10
     assert panel.format_shield(shield, 10) == "shield: braking for a give-way"
     lane_change.vetoes.append(9)
-    assert panel.format_shield(shield, 10) == "shield: braking for a give-way and holding the lane"
+    assert panel.format_shield(shield, 10) == "shield: give-way + lane held"  # both: the short forms
     assert panel.format_shield(shield, 12) == "shield on"
+    assert panel.format_shield(lane_change, 10) == "shield: holding the lane"  # one part alone works too
 
 
 def test_windows_initialise_no_audio():

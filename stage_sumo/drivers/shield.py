@@ -90,6 +90,8 @@ class GiveWayShield:
     """`filter(world, action) -> action`; `vetoes`: the steps it changed the action on (the episode's record)."""
 
     veto_label = "braking for a give-way"
+    veto_short = "give-way"
+    """What the drive window says it does (the short form where several parts act in one step)."""
 
     def __init__(self, config: GiveWayShieldConfig | None = None):
         self.config = config or GiveWayShieldConfig()
@@ -221,6 +223,8 @@ class LaneChangeShield:
     """
 
     veto_label = "holding the lane"
+    veto_short = "lane held"
+    """What the drive window says it does (the short form where several parts act in one step)."""
 
     def __init__(self, config: LaneChangeShieldConfig | None = None):
         self.config = config or LaneChangeShieldConfig()
@@ -296,6 +300,8 @@ class FollowingShield:
     """
 
     veto_label = "braking for the car ahead"
+    veto_short = "car ahead"
+    """What the drive window says it does (the short form where several parts act in one step)."""
 
     def __init__(self, config: FollowingShieldConfig | None = None):
         self.config = config or FollowingShieldConfig()
@@ -353,7 +359,3 @@ class Shield:
     @property
     def vetoes(self) -> list[int]:
         return sorted({step for part in self.parts for step in part.vetoes})
-
-    def vetoed_at(self, step: int) -> list[str]:
-        """What the shield did at `step` (its parts' `veto_label`s), [] where the policy's action passed."""
-        return [part.veto_label for part in self.parts if part.vetoes and part.vetoes[-1] == step]

@@ -59,8 +59,12 @@ def format_shield(shield, step: int) -> str:
     state on screen (braking for a give-way, holding the lane)."""
     if shield is None:
         return "shield off"
-    done = shield.vetoed_at(step - 1)
-    return f"shield: {' and '.join(done)}" if done else "shield on"
+    parts = [part for part in getattr(shield, "parts", (shield,)) if part.vetoes and part.vetoes[-1] == step - 1]
+    if not parts:
+        return "shield on"
+    if len(parts) == 1:
+        return f"shield: {parts[0].veto_label}"
+    return "shield: " + " + ".join(part.veto_short for part in parts)  # the long forms overflow the panel
 
 
 def draw_control_bars(surface, font, x: int, y: int, action, colour=DIM, row_px: int = 24) -> int:
