@@ -23,6 +23,7 @@ the gap and the overtakes. They read what the world measures (`WorldState.safety
 from __future__ import annotations
 
 import math
+from collections import OrderedDict
 from dataclasses import dataclass
 
 import numpy as np
@@ -158,19 +159,27 @@ class GiveWayShield:
 
 
 class _RouteLanes:
-    """The route's lane chain from a lane, and its gap path (`lane_gaps.gap_path`), cached per network."""
+    """The route's lane chain from a lane, and its gap path (`lane_gaps.gap_path`), cached per network.
 
-    def __init__(self):
-        self._paths: dict[tuple[str, str], tuple] = {}
+    One cache for every shield in the process (a driver, and its shield, is made per episode: a cache of its own
+    rebuilt the same paths each episode, ~100 µs a step), holding the last `networks` networks."""
+
+    _shared: OrderedDict[str, dict[str, tuple]] = OrderedDict()
+    networks = 8
 
     def get(self, roadmap, lane_id: str):
-        key = (str(roadmap.net_file), lane_id)
-        paths = self._paths.get(key)
+        net = str(roadmap.net_file)
+        lanes = self._shared.get(net)
+        if lanes is None:
+            lanes = self._shared[net] = {}
+            while len(self._shared) > self.networks:
+                self._shared.popitem(last=False)
+        else:
+            self._shared.move_to_end(net)
+        paths = lanes.get(lane_id)
         if paths is None:
-            if any(k[0] != key[0] for k in self._paths):
-                self._paths.clear()  # another map: the old one's paths are dead weight
             path = route_lane_path(roadmap, lane_id)
-            paths = self._paths[key] = (path, gap_path(roadmap, path))
+            paths = lanes[lane_id] = (path, gap_path(roadmap, path))
         return paths
 
 
