@@ -87,19 +87,29 @@ class GiveWayShieldConfig:
     that has shrunk meanwhile is still stopped where that is possible at all."""
 
 
-class GiveWayShield:
-    """`filter(world, action) -> action`; `vetoes`: the steps it changed the action on (the episode's record)."""
+class _ShieldPart:
+    """What every part of the shield has: `filter(world, action) -> action`; `vetoes`, the steps it changed the
+    action on (the episode's record); and what the drive window says it does, `veto_label` (`veto_short` where
+    several parts act in one step)."""
 
-    veto_label = "braking for a give-way"
-    veto_short = "give-way"
-    """What the drive window says it does (the short form where several parts act in one step)."""
+    veto_label = veto_short = ""
 
-    def __init__(self, config: GiveWayShieldConfig | None = None):
-        self.config = config or GiveWayShieldConfig()
+    def __init__(self):
         self.vetoes: list[int] = []
 
     def reset(self) -> None:
         self.vetoes = []
+
+
+class GiveWayShield(_ShieldPart):
+    """Brakes where the policy would take a give-way gap under the experts' floor (`GiveWayShieldConfig`)."""
+
+    veto_label = "braking for a give-way"
+    veto_short = "give-way"
+
+    def __init__(self, config: GiveWayShieldConfig | None = None):
+        super().__init__()
+        self.config = config or GiveWayShieldConfig()
 
     def required_gap_s(self, speed_mps: float, clear_m: float, speed_limit_mps: float,
                        accel_mps2: float = 0.0) -> float:
@@ -158,29 +168,28 @@ class GiveWayShield:
         return Action(action.steer, 0.0, max(action.brake, brake))
 
 
-class _RouteLanes:
-    """The route's lane chain from a lane, and its gap path (`lane_gaps.gap_path`), cached per network.
+_ROUTE_LANES: OrderedDict[str, dict[str, tuple]] = OrderedDict()
+"""Network -> lane id -> (the route's lane chain from that lane, its gap path); the last `_ROUTE_LANE_NETWORKS`
+networks. One cache for every shield in the process: a driver, and its shield, is made per episode, and a cache
+of its own rebuilt the same paths each episode."""
+_ROUTE_LANE_NETWORKS = 8
 
-    One cache for every shield in the process (a driver, and its shield, is made per episode: a cache of its own
-    rebuilt the same paths each episode, ~100 µs a step), holding the last `networks` networks."""
 
-    _shared: OrderedDict[str, dict[str, tuple]] = OrderedDict()
-    networks = 8
-
-    def get(self, roadmap, lane_id: str):
-        net = str(roadmap.net_file)
-        lanes = self._shared.get(net)
-        if lanes is None:
-            lanes = self._shared[net] = {}
-            while len(self._shared) > self.networks:
-                self._shared.popitem(last=False)
-        else:
-            self._shared.move_to_end(net)
-        paths = lanes.get(lane_id)
-        if paths is None:
-            path = route_lane_path(roadmap, lane_id)
-            paths = lanes[lane_id] = (path, gap_path(roadmap, path))
-        return paths
+def _route_lanes(roadmap, lane_id: str) -> tuple:
+    """(the route's lane chain from `lane_id`, its gap path `lane_gaps.gap_path`), cached per network."""
+    net = str(roadmap.net_file)
+    lanes = _ROUTE_LANES.get(net)
+    if lanes is None:
+        lanes = _ROUTE_LANES[net] = {}
+        while len(_ROUTE_LANES) > _ROUTE_LANE_NETWORKS:
+            _ROUTE_LANES.popitem(last=False)
+    else:
+        _ROUTE_LANES.move_to_end(net)
+    paths = lanes.get(lane_id)
+    if paths is None:
+        path = route_lane_path(roadmap, lane_id)
+        paths = lanes[lane_id] = (path, gap_path(roadmap, path))
+    return paths
 
 
 def _route_lane(world):
@@ -220,8 +229,8 @@ class LaneChangeShieldConfig:
     """The gap rule's time-to-collision, follower deceleration and crossing time (`drivers.lane_gaps`)."""
 
 
-class LaneChangeShield:
-    """`filter(world, action) -> action`; `vetoes`: the steps it steered the ego back on.
+class LaneChangeShield(_ShieldPart):
+    """Steers the ego back into its lane where it would pull out in front of a car no expert cuts in front of.
 
     The target lane's gaps are judged by `lane_gaps.lane_change_safe` at the boldest style's mean headways as
     the experts judge theirs: a new pull-out by the rule an expert starts a change by (a pull-out no expert
@@ -233,16 +242,14 @@ class LaneChangeShield:
 
     veto_label = "holding the lane"
     veto_short = "lane held"
-    """What the drive window says it does (the short form where several parts act in one step)."""
 
     def __init__(self, config: LaneChangeShieldConfig | None = None):
+        super().__init__()
         self.config = config or LaneChangeShieldConfig()
-        self.vetoes: list[int] = []
-        self.lanes = _RouteLanes()
         self._held_side = self._under_way_side = 0
 
     def reset(self) -> None:
-        self.vetoes = []
+        super().reset()
         self._held_side = self._under_way_side = 0
 
     def pulling_side(self, state, speed_mps: float) -> int:
@@ -271,11 +278,11 @@ class LaneChangeShield:
         # A new pull-out must pass the rule an expert starts a change by; one under way, the one it aborts by.
         under_way = side == self._under_way_side
         near = _near(world, self.config.perception_range_m)
-        if lane_change_safe(world, self.lanes.get(roadmap, beside.id)[1], _BOLDEST, self.config.rule, near,
+        if lane_change_safe(world, _route_lanes(roadmap, beside.id)[1], _BOLDEST, self.config.rule, near,
                             strict=under_way):
             self._held_side, self._under_way_side = 0, side
             return action
-        own, _ = self.lanes.get(roadmap, lane.id)
+        own, _ = _route_lanes(roadmap, lane.id)
         steer, _ = track_path(world.ego, own.line, world.params)
         self._held_side, self._under_way_side = side, 0
         self.vetoes.append(int(state.step))
@@ -300,8 +307,8 @@ class FollowingShieldConfig:
     perception_range_m: float = ScriptedDriverConfig.perception_range_m
 
 
-class FollowingShield:
-    """`filter(world, action) -> action`; `vetoes`: the steps it braked on.
+class FollowingShield(_ShieldPart):
+    """Brakes where the policy would close in on the car ahead faster than the boldest expert follows.
 
     The leader is the nearest vehicle ahead driving the ego's way on the route's chain from its lane; where the
     boldest expert's IDM+ would brake behind it, the shield brakes at least that hard (throttle off, steer
@@ -310,15 +317,10 @@ class FollowingShield:
 
     veto_label = "braking for the car ahead"
     veto_short = "car ahead"
-    """What the drive window says it does (the short form where several parts act in one step)."""
 
     def __init__(self, config: FollowingShieldConfig | None = None):
+        super().__init__()
         self.config = config or FollowingShieldConfig()
-        self.vetoes: list[int] = []
-        self.lanes = _RouteLanes()
-
-    def reset(self) -> None:
-        self.vetoes = []
 
     def required_decel_mps2(self, speed_mps: float, gap_m: float, leader_speed_mps: float) -> float:
         """The deceleration the boldest expert would brake with behind this leader (0: none)."""
@@ -332,7 +334,7 @@ class FollowingShield:
         if lane is None or len(world.state.traffic) == 0:
             return action
         ego, p = world.ego, world.params
-        path, _ = self.lanes.get(world.roadmap, lane.id)
+        path, _ = _route_lanes(world.roadmap, lane.id)
         pv = vehicles_on_path(path, world.state.traffic, p.width_m, near=_near(world, self.config.perception_range_m))
         s_ego = path.line.project(ego.x, ego.y).s
         front, _ = lane_neighbours(pv, s_ego)
