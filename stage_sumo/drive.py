@@ -135,7 +135,7 @@ def run(args: argparse.Namespace) -> int:
                 row = summarize(trace, style=trace.style[0] if trace.style else style)
                 row["scenario"] = source.label
                 if driver.shield is not None:
-                    row["shield_vetoes"] = len(driver.shield.vetoes)  # steps the shield braked on
+                    row["shield_vetoes"] = len(driver.shield.vetoes)  # steps the shield changed the action on
                 if source.per_episode:
                     row["map"] = trace.scenario
                 episodes.append(row)

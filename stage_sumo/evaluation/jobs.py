@@ -21,8 +21,9 @@ ENCODE_BATCH = 256
 """Samples per style-encoder forward pass (bounds memory for long episodes)."""
 MEASURES_VERSION = "safety-2"
 """Episodes are driven with conflicts and wrong-way driving recorded, not ended on, so that one run gives
-both the strict and the lenient completion (docs/safety.md). safety-2: the spawn also clears a vehicle that
-departs in the ego's insertion step (an unavoidable conflict at 0.1 s before): cached episodes rerun."""
+both the strict and the lenient completion (docs/safety.md). safety-2: the spawn also clears a follower whose
+own IDM would brake harder than comfortable behind the new ego (before, an unavoidable conflict at 0.1 s), and
+checks again after the insertion step: cached episodes rerun."""
 
 
 @dataclass(frozen=True)
@@ -189,7 +190,7 @@ def run_job(job: EpisodeJob) -> dict:
         "styles_applied": [round(float(s), 6) for s in trace.style] if job.style_schedule is not None else None,
     }
     if job.shield:
-        result["shield_vetoes"] = len(inner.shield.vetoes)  # steps the shield braked on
+        result["shield_vetoes"] = len(inner.shield.vetoes)  # steps the shield changed the action on
     encoded = {}
     for encoder in job.encoders:
         if not driver.poses:

@@ -193,7 +193,7 @@ def spawn_blockers(x: float, y: float, heading: float, speed: float, ego_length_
     `SPAWN_MIN_GAP_M` (a conflict that no driver of the ego could avoid); closer than that gap it goes
     whatever its speed. With the traffic's `idm`, so does a follower whose own IDM (SUMO's model, cruising at
     its speed) would brake harder than its comfortable deceleration behind the new ego: the kinematic
-    check alone let a car 15 m behind at 14.6 m/s stay and brake at 9 m/s² for an ego doing 9.
+    check alone let a car 15.5 m behind at 14.6 m/s stay and brake at 9 m/s² for an ego doing 9.
     """
     cos_h, sin_h = math.cos(heading), math.sin(heading)
     blockers = []
@@ -214,7 +214,7 @@ def spawn_blockers(x: float, y: float, heading: float, speed: float, ego_length_
         elif idm is not None and traffic_follower_accel(
                 vehicle_speed, vehicle_speed, behind, speed, idm.accel, idm.decel, idm.tau, idm.min_gap,
                 idm.delta) < -idm.decel:
-            blockers.append(vid)  # its IDM would brake harder than comfortable (to 9 m/s² at 18 m, 14.6 vs 9 m/s)
+            blockers.append(vid)  # its IDM would brake harder than comfortable (9 m/s² at 15.5 m, 14.6 vs 9 m/s)
     return blockers
 
 
