@@ -80,5 +80,24 @@ def main(argv: list[str] | None = None) -> int:
         return 130
 
 
+def console_main() -> None:
+    """The `stage-sumo` executable: `main`, then an exit that skips the interpreter's teardown.
+
+    Why: a command that imported torch, numba, scipy and matplotlib spent ~1.4 s after its last
+    line freeing modules one by one (measured on `eval`), time a user waits for and nothing needs.
+    What an exit must do still happens: every file is written and closed by then (temp file +
+    rename), the atexit handlers run (Ray's shutdown, pygame's, logging's), the streams are flushed.
+    `main` itself returns normally, for callers in the same process (the tests).
+    """
+    code = main()
+    import atexit
+    import os
+
+    atexit._run_exitfuncs()
+    sys.stdout.flush()
+    sys.stderr.flush()
+    os._exit(code)
+
+
 if __name__ == "__main__":  # pragma: no cover
-    sys.exit(main())
+    console_main()

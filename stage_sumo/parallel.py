@@ -44,13 +44,17 @@ class Work:
     run: job -> result (both picklable); may keep per-process caches (a World per scenario).
     setup: called with `setup_args` once per local worker process, and before every Ray task.
     teardown: called after every Ray task, in `finally`: a Ray worker process is shared by
-        many tasks (and jobs), so each task closes the SUMO it opened instead of leaving one running.
+        many tasks (and jobs), so each task closes the SUMO it opened instead of leaving one running;
+        and by a local worker when it is told to stop, before it exits.
+    preload: modules the local workers need (torch, the simulator, the drivers), imported once in
+        the process they are forked from (`start_worker_server`) instead of in every worker.
     """
 
     run: Callable[[Any], Any]
     setup: Callable[..., None] | None = None
     setup_args: tuple = ()
     teardown: Callable[[], None] | None = None
+    preload: tuple[str, ...] = ()
 
 
 @dataclass(frozen=True)
@@ -116,6 +120,32 @@ def require_ray():
 
 
 # --- local processes ---------------------------------------------------------------------------
+WORKER_START_METHOD = "forkserver"
+"""How local workers start: forked from a server process that imported `Work.preload` once.
+
+Why not "spawn": every worker imported torch, numba's kernels and the simulator itself, ~2-3 s of
+CPU each, paid again by every worker of every run and competing for the same two cores as the
+parent. Why not "fork" from the caller: the caller may hold a running libsumo simulation, torch's
+thread pools or a Ray connection, none of which survives a fork. The server is a fresh interpreter
+that imports the modules and runs nothing else: no simulation, no torch op, no threads, so a worker
+forked from it has what a spawned one would have had, already imported."""
+
+
+def start_worker_server(modules: Iterable[str] = ()) -> None:
+    """Start the server local workers are forked from, importing `modules` in it, now and in the background.
+
+    A caller that knows it will run local workers calls this first thing, so the server's imports
+    overlap its own set-up (reading checkpoints, planning jobs); `run_episodes` starts it otherwise.
+    Idempotent: once the server runs, later module lists are not imported there (workers import
+    what they miss themselves).
+    """
+    context = multiprocessing.get_context(WORKER_START_METHOD)
+    context.set_forkserver_preload(sorted(set(modules)))
+    from multiprocessing import forkserver
+
+    forkserver.ensure_running()
+
+
 @dataclass
 class _Worker:
     process: multiprocessing.process.BaseProcess
@@ -138,7 +168,7 @@ def _worker_main(conn, work: Work) -> None:
         except (EOFError, OSError):
             return
         if message is None:
-            return
+            _exit_worker(work)
         index, job = message
         if setup_error is not None:
             reply = (index, False, setup_error)
@@ -148,6 +178,25 @@ def _worker_main(conn, work: Work) -> None:
             except BaseException as err:  # noqa: BLE001 - raised again in the parent
                 reply = (index, False, _portable(err))
         conn.send(reply)
+
+
+def _exit_worker(work: Work) -> None:
+    """Close what the worker opened and leave at once.
+
+    Why `os._exit`: results went back through the pipe and the parent writes every file, so nothing
+    of a worker needs finalising but its simulation (the teardown); letting the interpreter tear torch,
+    numba and SUMO down took ~0.7 s per worker at the end of every run, and the parent waits for it.
+    """
+    code = 0
+    try:
+        if work.teardown is not None:
+            work.teardown()
+    except BaseException:  # noqa: BLE001 - nothing is left to report it to; the exit code says it
+        code = 1
+    finally:
+        sys.stdout.flush()
+        sys.stderr.flush()
+        os._exit(code)
 
 
 def _portable(err: BaseException) -> BaseException:
@@ -161,7 +210,8 @@ def _portable(err: BaseException) -> BaseException:
 
 
 def _run_in_processes(work: Work, jobs: list, workers: int, reruns: int, describe, stream) -> Iterator:
-    ctx = multiprocessing.get_context("spawn")  # fork would share libsumo's state with the parent
+    start_worker_server(work.preload)
+    ctx = multiprocessing.get_context(WORKER_START_METHOD)
 
     def start() -> _Worker:
         parent_end, child_end = ctx.Pipe()

@@ -91,3 +91,15 @@ def test_ray_without_the_extra_says_how_to_install_it(tmp_path, monkeypatch, cap
     assert code == 2 and len(err.splitlines()) == 1
     assert 'pip install -c constraints.txt -e ".[ray]"' in err
     assert not (tmp_path / "data").exists()  # refused before anything was written
+
+
+def test_the_worker_server_preloads_modules_that_exist():
+    """The server skips a module it cannot import without a word: a renamed module would silently cost every
+    worker its imports again."""
+    import importlib
+
+    from stage_sumo.collect.runner import WORKER_MODULES as COLLECT_MODULES
+    from stage_sumo.evaluation.jobs import WORKER_MODULES as EVAL_MODULES
+
+    for name in (*EVAL_MODULES, *COLLECT_MODULES, "training.inference"):
+        importlib.import_module(name)

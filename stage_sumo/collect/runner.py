@@ -191,6 +191,11 @@ class EpisodeCollector:
 _WORKER: EpisodeCollector | None = None
 
 
+WORKER_MODULES = ("stage_sumo.collect.runner",)
+"""What a collect worker imports (this module imports the simulator, drivers and observations): the local workers'
+server imports it once (`parallel.start_worker_server`); a policy driver adds the inference module (torch)."""
+
+
 def _init_worker(config: CollectConfig) -> None:
     global _WORKER
     _WORKER = EpisodeCollector(config)
@@ -263,7 +268,8 @@ def collect(config: CollectConfig, driver=None, stream=sys.stderr) -> CollectRes
 
     try:
         if config.backend.parallel and (len(pending) > 1 or config.ray_address is not None):
-            work = Work(run=_work, setup=_init_worker, setup_args=(config,), teardown=_close_worker)
+            work = Work(run=_work, setup=_init_worker, setup_args=(config,), teardown=_close_worker,
+                        preload=WORKER_MODULES + (("training.inference",) if config.relabels else ()))
             with closing(run_episodes(work, pending, config.backend, describe=_describe, stream=stream)) as finished:
                 for job, episode in finished:
                     keep(job, episode)

@@ -156,6 +156,11 @@ def _evaluate(args: argparse.Namespace) -> int:
         config = EvalConfig(scenarios=tuple(s.spec for s in scenarios), **options)
     except ValueError as err:
         raise UserError(str(err)) from None
+    if config.backend.parallel and not config.backend.uses_ray:
+        from stage_sumo.evaluation.jobs import WORKER_MODULES
+        from stage_sumo.parallel import start_worker_server
+
+        start_worker_server(WORKER_MODULES)  # its imports overlap the checkpoints' loading below
     methods = resolve_methods(args.checkpoint, args.baselines, _names(args.variants))
     if config.ray_address is not None:
         from stage_sumo.parallel import connect_ray

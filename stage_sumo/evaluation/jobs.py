@@ -100,6 +100,11 @@ class EpisodeJob:
 _WORLDS = None
 _POLICIES: dict = {}
 
+WORKER_MODULES = ("training.inference", "stage_sumo.closed_loop", "stage_sumo.drivers.factory",
+                  "stage_sumo.episode_metrics", "stage_sumo.evaluation.metrics", "stage_sumo.evaluation.recording",
+                  "stage_sumo.observations", "stage_sumo.scenarios", "stage_sumo.sim.world")
+"""What `run_job` imports: the local workers' server imports it once (`parallel.start_worker_server`)."""
+
 
 def init_worker(torch_threads: int = 1) -> None:
     """Pool initializer: the job's torch threads, set once per process (1: results match a serial run)."""

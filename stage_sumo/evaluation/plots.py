@@ -38,17 +38,33 @@ def _style_colour(style: float):
     return colormaps["plasma"](0.85 * (style + 1.0) / 2.0)
 
 
-def _road(ax, roadmap, bounds) -> None:
-    """The drivable area and lane markings of the scenario, as the raster the BEV is cut from."""
+def _road_image(roadmap, bounds) -> tuple[np.ndarray, tuple[float, float, float, float]]:
+    """The drivable area and lane markings inside `bounds` (x0, x1, y0, y1), as the raster the BEV is cut from.
+
+    Returns an RGB uint8 image and its extent for `imshow`. Only the raster's pixels inside the bounds
+    (plus one) are coloured: the whole map's raster is several times larger than a cell, and drawing
+    all of it at full size for every cell was most of the report's figure time.
+    """
     from stage_sumo.sim.roadmap import DRIVABLE_BIT, MARKING_BIT
 
     r = roadmap.raster
     h, w = r.layers.shape
-    image = np.full((h, w, 3), 0.93)
-    image[r.layer(DRIVABLE_BIT)] = (0.62, 0.62, 0.62)
-    image[r.layer(MARKING_BIT)] = (1.0, 1.0, 1.0)
-    ax.imshow(image, extent=(r.x0, r.x0 + w * r.resolution, r.y1 - h * r.resolution, r.y1), origin="upper",
-              interpolation="nearest", zorder=0)
+    col0 = min(max(int(math.floor((bounds[0] - r.x0) / r.resolution)) - 1, 0), w - 1)
+    col1 = min(max(int(math.ceil((bounds[1] - r.x0) / r.resolution)) + 1, col0 + 1), w)
+    row0 = min(max(int(math.floor((r.y1 - bounds[3]) / r.resolution)) - 1, 0), h - 1)
+    row1 = min(max(int(math.ceil((r.y1 - bounds[2]) / r.resolution)) + 1, row0 + 1), h)
+    layers = r.layers[row0:row1, col0:col1]
+    image = np.full(layers.shape + (3,), 237, dtype=np.uint8)  # 0.93 grey: off the road
+    image[(layers & DRIVABLE_BIT) > 0] = 158  # 0.62 grey: drivable
+    image[(layers & MARKING_BIT) > 0] = 255
+    extent = (r.x0 + col0 * r.resolution, r.x0 + col1 * r.resolution,
+              r.y1 - row1 * r.resolution, r.y1 - row0 * r.resolution)
+    return image, extent
+
+
+def _road(ax, image: np.ndarray, extent, bounds) -> None:
+    """Draw `_road_image`'s output in a map cell limited to `bounds`."""
+    ax.imshow(image, extent=extent, origin="upper", interpolation="nearest", zorder=0)
     ax.set_xlim(bounds[0], bounds[1])
     ax.set_ylim(bounds[2], bounds[3])
     ax.set_aspect("equal")
@@ -81,6 +97,7 @@ def behaviour_grid(path: Path, figure_runs: dict[str, dict[float, dict]], roadma
     for i, scenario in enumerate(scenarios):
         cells = figure_runs[scenario]
         bounds = _row_bounds(cells)
+        road, extent = _road_image(roadmaps[scenario], bounds)  # one per row: its cells share the bounds
         # One instant for the whole row (the same time after the same start): how far each style got.
         shortest = min(len(c["path"]["x"]) for c in cells.values())
         for j, style in enumerate(styles):
@@ -89,7 +106,7 @@ def behaviour_grid(path: Path, figure_runs: dict[str, dict[float, dict]], roadma
             if cell is None:
                 ax.set_axis_off()
                 continue
-            _road(ax, roadmaps[scenario], bounds)
+            _road(ax, road, extent, bounds)
             snaps = cell.get("snapshots") or []
             key = min(snaps, key=lambda s: abs(s["step"] - shortest // 2)) if snaps else None
             if key is not None:

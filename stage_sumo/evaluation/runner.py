@@ -15,7 +15,7 @@ from pathlib import Path
 
 from stage_sumo.episode_metrics import upgrade_summary
 from stage_sumo.errors import UserError
-from stage_sumo.evaluation.jobs import EpisodeJob, close_worlds, init_worker, run_job_safely
+from stage_sumo.evaluation.jobs import WORKER_MODULES, EpisodeJob, close_worlds, init_worker, run_job_safely
 from stage_sumo.files import atomic_write
 from stage_sumo.parallel import Backend, Work, run_episodes
 
@@ -92,7 +92,8 @@ def run_jobs(jobs: list[EpisodeJob], cache: ResultCache, backend: Backend = Back
                 torch.set_num_threads(threads)
                 close_worlds()
         else:
-            work = Work(run=run_job_safely, setup=init_worker, setup_args=(torch_threads,), teardown=close_worlds)
+            work = Work(run=run_job_safely, setup=init_worker, setup_args=(torch_threads,), teardown=close_worlds,
+                        preload=WORKER_MODULES)
             with closing(run_episodes(work, pending, backend, describe=EpisodeJob.describe)) as finished:
                 for _job, result in finished:
                     take(result)
