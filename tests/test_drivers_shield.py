@@ -7,12 +7,12 @@ import math
 
 import pytest
 
-from core_helpers import RouteFollower, empty_world
+from core_helpers import RouteFollower, StandingFoe, empty_world
 from stage_sumo.drivers.control import speed_control, track_path
 from stage_sumo.drivers.paths import route_lane_path
 from stage_sumo.drivers.scripted import ScriptedDriver
 from stage_sumo.drivers.shield import (FollowingShield, GiveWayShield, GiveWayShieldConfig, LaneChangeShield,
-                                       Shield)
+                                       Shield, StartOffShield, StartOffShieldConfig)
 from stage_sumo.scenarios import EpisodeWorlds, resolve_scenario
 from stage_sumo.sim.ego import Action
 
@@ -231,7 +231,8 @@ def test_no_leader_or_no_lane_beside_the_action_passes_untouched():
 @pytest.mark.parametrize("scenario", ["straight", "straight:random"])
 def test_the_experts_own_driving_passes_the_following_and_lane_change_shields(scenario):
     """The floors are below every scripted style: on the straight road, where the experts overtake and follow,
-    neither part changes a single one of their actions (the give-way part: docs/safety.md)."""
+    neither part changes a single one of their actions, nor does the start-off part (an expert never stalls; the
+    give-way part: docs/safety.md)."""
     worlds, lane_changes = EpisodeWorlds(), 0
     for seed, name in zip(range(300000, 300006), ["conservative", "normal", "aggressive"] * 2):
         world = worlds.get(resolve_scenario(scenario), seed)
@@ -242,8 +243,8 @@ def test_the_experts_own_driving_passes_the_following_and_lane_change_shields(sc
             action = expert.act(world)
             shield.filter(world, action)
             world.step(action)
-        _, following, lane_change = shield.parts
-        assert not following.vetoes and not lane_change.vetoes, (seed, name)
+        start_off, _, following, lane_change = shield.parts
+        assert not following.vetoes and not lane_change.vetoes and not start_off.vetoes, (seed, name)
         assert world.state.outcome == "completed"
         lane_changes += expert.lane_changes
     assert lane_changes >= 3  # they did overtake: the lane-change part had changes to judge
@@ -285,3 +286,114 @@ def test_the_gap_must_hold_for_every_turn_the_ego_can_still_take(target_lane):
     assert shielded[-1].outcome == "completed" and not any(st.safety.conflict is not None for st in shielded)
     assert shielded[-1].lane_id == f"C2E_{target_lane}"
     assert tracked_gap_free > 0  # it braked where the tracked turn alone showed no short gap
+
+
+class StallingDriver(RouteFollower):
+    """Drives the route at 8 m/s, stops before the left turn's conflict area, and then stalls there as the
+    policy was measured to: throttle 0.05 against brake 0.02, standing still, until something sets it moving
+    (then, as the policy did, it drives on)."""
+
+    def __init__(self, world):
+        super().__init__(world, target_speed=8.0)
+        self.phase = "approach"
+
+    def action(self) -> Action:
+        action = super().action()
+        speed, junction = self.world.ego.speed, self.world.state.safety.junction
+        if self.phase == "approach" and 0.0 < junction.distance_m < 18.0:
+            self.phase = "stopping"
+        if self.phase == "stopping":
+            if speed < 0.1:
+                self.phase = "stalled"
+            return Action(action.steer, 0.0, 0.6)
+        if self.phase == "stalled":
+            if speed < 1.0:
+                return Action(action.steer, 0.05, 0.02)
+            self.phase = "going"
+        return action
+
+
+def stall(shield: Shield | None, oncoming: int = 0, max_steps: int = 900):
+    """The empty left turn with the stalling driver (and `oncoming` cars 2 s apart): states and, per step, the
+    start-off part's changed actions as (step, action in, action out)."""
+    with empty_world("left_turn") as world:
+        world.reset(seed=2)
+        driver = StallingDriver(world)
+        if oncoming:
+            oncoming_stream(world, cars=oncoming)
+        states, started = [world.state], []
+        while not states[-1].done and len(states) < max_steps:
+            action = driver.action()
+            if shield is not None:
+                start_off = shield.parts[0]
+                assert isinstance(start_off, StartOffShield)
+                before = len(start_off.vetoes)
+                filtered = shield.filter(world, action)
+                if len(start_off.vetoes) > before:
+                    started.append((world.state, action, start_off.filter(world, action)))
+                action = filtered
+            states.append(world.step(action))
+        return states, started
+
+
+def test_a_stalled_driver_is_started_off_once_it_has_stood_with_nothing_to_wait_for():
+    alone, _ = stall(None)
+    assert alone[-1].outcome == "timeout", "alone it stands until the episode's time is up"
+    assert alone[-1].ego.speed < 0.3 and alone[-1].safety.junction.distance_m > 0.0
+
+    config = StartOffShieldConfig(after_s=4.0)
+    shielded, started = stall(Shield(start_off=StartOffShield(config)))
+    assert shielded[-1].outcome == "completed"
+    assert sum(s.safety.conflict is not None for s in shielded) == 0
+    assert started
+    first_stop = next(s.t for s in shielded if s.ego.speed < config.stopped_below_mps and s.step > 10)
+    assert started[0][0].t - first_stop >= 4.0 - 1e-9, "it waits its seconds first"
+    for state, given, taken in started:
+        assert taken.throttle >= config.throttle and taken.brake == 0.0 and taken.steer == given.steer
+        assert state.ego.speed < config.until_mps
+
+
+def test_it_is_not_started_off_while_a_priority_car_is_near_and_is_once_they_have_passed():
+    config = StartOffShieldConfig()
+    shielded, started = stall(Shield(), oncoming=8)
+    assert shielded[-1].outcome == "completed"
+    assert sum(s.safety.conflict is not None for s in shielded) == 0
+    assert started
+    for state, _, _ in started:
+        assert state.safety.junction.priority_arrival_s >= config.clear_for_s
+    # it stood through the stream: longer than the seconds it waits on an empty road
+    first_stop = next(s.t for s in shielded if s.ego.speed < config.stopped_below_mps and s.step > 10)
+    assert started[0][0].t - first_stop > config.after_s + 2 * STREAM_GAP_S
+
+
+def test_it_is_not_started_off_while_a_vehicle_stands_ahead_of_it():
+    """A vehicle standing inside the junction on the oncoming path, before the conflict area (one waiting for the
+    ego, say), arrives nowhere by the world's arrival times; the start-off part waits for it all the same, and
+    starts the ego once it has gone."""
+    config = StartOffShieldConfig()
+    with empty_world("left_turn") as world:
+        world.reset(seed=2)
+        driver, shield = StallingDriver(world), Shield()
+        start_off, foe, foe_steps, started, conflicts = shield.parts[0], None, 0, [], 0
+        state = world.state
+        while not state.done and state.step < 900:
+            if driver.phase == "stalled" and foe is None and foe_steps == 0:
+                ego = world.ego
+                ahead = (ego.x + 28.0 * math.cos(ego.heading) - 3.2 * math.sin(ego.heading),
+                         ego.y + 28.0 * math.sin(ego.heading) + 3.2 * math.cos(ego.heading))
+                foe = StandingFoe(world, "standing", ["E2C", "C2W"], *ahead, ego.heading + math.pi)
+            if foe is not None:
+                foe.hold()
+                foe_steps += 1
+                if foe_steps * world.config.step_length_s > 3 * config.after_s:
+                    world.sumo.vehicle.remove(foe.vid)
+                    foe, removed_at = None, state.t
+            before = len(start_off.vetoes)
+            action = shield.filter(world, driver.action())
+            if len(start_off.vetoes) > before:
+                started.append(state.t)
+                assert foe is None, "started off beside a standing vehicle"
+            state = world.step(action)
+            conflicts += state.safety.conflict is not None
+        assert foe_steps > 0 and started and started[0] >= removed_at
+        assert state.outcome == "completed" and conflicts == 0

@@ -100,7 +100,7 @@ def test_junction_text_says_how_far_and_when_the_car_to_wait_for_comes():
     from stage_sumo.drivers.shield import Shield
 
     shield = Shield()
-    give_way, _, lane_change = shield.parts
+    start_off, give_way, _, lane_change = shield.parts
     assert panel.format_shield(None, 10) == "shield off" and panel.format_shield(shield, 10) == "shield on"
     give_way.vetoes.append(9)  # it braked on the action that led to step 10
     assert panel.format_shield(shield, 10) == "shield: braking for a give-way"
@@ -108,6 +108,8 @@ def test_junction_text_says_how_far_and_when_the_car_to_wait_for_comes():
     assert panel.format_shield(shield, 10) == "shield: give-way + lane held"  # both: the short forms
     assert panel.format_shield(shield, 12) == "shield on"
     assert panel.format_shield(lane_change, 10) == "shield: holding the lane"  # one part alone works too
+    start_off.vetoes.append(13)
+    assert panel.format_shield(shield, 14) == "shield: starting off a stall"
 
 
 def test_windows_initialise_no_audio():

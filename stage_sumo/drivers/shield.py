@@ -1,4 +1,5 @@
-"""A shield around a learned driver: the scripted experts' competence floor, enforced at give-ways and lane changes.
+"""A shield around a learned driver: the scripted experts' competence floor, enforced at give-ways, behind
+leaders and at lane changes, and a start where the policy stalls.
 
 Why: trained by imitation, the policy now and then drives into a give-way on a gap that none of its
 experts would take (in the bundled model's evaluation the left-turn conflicts were gaps of 1.0-2.4 s,
@@ -14,7 +15,10 @@ against a rule and vetoes them (a safety filter, or runtime assurance, around a 
 * `LaneChangeShield` only ever steers, and only while the ego pulls toward the lane beside it: where
   that lane fails the experts' gap rule (`drivers.lane_gaps`) at the boldest style's headways, it
   steers the ego back to its own lane's centre line (throttle and brake untouched).
-* `Shield` is both, the one `--shield` turns on.
+* `FollowingShield` only ever brakes: where the boldest expert's IDM+ would brake behind the car ahead.
+* `StartOffShield` only ever adds throttle, and only to an ego that has stood for seconds with nothing to
+  wait for (no give-way within the most cautious expert's gap, no queue, no red): the policy's stall.
+* `Shield` is all four, the one `--shield` turns on.
 
 Everywhere else, and above the floors, the policy's action passes unchanged, so the style knob still sets
 the gap and the overtakes. They read what the world measures (`WorldState.safety.junction`, the lane match).
@@ -39,13 +43,15 @@ from stage_sumo.sim.idm import interaction_accel
 
 SHIELD_HELP = ("brake where the policy would take a give-way gap no scripted expert takes (under 2.5 s, or under its "
                "time to clear + 0.6 s) while it can still stop, and steer it back into its lane where it would pull "
-               "out in front of a car no expert cuts in front of: the shield, docs/safety.md")
+               "out in front of a car no expert cuts in front of; brake behind a car it closes in on faster than any "
+               "expert follows; start it off where it stands for seconds with nothing to wait for: the shield, "
+               "docs/safety.md")
 """The `--shield` help of every command that drives a policy (drive, eval)."""
 
-SHIELD_VERSION = 2
+SHIELD_VERSION = 3
 """What the shield does, in a shielded eval job's key (bump it with any change to a rule: shielded results
 rerun). 1: the give-way part alone, braking from the first short gap; 2: give-way as late as it can and for
-every turn the ego can still take, following and lane change."""
+every turn the ego can still take, following and lane change; 3: and the start-off part."""
 
 _BOLDEST = style_for(1.0)
 """The most aggressive scripted style's mean parameters: the shield assumes the ego crosses as briskly as it."""
@@ -351,12 +357,109 @@ class FollowingShield(_ShieldPart):
         return Action(action.steer, 0.0, max(action.brake, brake))
 
 
+@dataclass(frozen=True)
+class StartOffShieldConfig:
+    """When a stopped ego is started off for the policy: stopped a while, and nothing left to wait for."""
+
+    stopped_below_mps: float = 0.3
+    """Slower than this the ego counts as stopped..."""
+    after_s: float = 4.0
+    """...and after this long stopped with nothing to wait for, it is started off: the policy's own chance to go
+    first (a scripted expert of any style goes at once on a gap as clear as `clear_for_s`)."""
+    clear_for_s: float = style_for(0.0).critical_gap_s
+    """Nothing to wait for: every vehicle the ego must give way to, for every turn it can still take, is at
+    least this far from the conflict area in time (7 s, the most cautious expert's critical gap: it would go)..."""
+    min_leader_gap_m: float = 10.0
+    """...the vehicle ahead is at least this far (a queue is something to wait for)..."""
+    standing_range_m: float = 30.0
+    standing_below_mps: float = 2.0
+    """...no vehicle within `standing_range_m` that is not behind the ego stands or creeps (slower than
+    `standing_below_mps`): one in or before the junction may be waiting for the ego, and the world's arrival
+    times leave it out or far off (standing, it arrives nowhere; creeping at 1 m/s, 9 s away from 10 m), yet it
+    starts, or speeds up, when the ego does..."""
+    watch_distance_m: float = ScriptedDriverConfig.decision_distance_m
+    """...(give-ways are looked for from this close, as the give-way part's)..."""
+    throttle: float = 0.3
+    """...and no signal says stop. Then the throttle is at least this (brake off, steer the policy's)..."""
+    until_mps: float = 2.0
+    """...until the ego is this fast (from there on a moving policy drives on) or there is something to wait for
+    again; the give-way and following parts, after this one, still brake where a gap closes."""
+
+
+class StartOffShield(_ShieldPart):
+    """Starts off an ego the policy leaves standing with nothing to wait for (`StartOffShieldConfig`).
+
+    Why: stopped at a give-way, the policy's conservative styles now and then do not go again: it copies the
+    ego's own motion (standing still, it predicts standing still), and on an empty road its throttle and brake
+    cancel out for the rest of the episode (docs/safety.md). The one part that adds throttle, and only where
+    even the most cautious expert would be driving; the other parts act on its action after it.
+    """
+
+    veto_label = "starting off a stall"
+    veto_short = "start-off"
+
+    def __init__(self, config: StartOffShieldConfig | None = None):
+        super().__init__()
+        self.config = config or StartOffShieldConfig()
+        self._stopped_since: float | None = None
+        self._starting = False
+
+    def reset(self) -> None:
+        super().reset()
+        self._stopped_since, self._starting = None, False
+
+    def nothing_to_wait_for(self, world) -> bool:
+        """No give-way within `clear_for_s` for any turn, no leader within `min_leader_gap_m`, nobody standing or
+        creeping near ahead or beside (`standing_range_m`), no stop signal."""
+        c, state = self.config, world.state
+        if state.gap < c.min_leader_gap_m or state.signal.red or state.signal.amber or self._standing_near(world):
+            return False
+        junction = state.safety.junction
+        if not (junction.give_way and 0.0 <= junction.distance_m <= c.watch_distance_m):
+            return True
+        if junction.priority_arrival_s < c.clear_for_s:
+            return False
+        others = world.safety.junction_ahead_other_turns(world.ego, state.traffic)
+        return all(j.priority_arrival_s >= c.clear_for_s for j in others if j.give_way)
+
+    def _standing_near(self, world) -> bool:
+        traffic, ego, c = world.state.traffic, world.ego, self.config
+        if len(traffic) == 0:
+            return False
+        dx, dy = traffic.x - ego.x, traffic.y - ego.y
+        ahead = dx * math.cos(ego.heading) + dy * math.sin(ego.heading)
+        standing = (np.hypot(dx, dy) < c.standing_range_m) & (traffic.speed < c.standing_below_mps) & \
+            (ahead > -world.params.length_m / 2)  # a car queued behind the ego waits for it, not it for them
+        return bool(standing.any())
+
+    def filter(self, world, action: Action) -> Action:
+        c, state, speed = self.config, world.state, world.ego.speed
+        if speed >= c.stopped_below_mps:
+            self._stopped_since = None
+            if not self._starting or speed >= c.until_mps:
+                self._starting = False
+                return action
+        elif self._stopped_since is None:
+            self._stopped_since = state.t
+        waited = self._stopped_since is not None and state.t - self._stopped_since >= c.after_s
+        if not (self._starting or waited) or not self.nothing_to_wait_for(world):
+            self._starting = False
+            return action
+        self._starting = True
+        if action.throttle >= c.throttle and action.brake == 0.0:
+            return action  # it is going of its own accord
+        self.vetoes.append(int(state.step))
+        return Action(action.steer, max(action.throttle, c.throttle), 0.0)
+
+
 class Shield:
-    """The give-way, following and lane-change shields in turn (`--shield`); `vetoes`: the steps any changed."""
+    """The start-off, give-way, following and lane-change parts in turn (`--shield`); `vetoes`: the steps any
+    changed. The start-off part comes first: the braking parts then judge its throttle like the policy's."""
 
     def __init__(self, give_way: GiveWayShield | None = None, following: FollowingShield | None = None,
-                 lane_change: LaneChangeShield | None = None):
-        self.parts = (give_way or GiveWayShield(), following or FollowingShield(), lane_change or LaneChangeShield())
+                 lane_change: LaneChangeShield | None = None, start_off: StartOffShield | None = None):
+        self.parts = (start_off or StartOffShield(), give_way or GiveWayShield(), following or FollowingShield(),
+                      lane_change or LaneChangeShield())
 
     def reset(self) -> None:
         for part in self.parts:
