@@ -368,7 +368,8 @@ class StartOffShieldConfig:
     first (a scripted expert of any style goes at once on a gap as clear as `clear_for_s`)."""
     clear_for_s: float = style_for(0.0).critical_gap_s
     """Nothing to wait for: every vehicle the ego must give way to, for every turn it can still take, is at
-    least this far from the conflict area in time (7 s, the most cautious expert's critical gap: it would go)..."""
+    least this far from the conflict area in time (7 s, the most cautious expert's critical gap; where clearing a
+    wide junction from a standstill takes long, that expert asks for a little more: docs/safety.md)..."""
     min_leader_gap_m: float = 10.0
     """...the vehicle ahead is at least this far (a queue is something to wait for)..."""
     standing_range_m: float = 30.0
@@ -391,8 +392,8 @@ class StartOffShield(_ShieldPart):
 
     Why: stopped at a give-way, the policy's conservative styles now and then do not go again: it copies the
     ego's own motion (standing still, it predicts standing still), and on an empty road its throttle and brake
-    cancel out for the rest of the episode (docs/safety.md). The one part that adds throttle, and only where
-    even the most cautious expert would be driving; the other parts act on its action after it.
+    cancel out for the rest of the episode (docs/safety.md). The one part that adds throttle, and only where the
+    road is clear by the most cautious expert's critical gap; the other parts act on its action after it.
     """
 
     veto_label = "starting off a stall"
