@@ -359,8 +359,10 @@ def test_it_is_not_started_off_while_a_priority_car_is_near_and_is_once_they_hav
     assert shielded[-1].outcome == "completed"
     assert sum(s.safety.conflict is not None for s in shielded) == 0
     assert started
-    for state, _, _ in started:
-        assert state.safety.junction.priority_arrival_s >= config.clear_for_s
+    part = StartOffShield(config)
+    for state, _, _ in started:  # the gap the most cautious expert takes at once from a standstill, at least 7 s
+        junction = state.safety.junction
+        assert junction.priority_arrival_s >= part.required_gap_s(junction.clear_m, state.speed_limit) >= 7.0
     # it stood through the stream: longer than the seconds it waits on an empty road
     first_stop = next(s.t for s in shielded if s.ego.speed < config.stopped_below_mps and s.step > 10)
     assert started[0][0].t - first_stop > config.after_s + 2 * STREAM_GAP_S

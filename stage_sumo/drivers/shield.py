@@ -37,7 +37,7 @@ from stage_sumo.drivers.crossing import time_to_travel
 from stage_sumo.drivers.lane_gaps import gap_path, lane_change_safe
 from stage_sumo.drivers.paths import lane_neighbours, route_lane_path, vehicles_on_path
 from stage_sumo.drivers.scripted import ScriptedDriverConfig
-from stage_sumo.drivers.style import STYLE_JITTER, style_for
+from stage_sumo.drivers.style import STYLE_JITTER, DriverStyle, style_for
 from stage_sumo.sim.ego import Action
 from stage_sumo.sim.idm import interaction_accel
 
@@ -368,8 +368,11 @@ class StartOffShieldConfig:
     first (a scripted expert of any style goes at once on a gap as clear as `clear_for_s`)."""
     clear_for_s: float = style_for(0.0).critical_gap_s
     """Nothing to wait for: every vehicle the ego must give way to, for every turn it can still take, is at
-    least this far from the conflict area in time (7 s, the most cautious expert's critical gap; where clearing a
-    wide junction from a standstill takes long, that expert asks for a little more: docs/safety.md)..."""
+    least this far from the conflict area in time (7 s, the most cautious expert's critical gap) and at least
+    that expert's time to clear the junction from a standstill plus its margin (`cautious`)..."""
+    cautious: DriverStyle = style_for(0.0)
+    """...the most cautious scripted style (0.9 m/s², a 3 s margin: ~10 s for 20 m of junction): a gap it would
+    take at once, before its impatience shortens its demands..."""
     min_leader_gap_m: float = 10.0
     """...the vehicle ahead is at least this far (a queue is something to wait for)..."""
     standing_range_m: float = 30.0
@@ -418,10 +421,18 @@ class StartOffShield(_ShieldPart):
         junction = state.safety.junction
         if not (junction.give_way and 0.0 <= junction.distance_m <= c.watch_distance_m):
             return True
-        if junction.priority_arrival_s < c.clear_for_s:
+        if junction.priority_arrival_s < self.required_gap_s(junction.clear_m, state.speed_limit):
             return False
         others = world.safety.junction_ahead_other_turns(world.ego, state.traffic)
-        return all(j.priority_arrival_s >= c.clear_for_s for j in others if j.give_way)
+        return all(j.priority_arrival_s >= self.required_gap_s(j.clear_m, state.speed_limit)
+                   for j in others if j.give_way)
+
+    def required_gap_s(self, clear_m: float, speed_limit_mps: float) -> float:
+        """The gap the most cautious expert takes at once from a standstill: its critical gap, or clearing + margin."""
+        c = self.config
+        clearing = time_to_travel(clear_m, 0.0, c.cautious.max_accel_mps2, speed_limit_mps) \
+            if math.isfinite(clear_m) else 0.0
+        return max(c.clear_for_s, clearing + c.cautious.post_encroachment_s)
 
     def _standing_near(self, world) -> bool:
         traffic, ego, c = world.state.traffic, world.ego, self.config
