@@ -120,8 +120,9 @@ def require_ray():
 
 
 # --- local processes ---------------------------------------------------------------------------
-WORKER_START_METHOD = "forkserver"
-"""How local workers start: forked from a server process that imported `Work.preload` once.
+WORKER_START_METHOD = "forkserver" if "forkserver" in multiprocessing.get_all_start_methods() else "spawn"
+"""How local workers start: forked from a server process that imported `Work.preload` once (where the platform
+has no forkserver, Windows, spawned as before).
 
 Why not "spawn": every worker imported torch, numba's kernels and the simulator itself, ~2-3 s of
 CPU each, paid again by every worker of every run and competing for the same two cores as the
@@ -139,6 +140,8 @@ def start_worker_server(modules: Iterable[str] = ()) -> None:
     Idempotent: once the server runs, later module lists are not imported there (workers import
     what they miss themselves).
     """
+    if WORKER_START_METHOD != "forkserver":
+        return
     context = multiprocessing.get_context(WORKER_START_METHOD)
     context.set_forkserver_preload(sorted(set(modules)))
     from multiprocessing import forkserver
