@@ -405,6 +405,11 @@ class StartOffShield(_ShieldPart):
     def __init__(self, config: StartOffShieldConfig | None = None):
         super().__init__()
         self.config = config or StartOffShieldConfig()
+        c = self.config
+        # The give-way part's gap rule, with the most cautious expert's floor, acceleration and margin.
+        self._cautious_gap = GiveWayShield(GiveWayShieldConfig(
+            min_gap_s=c.clear_for_s, min_post_encroachment_s=c.cautious.post_encroachment_s,
+            crossing_accel_mps2=c.cautious.max_accel_mps2))
         self._stopped_since: float | None = None
         self._starting = False
 
@@ -429,18 +434,15 @@ class StartOffShield(_ShieldPart):
 
     def required_gap_s(self, clear_m: float, speed_limit_mps: float) -> float:
         """The gap the most cautious expert takes at once from a standstill: its critical gap, or clearing + margin."""
-        c = self.config
-        clearing = time_to_travel(clear_m, 0.0, c.cautious.max_accel_mps2, speed_limit_mps) \
-            if math.isfinite(clear_m) else 0.0
-        return max(c.clear_for_s, clearing + c.cautious.post_encroachment_s)
+        return self._cautious_gap.required_gap_s(0.0, clear_m if math.isfinite(clear_m) else 0.0, speed_limit_mps)
 
     def _standing_near(self, world) -> bool:
         traffic, ego, c = world.state.traffic, world.ego, self.config
-        if len(traffic) == 0:
+        near = _near(world, c.standing_range_m)
+        if near is None:
             return False
-        dx, dy = traffic.x - ego.x, traffic.y - ego.y
-        ahead = dx * math.cos(ego.heading) + dy * math.sin(ego.heading)
-        standing = (np.hypot(dx, dy) < c.standing_range_m) & (traffic.speed < c.standing_below_mps) & \
+        ahead = (traffic.x - ego.x) * math.cos(ego.heading) + (traffic.y - ego.y) * math.sin(ego.heading)
+        standing = near & (traffic.speed < c.standing_below_mps) & \
             (ahead > -world.params.length_m / 2)  # a car queued behind the ego waits for it, not it for them
         return bool(standing.any())
 
