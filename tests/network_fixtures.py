@@ -45,10 +45,15 @@ def netconvert(args: list[str], cwd: Path) -> None:
     assert proc.returncode == 0, proc.stderr
 
 
-def build_city_net(folder: Path, tls: bool = True) -> Path:
-    """Write plain sources and build `city.net.xml` in `folder` (the plain files are removed after)."""
+def build_city_net(folder: Path, tls: bool = True, node_type: str | None = None, turnarounds: bool = False,
+                   lefthand: bool = False) -> Path:
+    """Write plain sources and build `city.net.xml` in `folder` (the plain files are removed after).
+
+    The centre junction is a traffic light (`tls`) or a priority junction, or of `node_type` where given;
+    `turnarounds`: with U-turn connections (netconvert's default; off here unless asked for); `lefthand`:
+    left-hand traffic (netconvert's `--lefthand`: lanes numbered from the left)."""
     folder.mkdir(parents=True, exist_ok=True)
-    node_type = "traffic_light" if tls else "priority"
+    node_type = node_type or ("traffic_light" if tls else "priority")
     nodes = [f'  <node id="C" x="0" y="0" type="{node_type}"/>']
     nodes += [f'  <node id="{n}" x="{x}" y="{y}" type="priority"/>' for n, (x, y) in ARMS.items()]
     (folder / "plain.nod.xml").write_text("<nodes>\n" + "\n".join(nodes) + "\n</nodes>\n")
@@ -61,8 +66,8 @@ def build_city_net(folder: Path, tls: bool = True) -> Path:
         f'<types>\n  <type id="city_street" numLanes="2" speed="13.89" priority="3" width="{LANE_WIDTH_M}" '
         f'sidewalkWidth="2.0"/>\n</types>\n')
     netconvert(["--node-files", "plain.nod.xml", "--edge-files", "plain.edg.xml", "--type-files", "plain.typ.xml",
-                "--no-turnarounds", "true", "--offset.disable-normalization", "true", "--no-warnings", "true",
-                "--walkingareas", "true",
+                "--no-turnarounds", str(not turnarounds).lower(), "--offset.disable-normalization", "true", "--no-warnings", "true",
+                "--walkingareas", "true", "--lefthand", str(lefthand).lower(),
                 "--output-file", "city.net.xml"], cwd=folder)
     for name in ("plain.nod.xml", "plain.edg.xml", "plain.typ.xml"):
         (folder / name).unlink()
@@ -97,9 +102,9 @@ def write_routes(out: Path, edges: list[list[str]], period_s: float = 6.0) -> No
     out.write_text("\n".join(lines))
 
 
-def city_scenario(folder: Path, yaml_text: str = CITY_YAML, tls: bool = True) -> Path:
+def city_scenario(folder: Path, yaml_text: str = CITY_YAML, tls: bool = True, lefthand: bool = False) -> Path:
     """The full city scenario folder: network, own signal program, route file, scenario.yaml."""
-    net = build_city_net(folder, tls=tls)
+    net = build_city_net(folder, tls=tls, lefthand=lefthand)
     if tls:
         write_own_program(net, folder / "city.tll.xml")
     else:

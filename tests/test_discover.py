@@ -15,6 +15,7 @@ import yaml
 from network_fixtures import build_city_net, write_routes
 from stage_sumo.cli import main
 from stage_sumo.scenarios.discover import discover, network_files
+from stage_sumo.sim.netfiles import read_net
 
 
 @pytest.fixture(scope="module")
@@ -40,6 +41,27 @@ def test_finds_left_right_and_straight_at_signals_and_priority_junctions(nets):
     left = next(m for m in movements if m.kind == "left_unprotected" and m.from_edge == "W2C")
     assert ["E2C", "C2W"] in left.streams  # oncoming traffic crosses it
     assert left.depart_lane == 2  # the left turn leaves from the leftmost car lane (lane 0 is the sidewalk)
+
+
+def test_an_unregulated_junction_offers_no_movement(tmp_path, capsys):
+    # No right of way there (and no foe matrix in the network): a spider network's centre is one; it used to
+    # end `discover` in a KeyError from sumolib.
+    net = build_city_net(tmp_path / "unregulated", node_type="unregulated")
+    assert "C" not in {m.junction for m in discover(network_files(net))}
+    out = tmp_path / "maps"
+    assert main(["scenarios", "discover", str(net), "--out", str(out)]) != 0
+    assert "rules of right of way" in capsys.readouterr().err and not out.exists()
+
+
+def test_u_turns_are_no_conflicting_stream(tmp_path):
+    # netconvert builds U-turns by default; a flow of U-turners stood across the left turn's path (in a
+    # left-hand network every scripted left turn ended in a collision with one).
+    net = build_city_net(tmp_path / "turnarounds", tls=False, turnarounds=True)
+    movements = discover(network_files(net))
+    assert any(c.getDirection().lower() == "t" for c in read_net(net).getNode("C").getConnections())
+    left = next(m for m in movements if m.kind == "left_unprotected" and m.from_edge == "W2C")
+    assert ["E2C", "C2W"] in left.streams
+    assert all(src[0] != dst[-1] for m in movements for src, dst in m.streams)  # W2C -> C2W is a U-turn
 
 
 def test_written_scenarios_run_with_collect_and_drive(nets, tmp_path, tiny_checkpoint_path, capsys):

@@ -243,8 +243,8 @@ def test_the_experts_own_driving_passes_the_following_and_lane_change_shields(sc
             action = expert.act(world)
             shield.filter(world, action)
             world.step(action)
-        start_off, _, following, lane_change = shield.parts
-        assert not following.vetoes and not lane_change.vetoes and not start_off.vetoes, (seed, name)
+        assert not shield.following.vetoes and not shield.lane_change.vetoes and not shield.start_off.vetoes, \
+            (seed, name)
         assert world.state.outcome == "completed"
         lane_changes += expert.lane_changes
     assert lane_changes >= 3  # they did overtake: the lane-change part had changes to judge
@@ -325,7 +325,7 @@ def stall(shield: Shield | None, oncoming: int = 0, max_steps: int = 900):
         while not states[-1].done and len(states) < max_steps:
             action = driver.action()
             if shield is not None:
-                start_off = shield.parts[0]
+                start_off = shield.start_off
                 assert isinstance(start_off, StartOffShield)
                 before = len(start_off.vetoes)
                 filtered = shield.filter(world, action)
@@ -376,7 +376,7 @@ def test_it_is_not_started_off_while_a_vehicle_stands_ahead_of_it():
     with empty_world("left_turn") as world:
         world.reset(seed=2)
         driver, shield = StallingDriver(world), Shield()
-        start_off, foe, foe_steps, started, conflicts = shield.parts[0], None, 0, [], 0
+        start_off, foe, foe_steps, started, conflicts = shield.start_off, None, 0, [], 0
         state = world.state
         while not state.done and state.step < 900:
             if driver.phase == "stalled" and foe is None and foe_steps == 0:
@@ -399,3 +399,26 @@ def test_it_is_not_started_off_while_a_vehicle_stands_ahead_of_it():
             conflicts += state.safety.conflict is not None
         assert foe_steps > 0 and started and started[0] >= removed_at
         assert state.outcome == "completed" and conflicts == 0
+
+
+def test_a_pull_toward_a_lane_the_route_does_not_go_on_from_is_steered_back(tmp_path):
+    """A real network's turning lane beside a straight-only one: the ego, on the left-turn lane of a widening
+    approach, drifts toward the lane that only goes straight. The route cannot be driven on from there (that lane
+    has no gap path to judge: it used to end the episode in a ValueError); the shield holds the ego in its lane."""
+    from signal_fixtures import split_left_scenario
+    from stage_sumo.sim.world import World
+
+    with World(str(split_left_scenario(tmp_path / "split"))) as world:
+        world.reset(3)
+        state = world.sumo.trafficlight.getRedYellowGreenState("C")
+        world.sumo.trafficlight.setRedYellowGreenState("C", "G" * len(state))  # no signal to wait for
+        path = route_lane_path(world.roadmap, "A2W_0", {"W2C": 1}).line
+        shield, s, lanes = Shield(), None, set()
+        while not world.state.done:
+            steer, s = track_path(world.ego, path, world.params, s_hint=s)
+            on_approach = world.state.lane_id == "W2C_1"
+            action = Action(steer - (0.3 if on_approach else 0.0), *speed_control(world.ego.speed, 10.0, world.params))
+            lanes.add(world.state.lane_id)
+            world.step(shield.filter(world, action))
+    assert shield.lane_change.vetoes and "W2C_0" not in lanes
+    assert world.state.outcome == "completed"

@@ -207,3 +207,20 @@ def test_a_net_xml_in_sources_points_to_net_file(city):
     (city / "scenario.yaml").write_text(CITY_YAML.replace("net_file: city.net.xml", "sources: [city.net.xml]"))
     with pytest.raises(UserError, match=r"network.sources: 'city.net.xml' is not a SUMO plain-XML source.*net_file"):
         load_scenario(city)
+
+
+def test_a_left_hand_network_keeps_its_sides(tmp_path, cache):
+    """SUMO numbers a left-hand network's lanes from the left: the lane beside, the road's edges and the overtaking
+    side go by position, not index (they were mirrored: the lane-change checks judged the lane on the other side)."""
+    folder = city_scenario(tmp_path / "city", tls=False, lefthand=True)
+    with World(str(folder)) as world:
+        state = world.reset(0)
+        rm = world.roadmap
+        assert rm.lefthand and state.lane_id == "W2C_1"  # lane 0 is the sidewalk, on the left
+        rightmost, leftmost = rm.lanes_of_edge("W2C")
+        assert (rightmost.id, leftmost.id) == ("W2C_2", "W2C_1")
+        # W2C runs east: the right is south.
+        assert rightmost.line.sample([10.0])[0][1] < leftmost.line.sample([10.0])[0][1]
+        assert rm.neighbour_lane(leftmost, -1) is rightmost and rm.neighbour_lane(leftmost, +1) is None
+        assert state.dist_left_edge == pytest.approx(LANE_WIDTH_M / 2, abs=0.3)
+        assert state.dist_right_edge == pytest.approx(1.5 * LANE_WIDTH_M, abs=0.3)

@@ -133,6 +133,32 @@ def test_scripted_driver_stops_for_an_amber_it_can_stop_for(cross):
     assert states[-1].ego.speed < 0.05
 
 
+@pytest.mark.parametrize("preset", ["conservative", "aggressive"])
+def test_scripted_driver_that_stopped_for_an_amber_goes_on_the_next_green(cross, preset):
+    """Amber 60 m out, then the cross road's green (8 s) and amber (3 s), then its own green again: it waits, then
+    goes. (It used to keep its amber decision through the green and stand at the line for good: on cologne8's
+    protected left turns every preset timed out.)"""
+    with World(cross) as world:
+        world.reset(1)
+        driver = ScriptedDriver(preset)
+        driver.reset(world, 1)
+        states = [world.state]
+        while ego_front_x(states[-1]) < W2C_STOP_X - 60.0:
+            states.append(world.step(driver.act(world)))
+        hold_phase(world, EW_AMBER, 3.0)
+        for _ in range(30):
+            states.append(world.step(driver.act(world)))
+        hold_phase(world, NS_GREEN, 8.0)
+        while not states[-1].done:
+            states.append(world.step(driver.act(world)))
+        report = world.safety.report()
+    assert states[-1].outcome == "completed" and report["red_lights"] == 0, (states[-1].outcome, report)
+    waiting = [st for st in states if st.ego.speed < 0.05 and ego_front_x(st) < W2C_STOP_X]
+    assert waiting  # it stopped for the amber
+    crossed = next(st for st in states if ego_front_x(st) >= W2C_STOP_X)
+    assert crossed.signal.crossed.state in ("G", "g") and crossed.t < waiting[-1].t + 4.0
+
+
 def test_driving_through_red_ends_in_red_light_with_the_signal_and_time(cross):
     with World(cross) as world:
         states = drive(world, ConstantThrottle(), seed=2, phase=NS_GREEN, phase_s=40.0)

@@ -100,7 +100,7 @@ def test_junction_text_says_how_far_and_when_the_car_to_wait_for_comes():
     from stage_sumo.drivers.shield import Shield
 
     shield = Shield()
-    start_off, give_way, _, lane_change = shield.parts
+    start_off, give_way, lane_change = shield.start_off, shield.give_way, shield.lane_change
     assert panel.format_shield(None, 10) == "shield off" and panel.format_shield(shield, 10) == "shield on"
     give_way.vetoes.append(9)  # it braked on the action that led to step 10
     assert panel.format_shield(shield, 10) == "shield: braking for a give-way"
@@ -110,6 +110,8 @@ def test_junction_text_says_how_far_and_when_the_car_to_wait_for_comes():
     assert panel.format_shield(lane_change, 10) == "shield: holding the lane"  # one part alone works too
     start_off.vetoes.append(13)
     assert panel.format_shield(shield, 14) == "shield: starting off a stall"
+    shield.signal.vetoes.append(15)
+    assert panel.format_shield(shield, 16) == "shield: stopping for a red light"
 
 
 def test_windows_initialise_no_audio():

@@ -18,6 +18,11 @@ from stage_sumo.sim.lanes import LanePath, project_points
 from stage_sumo.sim.roadmap import RoadMap
 
 
+class NoRouteFromLane(ValueError):
+    """The route cannot be driven on from this lane without a lane change (on a real network, say, a
+    straight-only lane beside the turning lane): no lane to change into, for a driver or the shield."""
+
+
 def route_lane_path(roadmap: RoadMap, start_lane: str, preferred_index: dict[str, int] | None = None) -> LanePath:
     """The lane chain from `start_lane` to the end of the route.
 
@@ -34,7 +39,7 @@ def route_lane_path(roadmap: RoadMap, start_lane: str, preferred_index: dict[str
     for next_edge in route[k + 1:]:
         chains = [c for c in roadmap.lane_successors(current, next_edge) if c]
         if not chains:
-            raise ValueError(f"lane {current} does not connect to {next_edge}")
+            raise NoRouteFromLane(f"lane {current} does not connect to {next_edge}")
         rest = tuple(route[route.index(next_edge) + 1:])
         # Where a road widens, keep to lanes from which the rest of the route can be driven without a lane change.
         chains = [c for c in chains if _reaches(roadmap, c[-1], rest)] or chains

@@ -30,7 +30,7 @@ import numpy as np
 from stage_sumo.drivers.control import TrackingConfig, combine, speed_control, track_path
 from stage_sumo.drivers.crossing import time_to_clear
 from stage_sumo.drivers.lane_gaps import gap_path, lane_change_safe
-from stage_sumo.drivers.paths import lane_neighbours, route_lane_path, vehicles_on_path
+from stage_sumo.drivers.paths import NoRouteFromLane, lane_neighbours, route_lane_path, vehicles_on_path
 from stage_sumo.drivers.style import PRESET_AGGRESSIVENESS, DriverStyle, style_for
 from stage_sumo.sim.ego import Action
 from stage_sumo.sim.idm import free_road_accel, interaction_accel, stop_accel
@@ -182,7 +182,11 @@ class ScriptedDriver:
         if lane not in rm.lanes or rm.lanes[lane].internal or rm.lanes[lane].edge_id not in rm.route_edges:
             lane = rm.default_lane_path()[0]
         self._turn_prefs = self._turn_preferences(rm, lane)
-        self._set_path(rm, route_lane_path(rm, lane, self._turn_prefs), world)
+        try:
+            path = route_lane_path(rm, lane, self._turn_prefs)
+        except NoRouteFromLane:  # started (or taken over) on a lane the route does not go on from
+            path = route_lane_path(rm, rm.default_lane_path()[0], self._turn_prefs)
+        self._set_path(rm, path, world)
         self._source: _PathData | None = None
         self._committed: set[str] = set()
         self._amber_stop: dict[str, bool] = {}
@@ -339,6 +343,8 @@ class ScriptedDriver:
         signals = getattr(world, "signals", None)
         state_of = signals.state_of if signals is not None and signals.any else None
         signal = jm.signal_state(state_of) if state_of is not None else ""
+        if signal in GREEN_STATES:
+            self._amber_stop.pop(jm.junction, None)  # the next amber is a new decision (and this one is over)
         running_amber = self._amber_stop.get(jm.junction) is False
         if signal and signal in AMBER_STATES and jm.junction not in self._amber_stop:
             self._amber_stop[jm.junction] = self._stops_for_signal(signal, dist, v, p)
@@ -346,8 +352,6 @@ class ScriptedDriver:
             if signal in AMBER_STATES or self._stops_for_signal(signal, dist, v, p):
                 self._going = False
                 return stop_front
-        if signal in GREEN_STATES:
-            self._amber_stop.pop(jm.junction, None)  # the next amber is a new decision
         yields = jm.yields_to(state_of)
         go, min_tta = self._gap_ok(world, jm, near, yields)
         if not running_amber and any(yields[c.foe] for c in jm.conflicts):
@@ -477,13 +481,17 @@ class ScriptedDriver:
         slow = (front is not None and pv.s[front] - self.s < cfg.slow_leader_range_m
                 and pv.along_speed[front] < cruise * (1.0 - sty.overtake_speed_gain))
         self._slow_follow_s = self._slow_follow_s + dt if slow else 0.0
-        left, right_lane = rm.neighbour_lane(lane, +1), rm.neighbour_lane(lane, -1)
-        if not self._overtaking and slow and left is not None and (
-                self._slow_follow_s >= sty.overtake_patience_s or self._leaning_left(world) >= cfg.lane_change_lean_m):
-            self._try_change(world, left.id, near, overtaking=True)
-        elif self._overtaking and right_lane is not None:
-            right = right_lane.id
-            target = self._path_data(rm, route_lane_path(rm, right, self._turn_prefs), p.width_m)
+        inner = -1 if rm.lefthand else 1  # overtakes pass on the left, in left-hand traffic on the right
+        passing, back = rm.neighbour_lane(lane, inner), rm.neighbour_lane(lane, -inner)
+        if not self._overtaking and slow and passing is not None and (
+                self._slow_follow_s >= sty.overtake_patience_s
+                or inner * self._leaning_left(world) >= cfg.lane_change_lean_m):
+            self._try_change(world, passing.id, near, overtaking=True)
+        elif self._overtaking and back is not None:
+            try:
+                target = self._path_data(rm, route_lane_path(rm, back.id, self._turn_prefs), p.width_m)
+            except NoRouteFromLane:
+                return  # the route goes on from this lane only: it stays
             pv_t = vehicles_on_path(target.gap_path, traffic, p.width_m, near=near)
             s_t = target.gap_path.line.project(ego.x, ego.y).s
             f, r = lane_neighbours(pv_t, s_t)
@@ -491,7 +499,7 @@ class ScriptedDriver:
                 pv_t.along_speed[f] < cruise * (1.0 - sty.overtake_speed_gain)
             rear_far = r is None or s_t - pv_t.s[r] - p.length_m / 2 - pv_t.half_extent_along[r] >= sty.return_gap_m
             if not front_slow and rear_far:
-                self._try_change(world, right, near, overtaking=False)
+                self._try_change(world, back.id, near, overtaking=False)
 
     def _leaning_left(self, world) -> float:
         """How far left of its current path's centre line the ego is (m; negative: right of it)."""
@@ -500,7 +508,10 @@ class ScriptedDriver:
 
     def _try_change(self, world, lane_id: str, near, overtaking: bool) -> None:
         rm, p = world.roadmap, world.params
-        target = self._path_data(rm, route_lane_path(rm, lane_id, self._turn_prefs), p.width_m)
+        try:
+            target = self._path_data(rm, route_lane_path(rm, lane_id, self._turn_prefs), p.width_m)
+        except NoRouteFromLane:
+            return  # the route cannot be driven on from that lane
         if not self._lane_safe(world, target, near, strict=False):
             return
         self._source = self._current

@@ -1,5 +1,5 @@
-"""A shield around a learned driver: the scripted experts' competence floor, enforced at give-ways, behind
-leaders and at lane changes, and a start where the policy stalls.
+"""A shield around a learned driver: the scripted experts' competence floor, enforced at give-ways, at traffic
+lights, behind leaders and at lane changes, and a start where the policy stalls.
 
 Why: trained by imitation, the policy now and then drives into a give-way on a gap that none of its
 experts would take (in the bundled model's evaluation the left-turn conflicts were gaps of 1.0-2.4 s,
@@ -18,7 +18,8 @@ against a rule and vetoes them (a safety filter, or runtime assurance, around a 
 * `FollowingShield` only ever brakes: where the boldest expert's IDM+ would brake behind the car ahead.
 * `StartOffShield` only ever adds throttle, and only to an ego that has stood for seconds with nothing to
   wait for (no give-way within the most cautious expert's gap, no queue, no red): the policy's stall.
-* `Shield` is all four, the one `--shield` turns on.
+* `SignalShield` only ever brakes, and only before a red light, or an amber it could stop at comfortably.
+* `Shield` is all five, the one `--shield` turns on.
 
 Everywhere else, and above the floors, the policy's action passes unchanged, so the style knob still sets
 the gap and the overtakes. They read what the world measures (`WorldState.safety.junction`, the lane match).
@@ -28,30 +29,32 @@ from __future__ import annotations
 
 import math
 from collections import OrderedDict
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
 from stage_sumo.drivers.control import track_path
 from stage_sumo.drivers.crossing import time_to_travel
 from stage_sumo.drivers.lane_gaps import gap_path, lane_change_safe
-from stage_sumo.drivers.paths import lane_neighbours, route_lane_path, vehicles_on_path
+from stage_sumo.drivers.paths import NoRouteFromLane, lane_neighbours, route_lane_path, vehicles_on_path
 from stage_sumo.drivers.scripted import ScriptedDriverConfig
 from stage_sumo.drivers.style import STYLE_JITTER, DriverStyle, style_for
 from stage_sumo.sim.ego import Action
 from stage_sumo.sim.idm import interaction_accel
+from stage_sumo.sim.lanes import LanePath
 
 SHIELD_HELP = ("brake where the policy would take a give-way gap no scripted expert takes (under 2.5 s, or under its "
                "time to clear + 0.6 s) while it can still stop, and steer it back into its lane where it would pull "
                "out in front of a car no expert cuts in front of; brake behind a car it closes in on faster than any "
-               "expert follows; start it off where it stands for seconds with nothing to wait for: the shield, "
+               "expert follows; stop it for red lights (and an amber it can stop at comfortably); start it off "
+               "where it stands for seconds with nothing to wait for: the shield, "
                "docs/safety.md")
 """The `--shield` help of every command that drives a policy (drive, eval)."""
 
-SHIELD_VERSION = 3
+SHIELD_VERSION = 4
 """What the shield does, in a shielded eval job's key (bump it with any change to a rule: shielded results
 rerun). 1: the give-way part alone, braking from the first short gap; 2: give-way as late as it can and for
-every turn the ego can still take, following and lane change; 3: and the start-off part."""
+every turn the ego can still take, following and lane change; 3: and the start-off part; 4: and the signal part."""
 
 _BOLDEST = style_for(1.0)
 """The most aggressive scripted style's mean parameters: the shield assumes the ego crosses as briskly as it."""
@@ -151,38 +154,52 @@ class GiveWayShield(_ShieldPart):
             junction = next((j for j in others if self._short_gap(j, speed, state.speed_limit, accel)), None)
             if junction is None:
                 return action
-        if speed < self.config.hold_below_mps:  # waiting, or creeping: keep it where it is
-            if action.throttle == 0.0:
-                return action
-            self.vetoes.append(int(state.step))
-            return Action(action.steer, 0.0, 1.0)
-        # Stop the margin short of the area; where that takes too hard a stop (or the ego is inside the margin
-        # already), at the area itself; where even that does, it is too late: committed.
-        c = self.config
-        room = junction.distance_m - c.stop_margin_m
-        if room <= 0.0 or speed * speed / (2.0 * room) > c.max_stop_decel_mps2:
-            room = junction.distance_m
-        decel = speed * speed / (2.0 * room)
-        if decel > c.max_stop_decel_mps2:
+        return _stop_short(self, world, action, junction.distance_m, self.config)
+
+
+def _stop_short(part: _ShieldPart, world, action: Action, distance_m: float, c,
+                hold_within_m: float = math.inf, slack_m: float = 0.0) -> Action:
+    """The braking of a part that stops the ego before a place `distance_m` ahead of its front (a give-way's
+    conflict area, a red light's stop line), by `c`'s rules (`GiveWayShieldConfig`'s stop fields): a waiting or
+    creeping ego within `hold_within_m` of the place is held; a moving one is braked to stop `c.stop_margin_m`
+    short of it (at it, where that takes too hard a stop), from the moment the boldest expert would be braking;
+    where even the stop at the place takes more than `c.max_stop_decel_mps2`, it is committed and drives on.
+    A policy braking hard enough to stop `slack_m` further on is left alone. Vetoes go to `part.vetoes`."""
+    speed, step = world.ego.speed, int(world.state.step)
+    if speed < c.hold_below_mps:  # waiting, or creeping: keep it where it is
+        if action.throttle == 0.0 or distance_m > hold_within_m:
             return action
-        if decel < c.brake_from_mps2 and room >= speed * c.brake_within_s:
-            return action  # not late yet: the policy may still brake of its own accord
-        brake = min(1.0, decel / world.params.max_brake_mps2)
-        if action.throttle == 0.0 and action.brake >= brake:
-            return action  # it brakes enough of its own accord: nothing to veto
-        self.vetoes.append(int(state.step))
-        return Action(action.steer, 0.0, max(action.brake, brake))
+        part.vetoes.append(step)
+        return Action(action.steer, 0.0, 1.0)
+    room = distance_m - c.stop_margin_m
+    if room <= 0.0 or speed * speed / (2.0 * room) > c.max_stop_decel_mps2:
+        room = distance_m
+    if room <= 0.0:
+        return action
+    decel = speed * speed / (2.0 * room)
+    if decel > c.max_stop_decel_mps2:
+        return action
+    if decel < c.brake_from_mps2 and room >= speed * c.brake_within_s:
+        return action  # not late yet: the policy may still brake of its own accord
+    brake = min(1.0, decel / world.params.max_brake_mps2)
+    enough = min(1.0, speed * speed / (2.0 * (room + slack_m)) / world.params.max_brake_mps2)
+    if action.throttle == 0.0 and action.brake >= enough:
+        return action  # it brakes enough of its own accord: nothing to veto
+    part.vetoes.append(step)
+    return Action(action.steer, 0.0, max(action.brake, brake))
 
 
 _ROUTE_LANES: OrderedDict[str, dict[str, tuple]] = OrderedDict()
-"""Network -> lane id -> (the route's lane chain from that lane, its gap path); the last `_ROUTE_LANE_NETWORKS`
-networks. One cache for every shield in the process: a driver, and its shield, is made per episode, and a cache
+"""Network -> lane id -> `_route_lanes`' answer; the last `_ROUTE_LANE_NETWORKS` networks. One cache for every shield in the process: a driver, and its shield, is made per episode, and a cache
 of its own rebuilt the same paths each episode."""
 _ROUTE_LANE_NETWORKS = 8
 
 
 def _route_lanes(roadmap, lane_id: str) -> tuple:
-    """(the route's lane chain from `lane_id`, its gap path `lane_gaps.gap_path`), cached per network."""
+    """(the route's lane chain from `lane_id`, its gap path `lane_gaps.gap_path`), cached per network.
+
+    From a lane the route cannot be driven on from (on a real network: a straight-only lane beside the turning
+    lane), the lane alone and no gap path: there is a leader on it to follow, but no lane to change into."""
     net = str(roadmap.net_file)
     lanes = _ROUTE_LANES.get(net)
     if lanes is None:
@@ -193,8 +210,12 @@ def _route_lanes(roadmap, lane_id: str) -> tuple:
         _ROUTE_LANES.move_to_end(net)
     paths = lanes.get(lane_id)
     if paths is None:
-        path = route_lane_path(roadmap, lane_id)
-        paths = lanes[lane_id] = (path, gap_path(roadmap, path))
+        try:
+            path = route_lane_path(roadmap, lane_id)
+            paths = (path, gap_path(roadmap, path))
+        except NoRouteFromLane:
+            paths = (LanePath.build(roadmap, [lane_id]), None)
+        lanes[lane_id] = paths
     return paths
 
 
@@ -284,8 +305,8 @@ class LaneChangeShield(_ShieldPart):
         # A new pull-out must pass the rule an expert starts a change by; one under way, the one it aborts by.
         under_way = side == self._under_way_side
         near = _near(world, self.config.perception_range_m)
-        if lane_change_safe(world, _route_lanes(roadmap, beside.id)[1], _BOLDEST, self.config.rule, near,
-                            strict=under_way):
+        target = _route_lanes(roadmap, beside.id)[1]
+        if target is not None and lane_change_safe(world, target, _BOLDEST, self.config.rule, near, strict=under_way):
             self._held_side, self._under_way_side = 0, side
             return action
         own, _ = _route_lanes(roadmap, lane.id)
@@ -355,6 +376,64 @@ class FollowingShield(_ShieldPart):
             return action
         self.vetoes.append(int(world.state.step))
         return Action(action.steer, 0.0, max(action.brake, brake))
+
+
+@dataclass(frozen=True)
+class SignalShieldConfig:
+    """Where the shield stops the ego for a traffic light: the scripted experts' rule (`ScriptedDriver`), with the
+    give-way part's braking (`GiveWayShieldConfig`'s stop fields: as late as the boldest expert brakes, held while
+    waiting, never a stop harder than `max_stop_decel_mps2`)."""
+
+    stop: GiveWayShieldConfig = field(default_factory=GiveWayShieldConfig)
+    """The braking. Its `stop_margin_m` is the experts' margin before the stop line the red-light check judges."""
+    amber_stop_decel_mps2: float = ScriptedDriverConfig.amber_stop_decel_mps2
+    """At the first amber of a signal, the ego is stopped if that takes no harder braking than this (3 m/s², as the
+    experts); else it goes on through that amber (too close to stop comfortably; entering on amber is no
+    violation). A red that follows is a red again: stopped where it can be."""
+    slack_m: float = 0.5
+    """A policy that brakes hard enough to stop before the line itself (the margin short of it, or less) is left
+    alone: the experts' own stop lands within a few centimetres of the margin, and a shield that asked for the
+    last hundredth of brake would veto them on every red."""
+    hold_within_m: float = 1.0
+    """A waiting or creeping ego is held at a red light only this close to the stop line, the stop margin and
+    half a metre (farther back it may creep up to where the experts stop)."""
+
+
+class SignalShield(_ShieldPart):
+    """Stops the ego for a red light, and for an amber it can still stop at comfortably (`SignalShieldConfig`).
+
+    Why: the bundled policy was trained on unsignalised maps and drives through red lights at every style, on
+    real networks with signals (docs/safety.md "Signals"); no deployed stack leaves the law to the network.
+    It only ever brakes, and only while a signal ahead of the ego says stop; a red it can no longer stop for at
+    `max_stop_decel_mps2` it drives through (the red-light check still counts it)."""
+
+    veto_label = "stopping for a red light"
+    veto_short = "signal"
+
+    def __init__(self, config: SignalShieldConfig | None = None):
+        super().__init__()
+        self.config = config or SignalShieldConfig()
+        self._amber: tuple[tuple[str | None, int], bool] | None = None
+        """(signal link, goes on) decided at the first step of the present amber ahead; no second thoughts."""
+
+    def reset(self) -> None:
+        super().reset()
+        self._amber = None
+
+    def filter(self, world, action: Action) -> Action:
+        c, signal = self.config, world.state.signal
+        if not signal.amber:
+            self._amber = None
+            if not signal.red:
+                return action
+        else:
+            link = (signal.tls_id, signal.link_index)
+            if self._amber is None or self._amber[0] != link:
+                room = max(signal.distance_m - c.stop.stop_margin_m, 0.01)
+                self._amber = (link, world.ego.speed ** 2 / (2.0 * room) > c.amber_stop_decel_mps2)
+            if self._amber[1]:
+                return action  # too close to stop comfortably when it turned amber: it goes on
+        return _stop_short(self, world, action, signal.distance_m, c.stop, c.hold_within_m, c.slack_m)
 
 
 @dataclass(frozen=True)
@@ -467,13 +546,16 @@ class StartOffShield(_ShieldPart):
 
 
 class Shield:
-    """The start-off, give-way, following and lane-change parts in turn (`--shield`); `vetoes`: the steps any
-    changed. The start-off part comes first: the braking parts then judge its throttle like the policy's."""
+    """The start-off, give-way, signal, following and lane-change parts in turn (`--shield`); `vetoes`: the steps
+    any changed. The start-off part comes first: the braking parts then judge its throttle like the policy's."""
 
     def __init__(self, give_way: GiveWayShield | None = None, following: FollowingShield | None = None,
-                 lane_change: LaneChangeShield | None = None, start_off: StartOffShield | None = None):
-        self.parts = (start_off or StartOffShield(), give_way or GiveWayShield(), following or FollowingShield(),
-                      lane_change or LaneChangeShield())
+                 lane_change: LaneChangeShield | None = None, start_off: StartOffShield | None = None,
+                 signal: SignalShield | None = None):
+        self.start_off, self.give_way, self.signal = start_off or StartOffShield(), give_way or GiveWayShield(), \
+            signal or SignalShield()
+        self.following, self.lane_change = following or FollowingShield(), lane_change or LaneChangeShield()
+        self.parts = (self.start_off, self.give_way, self.signal, self.following, self.lane_change)
 
     def reset(self) -> None:
         for part in self.parts:

@@ -8,14 +8,15 @@ A movement is one connection of a junction between two car lanes, read with sumo
 - `right`: a right turn; `straight`: straight on from a road with two or more car lanes;
 each `_signal` (at a traffic light) or `_priority` (not). A signalised movement whose light is never green
 in the program SUMO will run (the last one loaded for that signal: the network's, then the additional
-files' in order) is left out: no episode of it could be completed. They are ranked by kind (the unprotected left
+files' in order) is left out: no episode of it could be completed; so is every movement of an `unregulated`
+junction (no right of way: SUMO's traffic yields to nobody there). They are ranked by kind (the unprotected left
 turns first: the hardest and most telling), then by how many streams cross the movement, then by how
 much room the approach leaves; the output takes the kinds in turn so each kind is represented.
 
 Each written scenario drives the movement from an approach of at least `APPROACH_M` (edges before
 the junction are added while the approach is shorter) to `EXIT_M` after it. Its background traffic is
 the network's own route files when it has some (a .sumocfg names them, or `--routes`), otherwise one
-flow per conflicting stream (every connection of the junction that crosses or merges with the ego's)
+flow per conflicting stream (every connection of the junction that crosses or merges with the ego's, U-turns aside)
 plus one on the ego's own road. Its episode lasts `EPISODE_S`, plus at a signal the longest the movement's
 light stays other than green in a cycle (an ego may arrive just as it turns red). The network and its files are copied into DIR once; the scenario
 folders refer to them (`../NAME.net.xml`), so DIR is self-contained. DIR is assembled under a temporary
@@ -55,6 +56,9 @@ STREAM_VEHICLES_PER_HOUR = 200.0
 CONFLICTING_VEHICLES_PER_HOUR = 600.0
 """...and of all of them together at most (the streams share it when there are more than three)."""
 OWN_ROAD_VEHICLES_PER_HOUR = 120.0
+UNREGULATED_TYPES = frozenset({"unregulated"})
+"""Junction types without right-of-way rules (SUMO's vehicles cross them without yielding to anyone, and the
+network has no foe matrix to find the crossing streams by): no movement of them is offered."""
 KIND_ORDER = ("left_unprotected", "left_permissive", "right", "straight", "left_protected")
 """Rank of the movement kinds: earlier is more interesting for a driving style."""
 EPISODE_S = 60.0
@@ -142,6 +146,8 @@ def discover(files: NetworkFiles) -> list[Movement]:
     programs = active_programs(net, files.additional_files)
     found: dict[tuple[str, str], Movement] = {}
     for node in sorted(net.getNodes(), key=lambda n: n.getID()):
+        if node.getType() in UNREGULATED_TYPES:
+            continue
         for conn in node.getConnections():
             movement = _movement(net, node, conn, programs)
             if movement is None:
@@ -310,6 +316,8 @@ def _conflicting_streams(node, conn) -> list[list[str]]:
             continue
         if other.getFrom().getFunction() or other.getTo().getFunction():
             continue
+        if other.getDirection().lower() == "t":
+            continue  # a U-turn is no stream of traffic to generate (SUMO's U-turners stand across the junction)
         idx = node.getLinkIndex(other)
         if ego < 0 or idx < 0:
             continue
@@ -393,7 +401,7 @@ def write_discovered(files: NetworkFiles, movements: list[Movement], count: int,
             written.append((name, m))
         if not written:
             raise UserError(f"{files.net_file}: no movement makes a scenario" + (f" ({skipped[0]})" if skipped else
-                            " (no junction with car lanes on both sides and room to approach)"))
+                            " (no junction with rules of right of way, car lanes on both sides and room to approach)"))
         index = [{"name": n, "kind": m.kind, "signalised": m.signalised, "junction": m.junction,
                   "route": m.route, "conflicting_streams": len(m.streams)} for n, m in written]
         (staging / "discovered.json").write_text(json.dumps({"network": net_name, "scenarios": index}, indent=1) + "\n")

@@ -7,6 +7,7 @@ run, or not at all (a route file's vehicle is silently dropped with a warning).
 
 from __future__ import annotations
 
+import gzip
 import xml.etree.ElementTree as ET
 from pathlib import Path
 from typing import Callable
@@ -33,6 +34,19 @@ def read_net(net_file: Path, **options):
     if not net.getEdges():
         raise UserError(f"{net_file}: holds no edges (is it a SUMO .net.xml?)")
     return net
+
+
+def is_lefthand(net_file: Path) -> bool:
+    """Whether the network drives on the left (`<net lefthand="true">`, netconvert's `--lefthand`): SUMO then
+    numbers each edge's lanes from the left, so lane index is no longer a side. sumolib does not read it."""
+    opener = gzip.open if str(net_file).endswith(".gz") else open
+    try:
+        with opener(net_file, "rb") as f:
+            for _event, elem in ET.iterparse(f, events=("start",)):
+                return elem.tag == "net" and elem.get("lefthand", "false").lower() == "true"
+    except (ET.ParseError, OSError):
+        return False  # read_net reports a broken file
+    return False
 
 
 def check_route_file(route_file: Path, has_edge: Callable[[str], bool], net_name: str) -> int:

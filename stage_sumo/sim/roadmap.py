@@ -19,7 +19,7 @@ from scipy.spatial import cKDTree
 from stage_sumo.errors import UserError
 from stage_sumo.sim.geometry import Polyline
 from stage_sumo.sim.kernels import match_segment, opposing_segment
-from stage_sumo.sim.netfiles import check_route_file, read_net
+from stage_sumo.sim.netfiles import check_route_file, is_lefthand, read_net
 from stage_sumo.sim.scenario import Scenario
 
 CAR_CLASS = "passenger"
@@ -118,6 +118,8 @@ class RoadMap:
         self.net_file = Path(net_file)
         self.scenario = scenario
         self._net = net = net if net is not None else read_net(self.net_file)
+        self.lefthand = is_lefthand(self.net_file)
+        """Left-hand traffic: SUMO numbers the lanes from the left; every side here is by position, not index."""
         self._check_route(scenario.ego.route, "ego.route")
         self._check_depart()
         for i, flow in enumerate(scenario.traffic.flows):
@@ -342,7 +344,8 @@ class RoadMap:
         return self._lane_list[self._seg_owner[i]], float(angle)
 
     def lanes_of_edge(self, edge_id: str) -> list[Lane]:
-        """Car lanes of an edge, rightmost first (a sidewalk is not one of them)."""
+        """Car lanes of an edge, rightmost first (a sidewalk is not one of them; in a left-hand network the
+        highest lane index first)."""
         return self._edge_lanes.get(edge_id, [])
 
     def neighbour_lane(self, lane: Lane, side: int) -> Lane | None:
@@ -370,7 +373,7 @@ class RoadMap:
         by_edge: dict[str, list[Lane]] = {}
         for lane in self.lanes.values():
             by_edge.setdefault(lane.edge_id, []).append(lane)
-        return {e: sorted(ls, key=lambda l: l.index) for e, ls in by_edge.items()}
+        return {e: sorted(ls, key=lambda l: l.index, reverse=self.lefthand) for e, ls in by_edge.items()}
 
     def lanes_ahead(self, lane_id: str) -> list[str]:
         """The lane and, for an internal lane, the internal lanes after it up to the normal lane it leads to."""
