@@ -53,6 +53,23 @@ def test_an_unregulated_junction_offers_no_movement(tmp_path, capsys):
     assert "rules of right of way" in capsys.readouterr().err and not out.exists()
 
 
+def test_a_light_that_stays_red_for_an_hour_offers_no_movement(nets, tmp_path):
+    """A program meant to be switched by hand (SUMO's tools/game `cross`: phases of 10,000 s) made episodes of
+    hours; movements whose light stays red longer than MAX_RED_S are left out, the others are kept."""
+    from network_fixtures import net_signal_program
+    from stage_sumo.scenarios.discover import MAX_RED_S, NetworkFiles
+
+    tl_id, phases = net_signal_program(nets["signal"])
+    manual = tmp_path / "manual.add.xml"
+    lines = [f'<additional><tlLogic id="{tl_id}" type="static" programID="manual" offset="0">']
+    lines += [f'<phase duration="{d * 100 if "G" in state else d}" state="{state}"/>' for d, state in phases]
+    manual.write_text("\n".join(lines + ["</tlLogic></additional>", ""]))
+    movements = discover(NetworkFiles(nets["signal"], [], [manual]))
+    assert not any(m.signalised for m in movements)
+    assert all(m.longest_red_s <= MAX_RED_S for m in discover(network_files(nets["signal"])))
+    assert any(m.signalised for m in discover(network_files(nets["signal"])))
+
+
 def test_u_turns_are_no_conflicting_stream(tmp_path):
     # netconvert builds U-turns by default; a flow of U-turners stood across the left turn's path (in a
     # left-hand network every scripted left turn ended in a collision with one).
@@ -94,6 +111,19 @@ def test_a_sumocfg_brings_its_route_files_and_begin_time(nets, tmp_path):
     (folder_out,) = [p for p in out.iterdir() if p.is_dir()]
     traffic = yaml.safe_load((folder_out / "scenario.yaml").read_text())["traffic"]
     assert traffic["route_files"] == ["../city.rou.xml"] and traffic["begin_s"] == 3600.0 and "flows" not in traffic
+
+
+def test_a_sumocfg_begin_in_sumo_clock_format(nets, tmp_path, capsys):
+    folder = nets["priority"].parent
+    cfg = folder / "clock.sumocfg"
+    cfg.write_text('<configuration><input><net-file value="city.net.xml"/></input><time><begin value="1:30:00"/>'
+                   '</time></configuration>\n')
+    assert network_files(cfg).begin_s == 5400.0
+    cfg.write_text('<configuration><input><net-file value="city.net.xml"/></input><time><begin value="soon"/>'
+                   '</time></configuration>\n')
+    assert main(["scenarios", "discover", str(cfg), "--out", str(tmp_path / "maps")]) != 0
+    err = capsys.readouterr().err
+    assert "begin: 'soon' is not a time" in err and "Traceback" not in err and not (tmp_path / "maps").exists()
 
 
 def test_bad_net_is_one_line_and_writes_nothing(tmp_path):

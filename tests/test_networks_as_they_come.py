@@ -224,3 +224,66 @@ def test_a_left_hand_network_keeps_its_sides(tmp_path, cache):
         assert rm.neighbour_lane(leftmost, -1) is rightmost and rm.neighbour_lane(leftmost, +1) is None
         assert state.dist_left_edge == pytest.approx(LANE_WIDTH_M / 2, abs=0.3)
         assert state.dist_right_edge == pytest.approx(1.5 * LANE_WIDTH_M, abs=0.3)
+
+
+def test_gzip_compressed_network_and_route_files_run_as_they_are(city, cache, tmp_path):
+    """SUMO and sumolib read `.net.xml.gz` (the OSM web wizard writes one) and compressed route and additional
+    files; so do the scenario files, `discover` and every XML read of ours (the route check, the signal programs,
+    the road priorities, left-hand traffic)."""
+    import gzip
+    import shutil
+
+    import libsumo
+
+    from stage_sumo.scenarios.discover import discover, network_files
+
+    for name in ("city.net.xml", "city.rou.xml", "city.tll.xml"):
+        with open(city / name, "rb") as src, gzip.open(city / f"{name}.gz", "wb") as dst:
+            shutil.copyfileobj(src, dst)
+        (city / name).unlink()
+    text = (city / "scenario.yaml").read_text()
+    (city / "scenario.yaml").write_text(text.replace("city.net.xml", "city.net.xml.gz")
+                                        .replace("city.rou.xml", "city.rou.xml.gz").replace("city.tll.xml", "city.tll.xml.gz"))
+    with World(str(city)) as world:
+        world.reset(3)
+        assert world.net_file == city / "city.net.xml.gz" and not world.roadmap.lefthand
+        seen = set()
+        for _ in range(60):
+            state = world.step(Action(0.0, 0.2, 0.0))
+            seen.update(v for v in libsumo.vehicle.getIDList() if v.startswith("f"))
+        assert seen and state.outcome is None  # the compressed route file's flows drive
+    assert {m.kind for m in discover(network_files(city / "city.net.xml.gz"))} >= {"left_permissive", "right"}
+
+
+def test_a_route_into_a_road_whose_lowest_connected_lane_is_for_buses_keeps_to_the_car_lanes(tmp_path, cache):
+    """The ego's road feeds both lanes of the next one, whose lane 0 is a bus lane (SUMO's tools/game ingolstadt
+    network has such a road): the reference path goes into its car lane. It used to pick the lowest connected lane,
+    drop it as no road, and end `discover` (or any command) in a StopIteration."""
+    folder = tmp_path / "bus"
+    folder.mkdir()
+    (folder / "bus.nod.xml").write_text('<nodes><node id="a" x="0" y="0"/><node id="b" x="200" y="0"/>'
+                                        '<node id="c" x="400" y="0"/></nodes>\n')
+    (folder / "bus.edg.xml").write_text('<edges><edge id="A" from="a" to="b" numLanes="1" speed="13.89"/>'
+                                        '<edge id="B" from="b" to="c" numLanes="2" speed="13.89">'
+                                        '<lane index="0" allow="bus"/></edge></edges>\n')
+    (folder / "bus.con.xml").write_text('<connections><connection from="A" to="B" fromLane="0" toLane="0"/>'
+                                        '<connection from="A" to="B" fromLane="0" toLane="1"/></connections>\n')
+    (folder / "scenario.yaml").write_text("""name: bus_lane
+network:
+  sources: [bus.nod.xml, bus.edg.xml, bus.con.xml]
+episode_length_s: 30.0
+ego:
+  route: [A, B]
+  depart_pos_m: 50.0
+  depart_lane: 0
+  goal_pos_m: 100.0
+traffic:
+  warmup_s: 0.0
+  flows: []
+""")
+    with World(str(folder)) as world:
+        world.reset(0)
+        assert world.roadmap.default_lane_path()[-1] == "B_1"
+        for _ in range(5):
+            state = world.step(Action(0.0, 0.5, 0.0))
+        assert state.outcome is None

@@ -62,8 +62,8 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     d = actions.add_parser("discover", help="find the turns of a network (.net.xml or .sumocfg) and write them as "
                            "ready scenario folders", epilog=DISCOVER_EXAMPLE,
                            formatter_class=argparse.RawDescriptionHelpFormatter)
-    d.add_argument("net", metavar="NET", help="a SUMO .net.xml, or a .sumocfg (its network, route files, additional "
-                   "files and begin time are used)")
+    d.add_argument("net", metavar="NET", help="a SUMO .net.xml (or .net.xml.gz), or a .sumocfg (its network, route "
+                   "files, additional files and begin time are used)")
     d.add_argument("--out", required=True, help="a new (or empty) directory for the scenario folders")
     d.add_argument("--count", type=int, default=12, help="at most this many scenarios, best first (default 12)")
     d.add_argument("--routes", nargs="+", metavar="FILE", help="route file(s) of background traffic (default: the "

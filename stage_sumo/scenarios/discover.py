@@ -8,7 +8,8 @@ A movement is one connection of a junction between two car lanes, read with sumo
 - `right`: a right turn; `straight`: straight on from a road with two or more car lanes;
 each `_signal` (at a traffic light) or `_priority` (not). A signalised movement whose light is never green
 in the program SUMO will run (the last one loaded for that signal: the network's, then the additional
-files' in order) is left out: no episode of it could be completed; so is every movement of an `unregulated`
+files' in order) is left out: no episode of it could be completed; so is one that stays red longer than
+`MAX_RED_S` in its cycle (a program switched by hand), and every movement of an `unregulated`
 junction (no right of way: SUMO's traffic yields to nobody there). They are ranked by kind (the unprotected left
 turns first: the hardest and most telling), then by how many streams cross the movement, then by how
 much room the approach leaves; the output takes the kinds in turn so each kind is represented.
@@ -36,9 +37,10 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import yaml
+from sumolib.miscutils import parseTime
 
 from stage_sumo.errors import UserError
-from stage_sumo.sim.netfiles import read_net
+from stage_sumo.sim.netfiles import NET_SUFFIXES, read_net
 from stage_sumo.sim.roadmap import CAR_CLASS
 from stage_sumo.sim.signals import GREEN_STATES, OFF_STATES
 
@@ -65,6 +67,10 @@ EPISODE_S = 60.0
 """Episode length of a written scenario (the approach, the junction and the exit, with time to wait for a gap)..."""
 EPISODE_ROUND_S = 5.0
 """...plus the movement's longest wait for green at a signal, rounded up to a multiple of this."""
+MAX_RED_S = 180.0
+"""A movement whose light stays other than green longer than this in its cycle is left out: no real signal keeps
+a driver waiting that long; a program that does is meant to be switched by hand (SUMO's tools/game `cross` has
+phases of 10,000 s), and its episode would last hours."""
 ADAPTIVE_TYPES = ("actuated", "delay_based")
 """Signal program types whose phases may run up to their `maxDur` (SUMO's static programs keep `duration`)."""
 YIELDING_STATES = set("msw=")
@@ -114,10 +120,10 @@ def network_files(path: Path, routes: list[Path] | None = None) -> NetworkFiles:
     path = Path(path)
     if not path.is_file():
         raise UserError(f"NET '{path}' does not exist; give a .net.xml or a .sumocfg")
-    if path.name.endswith(".net.xml"):
+    if path.name.endswith(NET_SUFFIXES):
         return NetworkFiles(path, [Path(r) for r in routes or []], [])
     if not path.name.endswith(".sumocfg"):
-        raise UserError(f"NET '{path}': expected a .net.xml or a .sumocfg")
+        raise UserError(f"NET '{path}': expected a .net.xml (or .net.xml.gz) or a .sumocfg")
     try:
         root = ET.parse(path).getroot()
     except ET.ParseError as err:
@@ -132,7 +138,10 @@ def network_files(path: Path, routes: list[Path] | None = None) -> NetworkFiles:
     if len(nets) != 1:
         raise UserError(f"{path}: net-file: expected one network, found {len(nets)}")
     begin = root.find(".//begin")
-    begin_s = float(begin.get("value")) if begin is not None else 0.0
+    try:  # seconds, or SUMO's clock format (15:00:00, 1:06:00:00)
+        begin_s = parseTime(begin.get("value", "0")) if begin is not None else 0.0
+    except ValueError:
+        raise UserError(f"{path}: begin: '{begin.get('value')}' is not a time (seconds, or H:M:S)") from None
     for f in [*nets, *values("route-files"), *values("additional-files")]:
         if not f.is_file():
             raise UserError(f"{path}: file '{f}' does not exist")
@@ -237,8 +246,8 @@ def _movement(net, node, conn, programs: dict[str, list[tuple[float, str]]]) -> 
     permissive, longest_red = False, 0.0
     if signalised:
         green, permissive, longest_red = _light(programs.get(conn.getTLSID(), []), int(conn.getTLLinkIndex()))
-        if not green:
-            return None  # never green: no episode of it could be completed
+        if not green or longest_red > MAX_RED_S:
+            return None  # never green, or only after longer than anyone waits: no episode to complete
     if direction == "l":
         if signalised:
             kind = "left_permissive" if permissive else "left_protected"
@@ -400,8 +409,9 @@ def write_discovered(files: NetworkFiles, movements: list[Movement], count: int,
                 continue
             written.append((name, m))
         if not written:
-            raise UserError(f"{files.net_file}: no movement makes a scenario" + (f" ({skipped[0]})" if skipped else
-                            " (no junction with rules of right of way, car lanes on both sides and room to approach)"))
+            why = skipped[0] if skipped else (f"none at a junction with rules of right of way, car lanes on both "
+                                              f"sides, room to approach and, at a signal, a green within {MAX_RED_S:.0f} s")
+            raise UserError(f"{files.net_file}: no movement makes a scenario ({why})")
         index = [{"name": n, "kind": m.kind, "signalised": m.signalised, "junction": m.junction,
                   "route": m.route, "conflicting_streams": len(m.streams)} for n, m in written]
         (staging / "discovered.json").write_text(json.dumps({"network": net_name, "scenarios": index}, indent=1) + "\n")

@@ -26,6 +26,7 @@ import numpy as np
 from stage_sumo.sim.geometry import Polyline
 from stage_sumo.sim.kernels import area_occupancy, on_path
 from stage_sumo.sim.lanes import LanePath, project_points
+from stage_sumo.sim.netfiles import open_xml
 from stage_sumo.sim.roadmap import RoadMap
 
 SAMPLE_STEP_M = 0.25
@@ -369,11 +370,12 @@ def arrival_time(distance_m: float, speed_mps: float, accel_mps2: float) -> floa
 def edge_priorities(net_file: str) -> dict[str, int]:
     """Edge id -> SUMO road priority, read from a built .net.xml (RoadMap does not keep it)."""
     out = {}
-    for _, elem in ET.iterparse(net_file, events=("end",)):
-        if elem.tag == "edge":
-            if elem.get("function") != "internal" and elem.get("priority") is not None:
-                out[elem.get("id")] = int(elem.get("priority"))
-            elem.clear()
+    with open_xml(net_file) as f:
+        for _, elem in ET.iterparse(f, events=("end",)):
+            if elem.tag == "edge":
+                if elem.get("function") != "internal" and elem.get("priority") is not None:
+                    out[elem.get("id")] = int(elem.get("priority"))
+                elem.clear()
     return out
 
 

@@ -251,11 +251,14 @@ class RoadMap:
         lane = self._net.getEdge(self.route_edges[0]).getLane(self.scenario.ego.depart_lane)
         path = [lane.getID()]
         for nxt_edge in self.route_edges[1:]:
-            conns = [c for c in lane.getOutgoing() if c.getTo().getID() == nxt_edge]
+            conns = [c for c in lane.getOutgoing() if c.getTo().getID() == nxt_edge and c.getToLane().allows(CAR_CLASS)]
             if not conns:  # change lane on this edge to one that connects
                 edge = lane.getEdge()
                 conns = [c for l in edge.getLanes() if l.allows(CAR_CLASS)
-                         for c in l.getOutgoing() if c.getTo().getID() == nxt_edge]
+                         for c in l.getOutgoing() if c.getTo().getID() == nxt_edge and c.getToLane().allows(CAR_CLASS)]
+            if not conns:  # e.g. only a bus or bike lane of the next edge is connected
+                raise UserError(f"scenario '{self.scenario.name}': ego.route: no car lane of '{edge.getID()}' leads "
+                                f"into a car lane of '{nxt_edge}'")
             conn = min(conns, key=lambda c: c.getToLane().getIndex())
             path.extend(self._via_chain(conn))
             lane = conn.getToLane()

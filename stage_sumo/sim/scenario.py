@@ -21,10 +21,12 @@ import yaml
 
 from networks import NETWORKS_DIR
 from stage_sumo.errors import UserError
+from stage_sumo.sim.netfiles import NET_SUFFIXES
 
 SOURCE_SUFFIXES = (".nod.xml", ".edg.xml", ".con.xml", ".typ.xml", ".tll.xml")
 """Plain-XML sources netconvert builds a network from (`network.sources`)."""
-NET_SUFFIX = ".net.xml"
+XML_SUFFIXES = (".xml", ".xml.gz")
+"""Route and additional files, gzip-compressed or not (SUMO reads both)."""
 """A ready network (`network.net_file`), loaded by SUMO as it is."""
 
 
@@ -260,15 +262,15 @@ class _Reader:
             raise UserError(f"{self.where}: unknown key '{sorted(self.data)[0]}'")
 
 
-def _files(folder: Path, names: Any, where: str, suffix: str) -> tuple[Path, ...]:
-    """Files named relative to the scenario folder: each must exist and end with `suffix`."""
+def _files(folder: Path, names: Any, where: str, suffixes: tuple[str, ...]) -> tuple[Path, ...]:
+    """Files named relative to the scenario folder: each must exist and end with one of `suffixes`."""
     if not isinstance(names, list) or not all(isinstance(n, str) and n for n in names):
         raise UserError(f"{where}: expected a list of file names (relative to {folder})")
     out = []
     for name in names:
         path = folder / name
-        if not name.endswith(suffix):
-            raise UserError(f"{where}: '{name}' is not a {suffix} file")
+        if not name.endswith(suffixes):
+            raise UserError(f"{where}: '{name}' is not a {' or '.join(suffixes)} file")
         if not path.is_file():
             raise UserError(f"{where}: file '{path}' does not exist")
         out.append(path)
@@ -295,15 +297,15 @@ def _parse(raw: dict, yaml_path: Path) -> Scenario:
     source_names = net.take("sources", list, None)
     net_name = net.take("net_file", str, None)
     netconvert_options = tuple(str(o) for o in net.take("netconvert_options", list, []))
-    additional_files = _files(folder, net.take("additional_files", list, []), f"{where}.additional_files", ".xml")
+    additional_files = _files(folder, net.take("additional_files", list, []), f"{where}.additional_files", XML_SUFFIXES)
     net.finish()
     sources: list[Path] = []
     net_file = None
     if (source_names is None) == (net_name is None):
         raise UserError(f"{where}: give either 'sources' (plain XML, built with netconvert) or 'net_file' (a ready "
-                        f"{NET_SUFFIX}), not {'both' if net_name else 'neither'}")
+                        f"{NET_SUFFIXES[0]}), not {'both' if net_name else 'neither'}")
     if net_name is not None:
-        net_file = _files(folder, [net_name], f"{where}.net_file", NET_SUFFIX)[0]
+        net_file = _files(folder, [net_name], f"{where}.net_file", NET_SUFFIXES)[0]
         if netconvert_options:
             raise UserError(f"{where}.netconvert_options: only for 'sources'; a net_file is used as it is")
     else:
@@ -362,7 +364,7 @@ def _parse(raw: dict, yaml_path: Path) -> Scenario:
         leaders.append(SlowLeaderSpec(lane=lr.take("lane", int), ahead_m=lr.take_range("ahead_m"),
                                       speed_factor=lr.take_range("speed_factor")))
         lr.finish()
-    route_files = _files(folder, t.take("route_files", list, []), f"{yaml_path}:traffic.route_files", ".xml")
+    route_files = _files(folder, t.take("route_files", list, []), f"{yaml_path}:traffic.route_files", XML_SUFFIXES)
     begin_s = t.take("begin_s", float, 0.0)
     if begin_s < 0:
         raise UserError(f"{yaml_path}:traffic.begin_s: must be >= 0")
