@@ -354,6 +354,21 @@ def test_spawn_blockers_are_the_overlapping_and_the_fast_close_followers():
     assert spawn_blockers(100.0, 20.0, 0.0, 8.0, 4.5, order) == ["a", "c"]
 
 
+def test_a_fast_follower_beyond_80_m_is_a_spawn_blocker_where_it_would_brake_as_hard_as_a_conflict():
+    """SUMO's tools/game `ramp`: a car 80 m behind the ego's rear at 34 m/s, the ego appearing at 6 m/s, braked at
+    9 m/s² (a conflict charged to the ego at t = 0.1 s). Beyond 80 m a follower goes only where it would brake
+    harder than a conflict: a city road's 23 m/s car 85 m behind an ego at 5 m/s (about 3 m/s²) stays."""
+    from stage_sumo.sim.scenario import IdmSpec
+    from stage_sumo.sim.world import SPAWN_FAR_CHECK_M, spawn_blockers
+
+    motorway = _vehicle_behind(81.0, 0.0, 4.5, speed=34.2)
+    city = _vehicle_behind(85.0, 0.0, 4.5, speed=23.0)
+    far = _vehicle_behind(SPAWN_FAR_CHECK_M + 1.0, 0.0, 4.5, speed=40.0)
+    assert spawn_blockers(100.0, 20.0, 0.0, 6.1, 4.5, [motorway], IdmSpec()) == []  # without a conflict limit: 80 m
+    assert spawn_blockers(100.0, 20.0, 0.0, 6.1, 4.5, [motorway], IdmSpec(), 6.0) == ["v"]
+    assert spawn_blockers(100.0, 20.0, 0.0, 5.0, 4.5, [city, far], IdmSpec(), 6.0) == []
+
+
 def test_a_follower_whose_idm_would_brake_hard_is_a_spawn_blocker_too():
     """Seed 210004 of the left turn: a car 15.5 m behind the ego's rear at 14.6 m/s, the ego appearing at 9 m/s.
     Keeping 5 m takes only 1.5 m/s² of braking, but SUMO's IDM brakes at 9 m/s² there: with the traffic's IDM

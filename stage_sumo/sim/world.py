@@ -52,7 +52,10 @@ SPAWN_CLEAR_M = 12.0
 SPAWN_FOLLOWER_CHECK_M = 80.0
 SPAWN_MIN_GAP_M = 5.0
 SPAWN_FOLLOWER_DECEL_MPS2 = 2.0
-"""...and so is a follower up to 80 m behind in its lane that would need more than this to keep 5 m."""
+"""...and so is a follower up to 80 m behind in its lane that would need more than this to keep 5 m..."""
+SPAWN_FAR_CHECK_M = 300.0
+"""...and one up to this far behind that would brake harder than a conflict (a motorway: 34 m/s closing on an
+ego appearing at 6 m/s braked at 9 m/s² from 80 m behind, a conflict charged to the ego at t = 0.1 s)."""
 
 _SUBSCRIBED = (tc.VAR_POSITION, tc.VAR_ANGLE, tc.VAR_SPEED, tc.VAR_LENGTH, tc.VAR_WIDTH, tc.VAR_ACCELERATION,
                tc.VAR_LANE_ID)
@@ -183,7 +186,8 @@ class WorldState:
 
 
 def spawn_blockers(x: float, y: float, heading: float, speed: float, ego_length_m: float,
-                   vehicles: list[tuple[str, float, float, float, float]], idm: IdmSpec | None = None) -> list[str]:
+                   vehicles: list[tuple[str, float, float, float, float]], idm: IdmSpec | None = None,
+                   conflict_decel_mps2: float | None = None) -> list[str]:
     """The vehicles an ego appearing at centre (x, y), `heading` (rad) and `speed` would hit or force to brake
     hard, in the order given. `vehicles`: (id, front x, front y, SUMO angle in degrees, speed) each.
 
@@ -193,7 +197,9 @@ def spawn_blockers(x: float, y: float, heading: float, speed: float, ego_length_
     `SPAWN_MIN_GAP_M` (a conflict that no driver of the ego could avoid); closer than that gap it goes
     whatever its speed. With the traffic's `idm`, so does a follower whose own IDM (SUMO's model, cruising at
     its speed) would brake harder than its comfortable deceleration behind the new ego: the kinematic
-    check alone let a car 15.5 m behind at 14.6 m/s stay and brake at 9 m/s² for an ego doing 9.
+    check alone let a car 15.5 m behind at 14.6 m/s stay and brake at 9 m/s² for an ego doing 9. Given
+    `conflict_decel_mps2`, a follower farther back (up to `SPAWN_FAR_CHECK_M`) goes where it would brake harder
+    than that, kinematically or by its IDM: at motorway speeds the 80 m are too short.
     """
     cos_h, sin_h = math.cos(heading), math.sin(heading)
     blockers = []
@@ -205,10 +211,18 @@ def spawn_blockers(x: float, y: float, heading: float, speed: float, ego_length_
         behind = -(dx * cos_h + dy * sin_h) - ego_length_m / 2
         across = abs(-dx * sin_h + dy * cos_h)
         same_way = math.cos(math.radians(90.0 - angle) - heading) > math.cos(math.radians(30.0))
-        if not (same_way and across < 2.0 and 0.0 < behind < SPAWN_FOLLOWER_CHECK_M):
+        far_limit = SPAWN_FAR_CHECK_M if conflict_decel_mps2 is not None else SPAWN_FOLLOWER_CHECK_M
+        if not (same_way and across < 2.0 and 0.0 < behind < far_limit):
             continue
         closing = vehicle_speed - speed
         room = behind - SPAWN_MIN_GAP_M
+        if behind >= SPAWN_FOLLOWER_CHECK_M:  # far behind: only a follower that would brake as hard as a conflict
+            kinematic = closing * closing / (2.0 * room) if closing > 0.0 else 0.0
+            own = -traffic_follower_accel(vehicle_speed, vehicle_speed, behind, speed, idm.accel, idm.decel, idm.tau,
+                                          idm.min_gap, idm.delta) if idm is not None else 0.0
+            if max(kinematic, own) > conflict_decel_mps2:
+                blockers.append(vid)
+            continue
         if room <= 0.0 or (closing > 0.0 and closing * closing / (2.0 * room) > SPAWN_FOLLOWER_DECEL_MPS2):
             blockers.append(vid)
         elif idm is not None and traffic_follower_accel(
@@ -378,7 +392,9 @@ class World:
         veh = self.sumo.vehicle
         vehicles = [(vid, *veh.getPosition(vid), veh.getAngle(vid), veh.getSpeed(vid)) for vid in veh.getIDList()
                     if vid != EGO_ID]
-        for vid in spawn_blockers(x, y, heading, speed, self.params.length_m, vehicles, self.scenario.traffic.idm):
+        idm = self.scenario.traffic.idm
+        limit = self.scenario.safety.conflict_decel_limit(idm.decel)  # as the safety monitor judges a conflict
+        for vid in spawn_blockers(x, y, heading, speed, self.params.length_m, vehicles, idm, limit):
             veh.remove(vid)
 
     def _place_ego_and_step(self, first: bool = False) -> bool:
