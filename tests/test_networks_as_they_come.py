@@ -11,6 +11,7 @@ import numpy as np
 import pytest
 import sumolib
 
+from core_helpers import RouteFollower
 from network_fixtures import CITY_YAML, LANE_WIDTH_M, city_scenario, net_signal_program, netconvert
 from stage_sumo.errors import UserError
 from stage_sumo.files import TEMP_MARK
@@ -287,3 +288,72 @@ traffic:
         for _ in range(5):
             state = world.step(Action(0.0, 0.5, 0.0))
         assert state.outcome is None
+
+
+REROUTED_NODES = """<nodes>
+    <node id="W" x="-200.0" y="0.0" type="dead_end"/>
+    <node id="C" x="0.0" y="0.0" type="priority"/>
+    <node id="E" x="200.0" y="0.0" type="priority"/>
+    <node id="F" x="400.0" y="0.0" type="dead_end"/>
+</nodes>
+"""
+REROUTED_EDGES = """<edges>
+    <edge id="W2C" from="W" to="C" numLanes="1" speed="13.89"/>
+    <edge id="C2E" from="C" to="E" numLanes="1" speed="13.89"/>
+    <edge id="E2F" from="E" to="F" numLanes="1" speed="13.89"/>
+</edges>
+"""
+# As sumo-rl's 4x4loop keeps its traffic circling: every vehicle entering C2E is given a route on beyond it.
+REROUTER = """<additional>
+    <route id="onwards" edges="C2E E2F"/>
+    <rerouter id="rr" edges="C2E">
+        <interval begin="0" end="1e9"><routeProbReroute id="onwards"/></interval>
+    </rerouter>
+    <inductionLoop id="loop" lane="W2C_0" pos="20" period="10" file="out/loop.xml"/>
+</additional>
+"""
+
+
+def test_a_rerouter_on_the_ego_route_reroutes_the_traffic_and_not_the_ego(tmp_path, cache):
+    """SUMO has no per-vehicle opt-out of a rerouter: on 4x4loop it gave the ego its route while the ego was
+    placed by moveToXY, and the next step crashed SUMO (a segmentation fault). The world loads a copy in which
+    the rerouter applies to the traffic's types only; what the file writes still lands beside it."""
+    folder = tmp_path / "rerouted"
+    folder.mkdir()
+    (folder / "out").mkdir()
+    (folder / "road.nod.xml").write_text(REROUTED_NODES)
+    (folder / "road.edg.xml").write_text(REROUTED_EDGES)
+    (folder / "rerouter.add.xml").write_text(REROUTER)
+    (folder / "cars.rou.xml").write_text(
+        '<routes>\n    <vehicle id="car" depart="0" departSpeed="max"><route edges="W2C C2E"/></vehicle>\n</routes>\n')
+    (folder / "scenario.yaml").write_text("""name: rerouted
+description: a rerouter on the ego's last road (tests)
+network:
+  sources: [road.nod.xml, road.edg.xml]
+  additional_files: [rerouter.add.xml]
+episode_length_s: 40.0
+ego:
+  route: [W2C, C2E]
+  depart_pos_m: 150.0
+  depart_lane: 0
+  depart_speed_mps: [10.0, 10.0]
+  goal_pos_m: 190.0
+traffic:
+  warmup_s: 0.0
+  flows: []
+  route_files: [cars.rou.xml]
+""")
+    ego_routes, car_routes = set(), set()
+    with World(str(folder)) as world:
+        state = world.reset(1)
+        driver = RouteFollower(world, target_speed=10.0)
+        while not state.done:
+            state = world.step(driver.action())
+            vehicles = world.sumo.vehicle
+            ego_routes.add(vehicles.getRoute("ego"))
+            if "car" in vehicles.getIDList():
+                car_routes.add(vehicles.getRoute("car"))
+    assert state.outcome == "completed", state.outcome
+    assert ego_routes == {("W2C", "C2E")}  # its own route throughout
+    assert ("C2E", "E2F") in car_routes  # the traffic is rerouted as the network says
+    assert (folder / "out" / "loop.xml").is_file()  # the copy's relative output path still points beside the file

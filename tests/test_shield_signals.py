@@ -30,9 +30,11 @@ def front_x(state) -> float:
     return state.ego.x + EGO_HALF_LENGTH_M  # the ego drives east on W2C
 
 
-def drive(folder, shield, phase: int, phase_s: float, amber_at_m: float | None = None, seed: int = 1):
+def drive(folder, shield, phase: int, phase_s: float, amber_at_m: float | None = None, seed: int = 1,
+          amber_s: float = 3.0):
     """One episode of the signal-blind driver (through `shield` unless None), the signal held in `phase` for
-    `phase_s` after the reset, or, with `amber_at_m`, put to amber once the ego's front is that far from the line.
+    `phase_s` after the reset, or, with `amber_at_m`, put to amber for `amber_s` once the ego's front is that far
+    from the line.
     Returns the states and, per vetoed step, (the driver's action, the shield's)."""
     changed = []
     with World(folder) as world:
@@ -44,7 +46,7 @@ def drive(folder, shield, phase: int, phase_s: float, amber_at_m: float | None =
             shield.reset()
         while not states[-1].done:
             if amber_at_m is not None and W2C_STOP_X - front_x(states[-1]) <= amber_at_m:
-                hold_phase(world, EW_AMBER, 3.0)
+                hold_phase(world, EW_AMBER, amber_s)
                 amber_at_m = None
             action = driver.act(world)
             if shield is not None:
@@ -111,3 +113,17 @@ def test_at_an_amber_it_can_stop_for_it_stops_and_waits_out_the_red(cross):
     assert shield.signal.vetoes and report["red_lights"] == 0
     assert all(front_x(st) < W2C_STOP_X for st in states if st.t < 20.0)
     assert min(st.ego.speed for st in states if st.t < 20.0) < 0.05
+
+
+def test_at_a_short_amber_it_would_not_clear_in_time_it_stops_however_close(cross):
+    """Amber for 1 s (sumo-rl's grids) with the front 15 m out at 12 m/s: too close to stop comfortably, but the
+    line is 1.25 s away, so going on runs the red; stopping takes ~5 m/s², within the shield's 7."""
+    alone, _, report = drive(cross, None, EW_GREEN, 40.0, amber_at_m=15.0, amber_s=1.0)
+    assert alone[-1].outcome == "red_light"
+    shield = Shield()
+    states, changed, report = drive(cross, shield, EW_GREEN, 40.0, amber_at_m=15.0, amber_s=1.0)
+    amber = next(st for st in states if st.signal.amber)
+    assert amber.signal.amber_left_s <= 1.0 and amber.ego.speed * amber.signal.amber_left_s < amber.signal.distance_m
+    assert shield.signal.vetoes and report["red_lights"] == 0, report
+    waiting = [st for st in states if st.t < amber.t + 5.0]
+    assert all(front_x(st) < W2C_STOP_X for st in waiting) and min(st.ego.speed for st in waiting) < 0.05

@@ -133,6 +133,32 @@ def test_scripted_driver_stops_for_an_amber_it_can_stop_for(cross):
     assert states[-1].ego.speed < 0.05
 
 
+@pytest.mark.parametrize("amber_s, stops", [(1.0, True), (3.0, False)])
+def test_scripted_driver_at_an_amber_too_close_for_a_comfortable_stop_stops_only_if_it_would_not_clear(
+        cross, amber_s, stops):
+    """Amber with the front 25 m out at about 15 m/s (over 4 m/s² to stop, the experts stop comfortably at 3):
+    in a 3 s amber it goes on and is across before the red; in a 1 s amber (sumo-rl's grids) going on would run
+    the red (1.7 s to the line), so it stops hard instead."""
+    with World(cross) as world:
+        world.reset(1)
+        hold_phase(world, EW_GREEN, 40.0)
+        driver = ScriptedDriver("aggressive")
+        driver.reset(world, 1)
+        states = [world.state]
+        while ego_front_x(states[-1]) < W2C_STOP_X - 25.0:
+            states.append(world.step(driver.act(world)))
+        hold_phase(world, EW_AMBER, amber_s)
+        at = states[-1]
+        while not states[-1].done and states[-1].t < at.t + 10.0:
+            states.append(world.step(driver.act(world)))
+        report = world.safety.report()
+    to_line = W2C_STOP_X - ego_front_x(at)
+    assert at.ego.speed ** 2 / (2 * to_line) > 3.5 and to_line / at.ego.speed > 1.0
+    assert report["red_lights"] == 0, report
+    assert all(ego_front_x(st) < W2C_STOP_X for st in states) is stops
+    assert (min(st.ego.speed for st in states) < 0.05) is stops
+
+
 @pytest.mark.parametrize("preset", ["conservative", "aggressive"])
 def test_scripted_driver_that_stopped_for_an_amber_goes_on_the_next_green(cross, preset):
     """Amber 60 m out, then the cross road's green (8 s) and amber (3 s), then its own green again: it waits, then
@@ -354,3 +380,15 @@ def test_scripted_driver_still_gives_way_on_the_side_street():
         report = world.safety.report()
     assert state.outcome == "completed" and report["conflicts"] == 0, report
     assert min_speed_before < 0.5
+
+
+@pytest.mark.parametrize("speed, room, amber_s, stops", [
+    (10.0, 20.0, 1.0, True),    # 2.5 m/s²: comfortable, whatever the amber
+    (10.0, 12.0, 3.0, False),   # 4.2 m/s², and across the line long before the red: goes on
+    (10.0, 12.0, 1.0, True),    # 4.2 m/s², but the line is 1.2 s away in a 1 s amber: stops
+    (15.0, 12.0, 0.5, False),   # 9.4 m/s²: harder than it may brake, goes on (and runs the red)
+    (10.0, 9.0, 1.0, False),    # 5.6 m/s², and across within the amber: goes on
+])
+def test_the_amber_rule(speed, room, amber_s, stops):
+    from stage_sumo.sim.signals import stops_at_amber
+    assert stops_at_amber(speed, room, room, amber_s, 3.0, 7.0) is stops

@@ -12,7 +12,9 @@ It drives like a simple human model, only through steer/throttle/brake:
   margin; waiting long makes it less picky. Where it has the right of way it
   drives through (only a vehicle already inside the junction stops it);
 - traffic signals: it stops for red, and for amber when it can stop with no
-  harder braking than `amber_stop_decel_mps2` (else it goes on, and keeps going);
+  harder braking than `amber_stop_decel_mps2`, or when the line would only be
+  reached after a short amber has ended and a hard stop still can be made (else
+  it goes on, and keeps going: `sim.signals.stops_at_amber`);
   a permissive green (`g`) is a give-way like any other;
 - multi-lane roads: overtakes a slow leader when the target lane's front and
   rear gaps allow it, and moves back once it is far enough past.
@@ -37,7 +39,7 @@ from stage_sumo.sim.idm import free_road_accel, interaction_accel, stop_accel
 from stage_sumo.sim.junction import MERGE_CLEAR_M, JunctionModel, traffic_accel, watched_junctions
 from stage_sumo.sim.lanes import LanePath
 from stage_sumo.sim.roadmap import RoadMap
-from stage_sumo.sim.signals import AMBER_STATES, GREEN_STATES, RED_STATES
+from stage_sumo.sim.signals import AMBER_STATES, GREEN_STATES, RED_STATES, stops_at_amber
 
 _STYLE_STREAM = 0x57A1E
 _NOISE_STREAM = 0x0015E
@@ -347,7 +349,9 @@ class ScriptedDriver:
             self._amber_stop.pop(jm.junction, None)  # the next amber is a new decision (and this one is over)
         running_amber = self._amber_stop.get(jm.junction) is False
         if signal and signal in AMBER_STATES and jm.junction not in self._amber_stop:
-            self._amber_stop[jm.junction] = self._stops_for_signal(signal, dist, v, p)
+            seen = world.state.signal
+            amber_left = seen.amber_left_s if seen.tls_id == jm.signal[0] else math.inf
+            self._amber_stop[jm.junction] = self._stops_for_signal(signal, dist, v, p, amber_left)
         if signal and not running_amber and (signal in RED_STATES or self._amber_stop.get(jm.junction)):
             if signal in AMBER_STATES or self._stops_for_signal(signal, dist, v, p):
                 self._going = False
@@ -391,12 +395,15 @@ class ScriptedDriver:
             data.stop_lines[jm.junction] = s
         return s
 
-    def _stops_for_signal(self, signal: str, dist: float, v: float, p) -> bool:
-        """Red: stop wherever the car still can; amber: only where a comfortable stop is possible."""
-        tol = self.config.stop_tolerance_m
+    def _stops_for_signal(self, signal: str, dist: float, v: float, p, amber_left_s: float = math.inf) -> bool:
+        """Red: stop wherever the car still can; amber: where a comfortable stop is possible, or a hard one
+        where the line would only be reached in the red (`sim.signals.stops_at_amber`)."""
+        cfg = self.config
+        tol = cfg.stop_tolerance_m
         if signal in RED_STATES:
             return dist >= v * v / (2 * p.max_brake_mps2) - tol
-        return v * v / (2 * max(dist + tol, 0.01)) <= self.config.amber_stop_decel_mps2
+        return stops_at_amber(v, dist + tol, dist + cfg.stop_line_margin_m, amber_left_s,
+                              cfg.amber_stop_decel_mps2, cfg.hard_brake_fraction * p.max_brake_mps2)
 
     def _commit(self, world, jm: JunctionModel, min_tta: float, forced: bool) -> None:
         self._committed.add(jm.junction)

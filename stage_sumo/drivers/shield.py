@@ -42,16 +42,17 @@ from stage_sumo.drivers.style import STYLE_JITTER, DriverStyle, style_for
 from stage_sumo.sim.ego import Action
 from stage_sumo.sim.idm import interaction_accel
 from stage_sumo.sim.lanes import LanePath
+from stage_sumo.sim.signals import stops_at_amber
 
 SHIELD_HELP = ("brake where the policy would take a give-way gap no scripted expert takes (under 2.5 s, or under its "
                "time to clear + 0.6 s) while it can still stop, and steer it back into its lane where it would pull "
                "out in front of a car no expert cuts in front of; brake behind a car it closes in on faster than any "
-               "expert follows; stop it for red lights (and an amber it can stop at comfortably); start it off "
+               "expert follows; stop it for red lights (and an amber it can stop at comfortably, or would not clear); start it off "
                "where it stands for seconds with nothing to wait for: the shield, "
                "docs/safety.md")
 """The `--shield` help of every command that drives a policy (drive, eval)."""
 
-SHIELD_VERSION = 4
+SHIELD_VERSION = 5
 """What the shield does, in a shielded eval job's key (bump it with any change to a rule: shielded results
 rerun). 1: the give-way part alone, braking from the first short gap; 2: give-way as late as it can and for
 every turn the ego can still take, following and lane change; 3: and the start-off part; 4: and the signal part."""
@@ -388,8 +389,10 @@ class SignalShieldConfig:
     """The braking. Its `stop_margin_m` is the experts' margin before the stop line the red-light check judges."""
     amber_stop_decel_mps2: float = ScriptedDriverConfig.amber_stop_decel_mps2
     """At the first amber of a signal, the ego is stopped if that takes no harder braking than this (3 m/s², as the
-    experts); else it goes on through that amber (too close to stop comfortably; entering on amber is no
-    violation). A red that follows is a red again: stopped where it can be."""
+    experts), or if at its speed it would reach the line only after the amber has ended and `stop`'s
+    `max_stop_decel_mps2` still stops it (`sim.signals.stops_at_amber`: ambers of 1 s exist); else it goes on
+    through that amber (entering on amber is no violation). A red that follows is a red again: stopped where it
+    can be."""
     slack_m: float = 0.5
     """A policy that brakes hard enough to stop before the line itself (the margin short of it, or less) is left
     alone: the experts' own stop lands within a few centimetres of the margin, and a shield that asked for the
@@ -429,8 +432,9 @@ class SignalShield(_ShieldPart):
         else:
             link = (signal.tls_id, signal.link_index)
             if self._amber is None or self._amber[0] != link:
-                room = max(signal.distance_m - c.stop.stop_margin_m, 0.01)
-                self._amber = (link, world.ego.speed ** 2 / (2.0 * room) > c.amber_stop_decel_mps2)
+                stops = stops_at_amber(world.ego.speed, signal.distance_m - c.stop.stop_margin_m, signal.distance_m,
+                                       signal.amber_left_s, c.amber_stop_decel_mps2, c.stop.max_stop_decel_mps2)
+                self._amber = (link, not stops)
             if self._amber[1]:
                 return action  # too close to stop comfortably when it turned amber: it goes on
         return _stop_short(self, world, action, signal.distance_m, c.stop, c.hold_within_m, c.slack_m)

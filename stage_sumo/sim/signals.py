@@ -46,6 +46,20 @@ STOP_LINE_DEPTH_M = 1.0
 _OFFSET_STREAM = 0x516A1
 
 
+def stops_at_amber(speed_mps: float, room_m: float, to_line_m: float, amber_left_s: float,
+                   comfortable_decel_mps2: float, hard_decel_mps2: float) -> bool:
+    """Whether a driver meeting an amber stops: where a comfortable stop (`room_m` to where it stops) is possible,
+    and also where it is not but the line (`to_line_m` away) would only be reached after the amber has ended, if
+    braking no harder than `hard_decel_mps2` still stops it. Why the second case: the comfortable rule alone
+    assumes an amber long enough to clear the line from anywhere inside the comfortable stopping distance (3 s
+    and more in SUMO's defaults); ambers of 1 s exist (RL benchmark networks), and a driver 17 m out at 12 m/s
+    would run the red by its going on. The one rule of the scripted experts and the shield."""
+    need = speed_mps * speed_mps / (2.0 * max(room_m, 0.01))
+    if need <= comfortable_decel_mps2:
+        return True
+    return to_line_m > speed_mps * amber_left_s and need <= hard_decel_mps2
+
+
 @dataclass(frozen=True)
 class SignalLink:
     """One signalised connection from a lane of the route into the next route edge."""
@@ -94,6 +108,9 @@ class SignalStep:
     stop_lines: tuple[SignalLink, ...] = ()
     """The stop lines of that approach whose links now say stop (red or amber): what the BEV draws."""
     crossed: SignalCrossing | None = None
+    amber_left_s: float = math.inf
+    """At amber, the seconds until the signal's phase ends (SUMO's next switch): ambers as short as 1 s exist (RL
+    benchmark networks), and a driver too close to stop comfortably may still not reach the line in time."""
 
     @property
     def red(self) -> bool:
@@ -209,11 +226,12 @@ class RouteSignals:
         return float((link.stop_x - x) * math.cos(link.stop_heading) + (link.stop_y - y) * math.sin(link.stop_heading))
 
     def observe(self, t: float, ego: EgoState, front_s: float, lane: Lane | None, trafficlight,
-                half_length_m: float) -> SignalStep:
+                half_length_m: float, clock=None) -> SignalStep:
         """Read the signals (after a SUMO step) and place the ego relative to its next one.
 
         `front_s`: the ego's front on the route reference path (the distance to a stop line on a later
-        edge); `lane`: the lane it is on; `half_length_m`: from its centre to its front.
+        edge); `lane`: the lane it is on; `half_length_m`: from its centre to its front; `clock`: SUMO's
+        simulation time, called at an amber only (for `amber_left_s`; None: not measured).
         """
         self._read(t, trafficlight)
         if not self.links:
@@ -242,8 +260,11 @@ class RouteSignals:
         stops = tuple({link.from_lane: link for link in stops}.values())  # one line per lane
         on_approach = self._route_index >= nxt.route_index  # on the edge the link leaves, or in its junction
         distance = self.to_stop_line(nxt, fx, fy) if on_approach else nxt.stop_s - front_s
+        amber_left = math.inf
+        if state in AMBER_STATES and clock is not None:
+            amber_left = max(float(trafficlight.getNextSwitch(nxt.tls_id)) - clock(), 0.0)
         return SignalStep(tls_id=nxt.tls_id, link_index=nxt.link_index, state=state,
-                          distance_m=max(distance, 0.0), stop_lines=stops, crossed=crossed)
+                          distance_m=max(distance, 0.0), stop_lines=stops, crossed=crossed, amber_left_s=amber_left)
 
     def _read(self, t: float, trafficlight) -> None:
         for tls in self.tls_ids:

@@ -8,13 +8,17 @@ of an episode is a pure function of (scenario, seed).
 from __future__ import annotations
 
 import hashlib
+import os
+import xml.etree.ElementTree as ET
 from dataclasses import dataclass
 from pathlib import Path
 from xml.sax.saxutils import quoteattr
 
 import numpy as np
 
+from stage_sumo.files import atomic_write
 from stage_sumo.sim.netbuild import cache_dir
+from stage_sumo.sim.netfiles import open_xml
 from stage_sumo.sim.scenario import Scenario
 
 IDM_TYPE = "idm"
@@ -68,14 +72,69 @@ def additional_file(scenario: Scenario) -> Path:
     for flow in scenario.traffic.flows:
         lines.append(f'  <route id="{route_id(flow.id)}" edges={quoteattr(" ".join(flow.route))}/>')
     lines.append("</additional>\n")
-    text = "\n".join(lines)
-    path = cache_dir() / f"{scenario.name}-{hashlib.sha256(text.encode()).hexdigest()[:16]}.add.xml"
+    return _cached_additional(scenario.name, "\n".join(lines))
+
+
+def _cached_additional(stem: str, text: str) -> Path:
+    """The additional file `text` in the cache, named by its content (written once, atomically)."""
+    path = cache_dir() / f"{stem}-{hashlib.sha256(text.encode()).hexdigest()[:16]}.add.xml"
     if not path.is_file():
         path.parent.mkdir(parents=True, exist_ok=True)
-        tmp = path.with_suffix(f".tmp{np.random.default_rng().integers(1 << 30)}")
-        tmp.write_text(text)
-        tmp.replace(path)
+        atomic_write(path, lambda tmp: tmp.write_text(text))
     return path
+
+
+SUMO_DEFAULT_TYPES = ("DEFAULT_VEHTYPE", "DEFAULT_PEDTYPE", "DEFAULT_BIKETYPE", "DEFAULT_CONTAINERTYPE",
+                      "DEFAULT_TAXITYPE", "DEFAULT_RAILTYPE")
+"""The vehicle types SUMO defines itself (a flow without `type` is a DEFAULT_VEHTYPE)."""
+_PATH_ATTRIBUTES = ("file", "output", "href")
+"""Attributes of additional-file elements that name a file (relative to the file they are in)."""
+
+
+def traffic_additional_files(scenario: Scenario) -> list[Path]:
+    """The scenario's additional files as SUMO loads them with the ego: each one holding a `<rerouter>` that
+    applies to every vehicle type is given as a copy (cached by content) in which it applies to the traffic's
+    types only.
+
+    Why: a rerouter replaces the route of any vehicle entering its edges, and SUMO offers no per-vehicle opt-out.
+    Entering one, the moveToXY-placed ego got the rerouter's route but kept its old route index, and the next
+    step crashed SUMO (a segmentation fault, ending the whole run: sumo-rl's 4x4loop, whose rerouters keep its
+    traffic circling). The ego's route is the scenario's; the traffic is rerouted as before. In the copy, paths
+    the file names (`file`, `output`, `href`) are made absolute, so they still point where they did."""
+    files = list(scenario.additional_files)
+    if not any(_has_rerouter_for_all(f) for f in files):
+        return files
+    types = set(SUMO_DEFAULT_TYPES) | {IDM_TYPE}
+    for source in (*files, *scenario.route_files):
+        with open_xml(source) as f:
+            for _, elem in ET.iterparse(f, events=("end",)):
+                if elem.tag in ("vType", "vTypeDistribution") and elem.get("id"):
+                    types.add(elem.get("id"))
+                elem.clear()
+    return [_for_traffic_only(f, sorted(types)) if _has_rerouter_for_all(f) else f for f in files]
+
+
+def _has_rerouter_for_all(path: Path) -> bool:
+    with open_xml(path) as f:
+        for _, elem in ET.iterparse(f, events=("end",)):
+            if elem.tag == "rerouter" and not (elem.get("vTypes") or "").strip():
+                return True
+            elem.clear()
+    return False
+
+
+def _for_traffic_only(path: Path, types: list[str]) -> Path:
+    with open_xml(path) as f:
+        tree = ET.parse(f)
+    folder = path.resolve().parent
+    for elem in tree.iter():
+        if elem.tag == "rerouter" and not (elem.get("vTypes") or "").strip():
+            elem.set("vTypes", " ".join(types))
+        for key in _PATH_ATTRIBUTES:
+            value = elem.get(key)
+            if value and not os.path.isabs(value):
+                elem.set(key, str(folder / value))
+    return _cached_additional(f"{path.name.split('.')[0]}-traffic-rerouters", ET.tostring(tree.getroot(), encoding="unicode"))
 
 
 def _truncated_normal(rng: np.random.Generator, n: int, mean: float, std: float, lo: float, hi: float) -> np.ndarray:

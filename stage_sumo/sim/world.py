@@ -34,7 +34,8 @@ from stage_sumo.sim.idm import traffic_follower_accel
 from stage_sumo.sim.scenario import IdmSpec, Scenario, load_scenario
 from stage_sumo.sim.signals import RouteSignals, SignalStep
 from stage_sumo.sim.sumo_home import sumo_binary
-from stage_sumo.sim.traffic import EGO_ID, EGO_TYPE, IDM_TYPE, additional_file, plan_traffic, route_id
+from stage_sumo.sim.traffic import (EGO_ID, EGO_TYPE, IDM_TYPE, additional_file, plan_traffic, route_id,
+                                   traffic_additional_files)
 
 OUTCOMES = ("completed", "collision", "off_road", "wrong_way", "off_route", "red_light", "conflict", "timeout",
             "sumo_error")
@@ -276,12 +277,14 @@ class World:
             self.safety.signal_state_of = self.signals.state_of
         self.signal_offsets: dict[str, float] = {}
         """Each signal's phase offset (s) drawn for this episode (empty: none, or `signals.random_offset` off)."""
+        self._additional_files = traffic_additional_files(self.scenario)
+        """The scenario's additional files, their rerouters kept to the traffic (`sim.traffic`)."""
 
     # -- life cycle -----------------------------------------------------------
     def _sumo_args(self, seed: int, density: float) -> list[str]:
         # The scenario's own additional files first: vehicle types they define are then known to ours and to
         # the route files. Route-file traffic is scaled by the episode's density draw, as the flows are.
-        additional = [*self.scenario.additional_files, additional_file(self.scenario)]
+        additional = [*self._additional_files, additional_file(self.scenario)]
         routes = ["-r", ",".join(str(f) for f in self.scenario.route_files),
                   "--scale", f"{density:.6f}"] if self.scenario.route_files else []
         return [
@@ -485,7 +488,8 @@ class World:
         signal = SignalStep()
         if outcome is None:
             front_s = self._s_last + self.params.length_m / 2
-            signal = self.signals.observe(t, ego, front_s, lane, self.sumo.trafficlight, self.params.length_m / 2)
+            signal = self.signals.observe(t, ego, front_s, lane, self.sumo.trafficlight, self.params.length_m / 2,
+                                          self.sumo.simulation.getTime)
         safety = SafetyStep() if outcome is not None else self.safety.measure(t, ego, lane, traffic, signal)
         event = None
         if outcome is None:
