@@ -184,6 +184,23 @@ def test_a_pull_out_in_front_of_a_closing_car_is_steered_back_until_the_car_has_
         "the ego moved over only once the fast car was ahead of it"
 
 
+def brake_only_run(world, follower: RouteFollower, shield, max_steps: int):
+    """Drive `follower` through `shield` (None: alone) from the reset state; every change the shield makes must be
+    braking only (throttle off, more brake, the steer kept). Returns the states and those the shield acted in."""
+    states, vetoed = [world.state], []
+    while not states[-1].done and len(states) < max_steps:
+        action = follower.action()
+        if shield is not None:
+            filtered = shield.filter(world, action)
+            if filtered is not action:
+                assert filtered.steer == action.steer and filtered.throttle == 0.0
+                assert filtered.brake > action.brake
+                vetoed.append(states[-1])
+            action = filtered
+        states.append(world.step(action))
+    return states, vetoed
+
+
 def test_following_too_close_is_braked_to_the_boldest_experts_headway():
     """A driver that holds 14 m/s behind a car doing 4 m/s: alone it runs into it; with the shield it brakes
     (never steers), slows to the leader's speed and keeps a gap."""
@@ -195,16 +212,7 @@ def test_following_too_close_is_braked_to_the_boldest_experts_headway():
                                    departSpeed="4")
             world.sumo.vehicle.setMaxSpeed("slow", 4.0)
             world.sumo.vehicle.setLaneChangeMode("slow", 0)
-            follower, states = RouteFollower(world, target_speed=14.0), [world.state]
-            while not states[-1].done and len(states) < 250:
-                action = follower.action()
-                if shield is not None:
-                    filtered = shield.filter(world, action)
-                    if filtered is not action:
-                        assert filtered.steer == action.steer and filtered.throttle == 0.0
-                        assert filtered.brake > action.brake
-                    action = filtered
-                states.append(world.step(action))
+            states, _ = brake_only_run(world, RouteFollower(world, target_speed=14.0), shield, 250)
             return states
 
     alone = run(None)
@@ -422,3 +430,25 @@ def test_a_pull_toward_a_lane_the_route_does_not_go_on_from_is_steered_back(tmp_
             world.step(shield.filter(world, action))
     assert shield.lane_change.vetoes and "W2C_0" not in lanes
     assert world.state.outcome == "completed"
+
+
+def test_a_car_standing_just_past_the_junction_is_braked_for_while_the_ego_crosses():
+    """A driver that turns left at 10 m/s, blind to a car standing on its exit road 3 m past the junction: alone it
+    runs into it; the following part brakes already inside the junction (it had no say there, and on the exit road
+    it was too late: cologne3's queue past a 10 m junction)."""
+    def run(shield):
+        with empty_world("left_turn") as world:
+            world.reset(seed=2)
+            world.sumo.route.add("queue_test", ["C2N"])
+            world.sumo.vehicle.add("queue", "queue_test", typeID="idm", depart="now", departPos="7.5", departSpeed="0")
+            world.sumo.vehicle.setSpeed("queue", 0.0)
+            states, vetoed = brake_only_run(world, RouteFollower(world, target_speed=10.0), shield, 300)
+            return states, [world.roadmap.lanes[st.lane_id].internal for st in vetoed]
+
+    alone, _ = run(None)
+    assert alone[-1].outcome == "collision" and alone[-1].collided_with == "queue"
+    shield = FollowingShield()
+    shielded, inside = run(shield)
+    assert shielded[-1].outcome is None and shielded[-1].collided_with is None
+    assert any(inside)  # it braked inside the junction
+    assert shielded[-1].ego.speed < 0.1 and shielded[-1].gap > 4.0  # standing behind it

@@ -52,10 +52,11 @@ SHIELD_HELP = ("brake where the policy would take a give-way gap no scripted exp
                "docs/safety.md")
 """The `--shield` help of every command that drives a policy (drive, eval)."""
 
-SHIELD_VERSION = 5
+SHIELD_VERSION = 6
 """What the shield does, in a shielded eval job's key (bump it with any change to a rule: shielded results
 rerun). 1: the give-way part alone, braking from the first short gap; 2: give-way as late as it can and for
-every turn the ego can still take, following and lane change; 3: and the start-off part; 4: and the signal part."""
+every turn the ego can still take, following and lane change; 3: and the start-off part; 4: and the signal part;
+5: and the short-amber rule; 6: following inside a junction too."""
 
 _BOLDEST = style_for(1.0)
 """The most aggressive scripted style's mean parameters: the shield assumes the ego crosses as briskly as it."""
@@ -340,7 +341,10 @@ class FollowingShield(_ShieldPart):
 
     The leader is the nearest vehicle ahead driving the ego's way on the route's chain from its lane; where the
     boldest expert's IDM+ would brake behind it, the shield brakes at least that hard (throttle off, steer
-    untouched). Inside a junction or off the route it has no say.
+    untouched). Inside a junction the chain is the one from the route lane it came from, while the ego keeps to
+    that chain's connection: a queue just past a junction is a leader while the ego crosses (cologne3: the policy
+    went full throttle through a 10 m junction towards a car standing 12 m past it, and the part, blind there,
+    braked on the far side too late). Off the route it has no say.
     """
 
     veto_label = "braking for the car ahead"
@@ -349,6 +353,24 @@ class FollowingShield(_ShieldPart):
     def __init__(self, config: FollowingShieldConfig | None = None):
         super().__init__()
         self.config = config or FollowingShieldConfig()
+        self._came_from: str | None = None
+        """The last route lane the ego was matched to (its chain leads through the junction it is in)."""
+
+    def reset(self) -> None:
+        super().reset()
+        self._came_from = None
+
+    def _path(self, world):
+        """The route's lane chain the ego drives on: from its lane, or inside a junction from the lane it came
+        from (if it is on that chain's connection); None off the route."""
+        lane = _route_lane(world)
+        if lane is not None:
+            self._came_from = lane.id
+            return _route_lanes(world.roadmap, lane.id)[0]
+        if self._came_from is None:
+            return None
+        path = _route_lanes(world.roadmap, self._came_from)[0]
+        return path if world.state.lane_id in path.lane_ids else None
 
     def required_decel_mps2(self, speed_mps: float, gap_m: float, leader_speed_mps: float) -> float:
         """The deceleration the boldest expert would brake with behind this leader (0: none)."""
@@ -358,11 +380,10 @@ class FollowingShield(_ShieldPart):
         return -accel if accel <= -c.min_braking_mps2 else 0.0
 
     def filter(self, world, action: Action) -> Action:
-        lane = _route_lane(world)
-        if lane is None or len(world.state.traffic) == 0:
+        path = self._path(world)
+        if path is None or len(world.state.traffic) == 0:
             return action
         ego, p = world.ego, world.params
-        path, _ = _route_lanes(world.roadmap, lane.id)
         pv = vehicles_on_path(path, world.state.traffic, p.width_m, near=_near(world, self.config.perception_range_m))
         s_ego = path.line.project(ego.x, ego.y).s
         front, _ = lane_neighbours(pv, s_ego)
