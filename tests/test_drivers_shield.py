@@ -12,7 +12,7 @@ from stage_sumo.drivers.control import speed_control, track_path
 from stage_sumo.drivers.paths import route_lane_path
 from stage_sumo.drivers.scripted import ScriptedDriver
 from stage_sumo.drivers.shield import (FollowingShield, GiveWayShield, GiveWayShieldConfig, LaneChangeShield,
-                                       Shield, StartOffShield, StartOffShieldConfig)
+                                       RoadKeepingShield, Shield, StartOffShield, StartOffShieldConfig)
 from stage_sumo.scenarios import EpisodeWorlds, resolve_scenario
 from stage_sumo.sim.ego import Action
 
@@ -236,11 +236,12 @@ def test_no_leader_or_no_lane_beside_the_action_passes_untouched():
         assert not shield.vetoes
 
 
-@pytest.mark.parametrize("scenario", ["straight", "straight:random"])
+@pytest.mark.parametrize("scenario", ["straight", "straight:random", "right_turn", "left_turn:random"])
 def test_the_experts_own_driving_passes_the_following_and_lane_change_shields(scenario):
     """The floors are below every scripted style: on the straight road, where the experts overtake and follow,
     neither part changes a single one of their actions, nor does the start-off part (an expert never stalls; the
-    give-way part: docs/safety.md)."""
+    give-way part: docs/safety.md); nor, on the straight roads and through the turns, the road-keeping part (on
+    the right turn an expert may turn into either lane of the two-lane road it enters)."""
     worlds, lane_changes = EpisodeWorlds(), 0
     for seed, name in zip(range(300000, 300006), ["conservative", "normal", "aggressive"] * 2):
         world = worlds.get(resolve_scenario(scenario), seed)
@@ -253,9 +254,11 @@ def test_the_experts_own_driving_passes_the_following_and_lane_change_shields(sc
             world.step(action)
         assert not shield.following.vetoes and not shield.lane_change.vetoes and not shield.start_off.vetoes, \
             (seed, name)
+        assert not shield.road_keeping.vetoes, (seed, name)
         assert world.state.outcome == "completed"
         lane_changes += expert.lane_changes
-    assert lane_changes >= 3  # they did overtake: the lane-change part had changes to judge
+    if scenario.startswith("straight"):
+        assert lane_changes >= 3  # they did overtake: the lane-change part had changes to judge
 
 
 @pytest.mark.parametrize("target_lane", [1, 0])
@@ -452,3 +455,66 @@ def test_a_car_standing_just_past_the_junction_is_braked_for_while_the_ego_cross
     assert shielded[-1].outcome is None and shielded[-1].collided_with is None
     assert any(inside)  # it braked inside the junction
     assert shielded[-1].ego.speed < 0.1 and shielded[-1].gap > 4.0  # standing behind it
+
+
+class Drifting(RouteFollower):
+    """Tracks the route as the experts do, but with its steer scaled by `gain` and offset by `bias` (a policy
+    that under-steers a corner, or drifts toward one side); `inside_junction_only`: only on internal lanes."""
+
+    def __init__(self, world, gain: float = 1.0, bias: float = 0.0, inside_junction_only: bool = False):
+        super().__init__(world, target_speed=8.0)
+        self.gain, self.bias, self.inside_junction_only = gain, bias, inside_junction_only
+
+    def action(self) -> Action:
+        action = super().action()
+        lane = self.world.roadmap.lanes.get(self.world.state.lane_id)
+        if self.inside_junction_only and not (lane is not None and lane.internal):
+            return action
+        return Action(max(-1.0, min(1.0, action.steer * self.gain + self.bias)), action.throttle, action.brake)
+
+
+def steered_run(scenario: str, make_driver, shield, max_steps: int = 600):
+    """An empty world of `scenario` and a driver through `shield` (None: alone); every change the shield makes
+    is steering only. Returns the states and those the shield acted in."""
+    with empty_world(scenario) as world:
+        world.reset(seed=2)
+        driver, states, vetoed = make_driver(world), [world.state], []
+        while not states[-1].done and len(states) < max_steps:
+            action = driver.action()
+            if shield is not None:
+                filtered = shield.filter(world, action)
+                if filtered is not action:
+                    assert filtered.throttle == action.throttle and filtered.brake == action.brake
+                    vetoed.append(world.roadmap.lanes[world.state.lane_id])
+                action = filtered
+            states.append(world.step(action))
+        return states, vetoed
+
+
+def test_a_corner_under_steered_inside_the_junction_is_steered_along_the_route():
+    """A quarter of the experts' steer inside the left turn's junction: alone it leaves the road; the road-keeping part
+    steers it along its movement, inside the junction, and it completes."""
+    def under_steering(world):
+        return Drifting(world, gain=0.25, inside_junction_only=True)
+
+    alone, _ = steered_run("left_turn", under_steering, None)
+    assert alone[-1].outcome in ("off_road", "wrong_way", "off_route"), alone[-1].outcome
+    shielded, vetoed = steered_run("left_turn", under_steering, RoadKeepingShield())
+    assert shielded[-1].outcome == "completed", shielded[-1].outcome
+    assert vetoed and vetoed[0].internal  # it acted inside the junction, where the drift began
+
+
+def test_a_drift_over_the_road_edge_is_steered_back_and_one_toward_a_lane_beside_is_left_to_the_lane_change_part():
+    """On the straight road's right lane: a drift to the right (the road's edge) alone runs off the road, and is
+    steered back; a drift to the left, toward the second lane, is not the road-keeping part's to judge."""
+    alone, _ = steered_run("straight", lambda world: Drifting(world, gain=0.0, bias=-0.03), None, max_steps=300)
+    assert alone[-1].outcome == "off_road", alone[-1].outcome
+    part = RoadKeepingShield()
+    kept, vetoed = steered_run("straight", lambda world: Drifting(world, gain=0.0, bias=-0.03), part, max_steps=300)
+    assert vetoed and kept[-1].outcome in (None, "completed"), kept[-1].outcome
+    assert max(abs(st.lane_offset) for st in kept) < 1.2  # never over the edge line
+    drifted, vetoed = steered_run("straight", lambda world: Drifting(world, gain=0.0, bias=0.03), RoadKeepingShield(),
+                                  max_steps=300)
+    start_lane = drifted[0].lane_id
+    assert any(st.lane_id != start_lane for st in drifted)  # it did move over
+    assert all(lane.id != start_lane for lane in vetoed)  # and was let, on its first lane

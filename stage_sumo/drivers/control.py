@@ -42,9 +42,25 @@ def path_curvature(path: Polyline, s: float, span_m: float = 1.5) -> float:
     return math.atan2(math.sin(h2 - h1), math.cos(h2 - h1)) / span_m
 
 
-def track_path(ego: EgoState, path: Polyline, params: EgoParams, config: TrackingConfig = TrackingConfig(),
-               s_hint: float | None = None) -> tuple[float, float]:
-    """(steer in [-1, 1], s of the ego on the path) for following a polyline."""
+@dataclass(frozen=True)
+class TrackingErrors:
+    """Where the ego stands relative to a path, as the path tracker sees it."""
+
+    s: float
+    """Arc length of its foot point on the path."""
+    lateral: float
+    """Its offset from the path (m, + = left)."""
+    heading_error: float
+    """The path's heading (a 2 m chord) less the direction the ego's centre of gravity moves (its heading plus
+    the slip angle of a steady turn on the path's curvature ahead): + = the path turns left of it (rad)."""
+    steer_feedforward: float
+    """The wheel angle that steady turn takes (rad)."""
+
+
+def tracking_errors(ego: EgoState, path: Polyline, params: EgoParams, config: TrackingConfig = TrackingConfig(),
+                    s_hint: float | None = None) -> TrackingErrors:
+    """The tracker's view of the ego on `path` (one home: `track_path` steers by it, the shield's road-keeping
+    part judges a pull-out by it, so a polyline's segment corners and a turn's slip angle are not a drift)."""
     lo, hi = (-np.inf, np.inf) if s_hint is None else (s_hint - 10.0, s_hint + 10.0)
     proj = path.project(ego.x, ego.y, lo, hi)
     v = max(ego.speed, 0.0)
@@ -55,10 +71,17 @@ def track_path(ego: EgoState, path: Polyline, params: EgoParams, config: Trackin
     delta_ff = math.atan(params.wheelbase_m / params.rear_axle_to_cg_m * math.tan(beta_ff))
     path_heading = _chord_heading(path, proj.s)
     err = path_heading - (ego.heading + beta_ff)
-    heading_error = math.atan2(math.sin(err), math.cos(err))
-    cross_track = math.atan2(-config.cross_track_gain * proj.lateral, v + config.softening_mps)
-    delta = delta_ff + heading_error + cross_track
-    return float(np.clip(delta / params.max_steer_rad, -1.0, 1.0)), proj.s
+    return TrackingErrors(s=proj.s, lateral=proj.lateral, heading_error=math.atan2(math.sin(err), math.cos(err)),
+                          steer_feedforward=delta_ff)
+
+
+def track_path(ego: EgoState, path: Polyline, params: EgoParams, config: TrackingConfig = TrackingConfig(),
+               s_hint: float | None = None) -> tuple[float, float]:
+    """(steer in [-1, 1], s of the ego on the path) for following a polyline."""
+    e = tracking_errors(ego, path, params, config, s_hint)
+    cross_track = math.atan2(-config.cross_track_gain * e.lateral, max(ego.speed, 0.0) + config.softening_mps)
+    delta = e.steer_feedforward + e.heading_error + cross_track
+    return float(np.clip(delta / params.max_steer_rad, -1.0, 1.0)), e.s
 
 
 def curvature_speed_limit(path: Polyline, s: float, horizon_m: float, max_lateral_accel_mps2: float) -> float:

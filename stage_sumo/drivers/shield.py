@@ -19,7 +19,10 @@ against a rule and vetoes them (a safety filter, or runtime assurance, around a 
 * `StartOffShield` only ever adds throttle, and only to an ego that has stood for seconds with nothing to
   wait for (no give-way within the most cautious expert's gap, no queue, no red): the policy's stall.
 * `SignalShield` only ever brakes, and only before a red light, or an amber it could stop at comfortably.
-* `Shield` is all five, the one `--shield` turns on.
+* `RoadKeepingShield` only ever steers, and only where the policy's steer, held for half a second, would take
+  the ego over its lane's line toward no lane of its road (the edge, the oncoming side, off its movement
+  inside a junction): it steers along the route's lane chain as the experts do.
+* `Shield` is all six, the one `--shield` turns on.
 
 Everywhere else, and above the floors, the policy's action passes unchanged, so the style knob still sets
 the gap and the overtakes. They read what the world measures (`WorldState.safety.junction`, the lane match).
@@ -33,13 +36,13 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from stage_sumo.drivers.control import track_path
+from stage_sumo.drivers.control import track_path, tracking_errors
 from stage_sumo.drivers.crossing import time_to_travel
 from stage_sumo.drivers.lane_gaps import gap_path, lane_change_safe
 from stage_sumo.drivers.paths import NoRouteFromLane, lane_neighbours, route_lane_path, vehicles_on_path
 from stage_sumo.drivers.scripted import ScriptedDriverConfig
 from stage_sumo.drivers.style import STYLE_JITTER, DriverStyle, style_for
-from stage_sumo.sim.ego import Action
+from stage_sumo.sim.ego import Action, step_bicycle
 from stage_sumo.sim.idm import interaction_accel
 from stage_sumo.sim.lanes import LanePath
 from stage_sumo.sim.signals import stops_at_amber
@@ -47,16 +50,17 @@ from stage_sumo.sim.signals import stops_at_amber
 SHIELD_HELP = ("brake where the policy would take a give-way gap no scripted expert takes (under 2.5 s, or under its "
                "time to clear + 0.6 s) while it can still stop, and steer it back into its lane where it would pull "
                "out in front of a car no expert cuts in front of; brake behind a car it closes in on faster than any "
-               "expert follows; stop it for red lights (and an amber it can stop at comfortably, or would not clear); start it off "
-               "where it stands for seconds with nothing to wait for: the shield, "
+               "expert follows; stop it for red lights (and an amber it can stop at comfortably, or would not "
+               "clear); steer it along its movement where its steer would take it over the road's edge or off the "
+               "junction's path; start it off where it stands for seconds with nothing to wait for: the shield, "
                "docs/safety.md")
 """The `--shield` help of every command that drives a policy (drive, eval)."""
 
-SHIELD_VERSION = 6
+SHIELD_VERSION = 7
 """What the shield does, in a shielded eval job's key (bump it with any change to a rule: shielded results
 rerun). 1: the give-way part alone, braking from the first short gap; 2: give-way as late as it can and for
 every turn the ego can still take, following and lane change; 3: and the start-off part; 4: and the signal part;
-5: and the short-amber rule; 6: following inside a junction too."""
+5: and the short-amber rule; 6: following inside a junction too; 7: and the road-keeping part."""
 
 _BOLDEST = style_for(1.0)
 """The most aggressive scripted style's mean parameters: the shield assumes the ego crosses as briskly as it."""
@@ -191,9 +195,10 @@ def _stop_short(part: _ShieldPart, world, action: Action, distance_m: float, c,
     return Action(action.steer, 0.0, max(action.brake, brake))
 
 
-_ROUTE_LANES: OrderedDict[str, dict[str, tuple]] = OrderedDict()
-"""Network -> lane id -> `_route_lanes`' answer; the last `_ROUTE_LANE_NETWORKS` networks. One cache for every shield in the process: a driver, and its shield, is made per episode, and a cache
-of its own rebuilt the same paths each episode."""
+_ROUTE_LANES: OrderedDict[str, dict] = OrderedDict()
+"""Network -> lane id -> `_route_lanes`' answer (and ("movements", lane id) -> `_movements`'); the last
+`_ROUTE_LANE_NETWORKS` networks. One cache for every shield in the process: a driver, and its shield, is made per
+episode, and a cache of its own rebuilt the same paths each episode."""
 _ROUTE_LANE_NETWORKS = 8
 
 
@@ -229,6 +234,63 @@ def _route_lane(world):
     return lane
 
 
+def _movements(roadmap, lane_id: str) -> tuple:
+    """The route's lane chains from `lane_id` through the next junction, one per connection into the next route
+    edge (a right turn may end in either lane of a two-lane road), the `_route_lanes` chain first; each goes on
+    as `route_lane_path` from its target lane. Cached beside `_route_lanes`."""
+    first = _route_lanes(roadmap, lane_id)[0]  # (and the network's cache, kept as `_route_lanes` keeps it)
+    lanes, key = _ROUTE_LANES[str(roadmap.net_file)], ("movements", lane_id)
+    found = lanes.get(key)
+    if found is None:
+        found = [first]
+        route = list(roadmap.route_edges)
+        k = route.index(roadmap.lanes[lane_id].edge_id)
+        if k + 1 < len(route):
+            for chain in roadmap.lane_successors(lane_id, route[k + 1]):
+                if not chain or chain[-1] in first.lane_ids:
+                    continue
+                try:
+                    rest = route_lane_path(roadmap, chain[-1]).lane_ids
+                except NoRouteFromLane:
+                    continue
+                found.append(LanePath.build(roadmap, [lane_id, *chain[:-1], *rest]))
+        found = lanes[key] = tuple(found)
+    return found
+
+
+class _RouteChain:
+    """The route's lane chain the ego drives on: from the route lane it is matched to, or, inside a junction,
+    one of the chains from the route lane it came from (`_movements`). Why: a part that is blind inside junctions
+    misses what happens there (a queue just past a 10 m junction; a 135-degree corner the policy under-steers)."""
+
+    def __init__(self):
+        self.came_from: str | None = None
+
+    def reset(self) -> None:
+        self.came_from = None
+
+    def _candidates(self, world):
+        lane = _route_lane(world)
+        if lane is not None:
+            self.came_from = lane.id
+            return lane, (_route_lanes(world.roadmap, lane.id)[0],)
+        if self.came_from is None:
+            return None, ()
+        return None, _movements(world.roadmap, self.came_from)
+
+    def path(self, world):
+        """The chain from the ego's lane, or in a junction the first chain whose connection it is matched to
+        (None if none: off the route, or on another movement's internal lane)."""
+        lane, paths = self._candidates(world)
+        if lane is not None:
+            return paths[0]
+        return next((p for p in paths if world.state.lane_id in p.lane_ids), None)
+
+    def all(self, world) -> tuple:
+        """The chain from the ego's lane, or in a junction every chain of its movement (empty off the route)."""
+        return self._candidates(world)[1]
+
+
 def _near(world, range_m: float):
     traffic, ego = world.state.traffic, world.ego
     return np.hypot(traffic.x - ego.x, traffic.y - ego.y) < range_m if len(traffic) else None
@@ -252,10 +314,28 @@ class LaneChangeShieldConfig:
     release_m: float = 0.3
     """...and once vetoed, it is held until it is back within this of its lane's centre (or the lane beside
     has become safe), so the policy's drift is not let out again at the next step."""
+    road_lookahead_s: float = 0.5
+    """The road-keeping part (`RoadKeepingShield`) holds the action this long to see where it takes the ego."""
     perception_range_m: float = ScriptedDriverConfig.perception_range_m
     """Vehicles farther than this are not considered (as the experts')."""
     rule: ScriptedDriverConfig = ScriptedDriverConfig()
     """The gap rule's time-to-collision, follower deceleration and crossing time (`drivers.lane_gaps`)."""
+
+
+def pulling_side(c: LaneChangeShieldConfig, offset_m: float, heading_error: float, speed_mps: float,
+                 held_side: int) -> int:
+    """The rule of `LaneChangeShieldConfig` on an offset from a lane's centre: +1 pulling out to the left, -1 to
+    the right, 0 keeping (or coming back); a held side stays held until back within `release_m`."""
+    lateral_speed = speed_mps * math.sin(heading_error)
+    ahead = offset_m + lateral_speed * c.lookahead_s
+    side = 1 if ahead > 0 else -1
+    outward = lateral_speed * side
+    if (abs(ahead) > c.pull_out_m and outward > c.min_outward_mps) or \
+            (abs(offset_m) > c.reaching_over_m and outward >= 0.0):
+        return side
+    if held_side and offset_m * held_side > c.release_m:
+        return held_side
+    return 0
 
 
 class LaneChangeShield(_ShieldPart):
@@ -284,17 +364,7 @@ class LaneChangeShield(_ShieldPart):
     def pulling_side(self, state, speed_mps: float) -> int:
         """+1 pulling out to the left, -1 to the right, 0 keeping (or coming back to) the lane; a held ego stays
         held until it is back within `release_m` (the hysteresis)."""
-        c = self.config
-        lateral_speed = speed_mps * math.sin(state.heading_error)
-        ahead = state.lane_offset + lateral_speed * c.lookahead_s
-        side = 1 if ahead > 0 else -1
-        outward = lateral_speed * side
-        if (abs(ahead) > c.pull_out_m and outward > c.min_outward_mps) or \
-                (abs(state.lane_offset) > c.reaching_over_m and outward >= 0.0):
-            return side
-        if self._held_side and state.lane_offset * self._held_side > c.release_m:
-            return self._held_side
-        return 0
+        return pulling_side(self.config, state.lane_offset, state.heading_error, speed_mps, self._held_side)
 
     def filter(self, world, action: Action) -> Action:
         state, roadmap = world.state, world.roadmap
@@ -315,6 +385,63 @@ class LaneChangeShield(_ShieldPart):
         steer, _ = track_path(world.ego, own.line, world.params)
         self._held_side, self._under_way_side = side, 0
         self.vetoes.append(int(state.step))
+        return Action(steer, action.throttle, action.brake)
+
+
+class RoadKeepingShield(_ShieldPart):
+    """Steers the ego back along its route's lane chain where it would pull out toward a side with no car lane of
+    its road beside it: over the road's edge, onto the oncoming carriageway, off its movement inside a junction.
+
+    The pull-out is judged on the action: held for `road_lookahead_s` (the ego's own bicycle model), it would
+    take the ego over its lane's line (`reaching_over_m`, 0.9 m from the centre of the chain, `_RouteChain`, so
+    inside a junction too) and farther out than it is now; once vetoed, it is held until back within
+    `release_m`. Not the lane-change part's extrapolation of the heading: around a junction the experts' own
+    heading is 10-17 degrees off the lane's for a second (turning in, settling out) while they steer it back,
+    which a heading extrapolation reads as a pull-out;
+    the steer is the experts' path tracker along it (`control.track_path`); throttle and brake are the policy's.
+    Where a lane of the road is beside, the lane-change part judges the move instead. Why: trained on three road
+    families, the policy leaves the road on geometry it has not seen (sumo-rl's `simple`: it under-steers a
+    135-degree corner and runs off it at 3 m/s; real networks: wrong-way and off-road episodes the other parts
+    cannot see), where the experts, tracking the same chain, complete."""
+
+    veto_label = "keeping to the road"
+    veto_short = "road kept"
+
+    def __init__(self, config: LaneChangeShieldConfig | None = None):
+        super().__init__()
+        self.config = config or LaneChangeShieldConfig()
+        self._chain = _RouteChain()
+        self._held_side = 0
+
+    def reset(self) -> None:
+        super().reset()
+        self._chain.reset()
+        self._held_side = 0
+
+    def filter(self, world, action: Action) -> Action:
+        paths = self._chain.all(world)
+        if not paths:
+            self._held_side = 0
+            return action
+        ego, c, params = world.ego, self.config, world.params
+        ahead = ego
+        for _ in range(round(c.road_lookahead_s / world.config.step_length_s)):
+            ahead = step_bicycle(ahead, action, params, world.config.step_length_s)
+        # The chain the action keeps nearest to (a right turn may end in either lane of the road it enters).
+        then, path = min(((tracking_errors(ahead, p.line, params).lateral, p) for p in paths),
+                         key=lambda pair: abs(pair[0]))
+        now = tracking_errors(ego, path.line, params).lateral
+        side = 1 if then > 0 else -1
+        if not (abs(then) > c.reaching_over_m and abs(then) > abs(now)) and \
+                not (self._held_side and now * self._held_side > c.release_m):
+            side = 0
+        lane = _route_lane(world)
+        if side == 0 or (lane is not None and world.roadmap.neighbour_lane(lane, side) is not None):
+            self._held_side = 0
+            return action
+        steer, _ = track_path(ego, path.line, world.params)
+        self._held_side = side
+        self.vetoes.append(int(world.state.step))
         return Action(steer, action.throttle, action.brake)
 
 
@@ -353,24 +480,11 @@ class FollowingShield(_ShieldPart):
     def __init__(self, config: FollowingShieldConfig | None = None):
         super().__init__()
         self.config = config or FollowingShieldConfig()
-        self._came_from: str | None = None
-        """The last route lane the ego was matched to (its chain leads through the junction it is in)."""
+        self._chain = _RouteChain()
 
     def reset(self) -> None:
         super().reset()
-        self._came_from = None
-
-    def _path(self, world):
-        """The route's lane chain the ego drives on: from its lane, or inside a junction from the lane it came
-        from (if it is on that chain's connection); None off the route."""
-        lane = _route_lane(world)
-        if lane is not None:
-            self._came_from = lane.id
-            return _route_lanes(world.roadmap, lane.id)[0]
-        if self._came_from is None:
-            return None
-        path = _route_lanes(world.roadmap, self._came_from)[0]
-        return path if world.state.lane_id in path.lane_ids else None
+        self._chain.reset()
 
     def required_decel_mps2(self, speed_mps: float, gap_m: float, leader_speed_mps: float) -> float:
         """The deceleration the boldest expert would brake with behind this leader (0: none)."""
@@ -380,7 +494,7 @@ class FollowingShield(_ShieldPart):
         return -accel if accel <= -c.min_braking_mps2 else 0.0
 
     def filter(self, world, action: Action) -> Action:
-        path = self._path(world)
+        path = self._chain.path(world)
         if path is None or len(world.state.traffic) == 0:
             return action
         ego, p = world.ego, world.params
@@ -571,16 +685,18 @@ class StartOffShield(_ShieldPart):
 
 
 class Shield:
-    """The start-off, give-way, signal, following and lane-change parts in turn (`--shield`); `vetoes`: the steps
-    any changed. The start-off part comes first: the braking parts then judge its throttle like the policy's."""
+    """The start-off, give-way, signal, following, lane-change and road-keeping parts in turn (`--shield`);
+    `vetoes`: the steps any changed. The start-off part comes first: the braking parts then judge its throttle
+    like the policy's; the road-keeping part last, so a lane the lane-change part held is judged as held."""
 
     def __init__(self, give_way: GiveWayShield | None = None, following: FollowingShield | None = None,
                  lane_change: LaneChangeShield | None = None, start_off: StartOffShield | None = None,
-                 signal: SignalShield | None = None):
+                 signal: SignalShield | None = None, road_keeping: RoadKeepingShield | None = None):
         self.start_off, self.give_way, self.signal = start_off or StartOffShield(), give_way or GiveWayShield(), \
             signal or SignalShield()
         self.following, self.lane_change = following or FollowingShield(), lane_change or LaneChangeShield()
-        self.parts = (self.start_off, self.give_way, self.signal, self.following, self.lane_change)
+        self.road_keeping = road_keeping or RoadKeepingShield()
+        self.parts = (self.start_off, self.give_way, self.signal, self.following, self.lane_change, self.road_keeping)
 
     def reset(self) -> None:
         for part in self.parts:

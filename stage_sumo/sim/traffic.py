@@ -134,7 +134,8 @@ def _for_traffic_only(path: Path, types: list[str]) -> Path:
             value = elem.get(key)
             if value and not os.path.isabs(value):
                 elem.set(key, str(folder / value))
-    return _cached_additional(f"{path.name.split('.')[0]}-traffic-rerouters", ET.tostring(tree.getroot(), encoding="unicode"))
+    stem = f"{path.name.split('.')[0]}-traffic-rerouters"
+    return _cached_additional(stem, ET.tostring(tree.getroot(), encoding="unicode"))
 
 
 def _truncated_normal(rng: np.random.Generator, n: int, mean: float, std: float, lo: float, hi: float) -> np.ndarray:
