@@ -189,3 +189,33 @@ def test_a_movement_whose_light_is_never_green_is_left_out_and_a_long_red_length
     assert actuated.longest_red_s == pytest.approx(left.longest_red_s + 20.0 * green.count(False))
     priority = discover(network_files(nets["priority"]))
     assert all(episode_length_s(m) == EPISODE_S for m in priority)
+
+
+def test_a_route_through_an_unregulated_junction_drives(tmp_path):
+    """A netgenerate spider: its centre has no right-of-way rules, and a discovered route that starts before it
+    turns at the next ring. The junction model asked sumolib whether the ego must yield at the centre, and its
+    empty request table ended the episode in a KeyError; there nobody yields, and the expert drives it."""
+    from stage_sumo.drivers.scripted import ScriptedDriver
+    from stage_sumo.sim.sumo_home import sumo_binary
+    from stage_sumo.sim.world import World
+
+    net = tmp_path / "spider.net.xml"
+    subprocess.run([sumo_binary("netgenerate"), "--spider", "--spider.arm-number", "5", "--spider.circle-number", "3",
+                    "--spider.space-radius", "80", "--default.lanenumber", "1", "-o", str(net), "--seed", "4"],
+                   check=True, capture_output=True)
+    centre = next(n.getID() for n in read_net(net).getNodes() if n.getType() == "unregulated")
+    out = tmp_path / "maps"
+    assert main(["scenarios", "discover", str(net), "--out", str(out), "--count", "6"]) == 0
+    through = []
+    for folder in sorted(p for p in out.iterdir() if p.is_dir()):
+        route = yaml.safe_load((folder / "scenario.yaml").read_text())["ego"]["route"]
+        if any(edge.endswith(centre) for edge in route[:-1]):  # an edge into the centre, then on
+            through.append(folder)
+    assert through
+    with World(str(through[0])) as world:
+        state = world.reset(100000)
+        driver = ScriptedDriver("normal")
+        driver.reset(world, 100000)
+        while not state.done:
+            state = world.step(driver.act(world))
+    assert state.outcome == "completed", state.outcome

@@ -40,6 +40,7 @@ import yaml
 from sumolib.miscutils import parseTime
 
 from stage_sumo.errors import UserError
+from stage_sumo.sim.junction import UNREGULATED_TYPES
 from stage_sumo.sim.netfiles import NET_SUFFIXES, read_net
 from stage_sumo.sim.roadmap import CAR_CLASS
 from stage_sumo.sim.signals import GREEN_STATES, OFF_STATES
@@ -58,9 +59,6 @@ STREAM_VEHICLES_PER_HOUR = 200.0
 CONFLICTING_VEHICLES_PER_HOUR = 600.0
 """...and of all of them together at most (the streams share it when there are more than three)."""
 OWN_ROAD_VEHICLES_PER_HOUR = 120.0
-UNREGULATED_TYPES = frozenset({"unregulated"})
-"""Junction types without right-of-way rules (SUMO's vehicles cross them without yielding to anyone, and the
-network has no foe matrix to find the crossing streams by): no movement of them is offered."""
 KIND_ORDER = ("left_unprotected", "left_permissive", "right", "straight", "left_protected")
 """Rank of the movement kinds: earlier is more interesting for a driving style."""
 EPISODE_S = 60.0

@@ -408,11 +408,20 @@ def _signal(conn) -> tuple[str, int] | None:
     return conn.getTLSID(), int(conn.getTLLinkIndex())
 
 
+UNREGULATED_TYPES = frozenset({"unregulated"})
+"""Junction types without right-of-way rules: SUMO's vehicles cross them without yielding to anyone, and the
+network holds no foe matrix for them."""
+
+
 def _forbids(roadmap: RoadMap, prohibitor, prohibited) -> bool:
-    """SUMO's right of way: must `prohibited` (a connection) yield to `prohibitor`?"""
+    """SUMO's right of way: must `prohibited` (a connection) yield to `prohibitor`? Never at a junction without
+    rules (`UNREGULATED_TYPES`): sumolib's lookup in its empty request table was a KeyError, ending the episode
+    of any route through one (a netgenerate spider's centre on the way to the junction it turns at)."""
     if prohibitor is None or prohibited is None:
         return False
     node = prohibited.getFrom().getToNode()
+    if node.getType() in UNREGULATED_TYPES:
+        return False
     return bool(node.forbids(prohibitor, prohibited))
 
 
