@@ -287,8 +287,9 @@ class _RouteChain:
         return next((p for p in paths if world.state.lane_id in p.lane_ids), None)
 
     def all(self, world) -> tuple:
-        """The chain from the ego's lane, or in a junction every chain of its movement (empty off the route)."""
-        return self._candidates(world)[1]
+        """(the route lane the ego is matched to, or None inside a junction; the chain from that lane, or in a
+        junction every chain of its movement, empty off the route)."""
+        return self._candidates(world)
 
 
 def _near(world, range_m: float):
@@ -322,22 +323,6 @@ class LaneChangeShieldConfig:
     """The gap rule's time-to-collision, follower deceleration and crossing time (`drivers.lane_gaps`)."""
 
 
-def pulling_side(c: LaneChangeShieldConfig, offset_m: float, heading_error: float, speed_mps: float,
-                 held_side: int) -> int:
-    """The rule of `LaneChangeShieldConfig` on an offset from a lane's centre: +1 pulling out to the left, -1 to
-    the right, 0 keeping (or coming back); a held side stays held until back within `release_m`."""
-    lateral_speed = speed_mps * math.sin(heading_error)
-    ahead = offset_m + lateral_speed * c.lookahead_s
-    side = 1 if ahead > 0 else -1
-    outward = lateral_speed * side
-    if (abs(ahead) > c.pull_out_m and outward > c.min_outward_mps) or \
-            (abs(offset_m) > c.reaching_over_m and outward >= 0.0):
-        return side
-    if held_side and offset_m * held_side > c.release_m:
-        return held_side
-    return 0
-
-
 class LaneChangeShield(_ShieldPart):
     """Steers the ego back into its lane where it would pull out in front of a car no expert cuts in front of.
 
@@ -364,7 +349,17 @@ class LaneChangeShield(_ShieldPart):
     def pulling_side(self, state, speed_mps: float) -> int:
         """+1 pulling out to the left, -1 to the right, 0 keeping (or coming back to) the lane; a held ego stays
         held until it is back within `release_m` (the hysteresis)."""
-        return pulling_side(self.config, state.lane_offset, state.heading_error, speed_mps, self._held_side)
+        c = self.config
+        lateral_speed = speed_mps * math.sin(state.heading_error)
+        ahead = state.lane_offset + lateral_speed * c.lookahead_s
+        side = 1 if ahead > 0 else -1
+        outward = lateral_speed * side
+        if (abs(ahead) > c.pull_out_m and outward > c.min_outward_mps) or \
+                (abs(state.lane_offset) > c.reaching_over_m and outward >= 0.0):
+            return side
+        if self._held_side and state.lane_offset * self._held_side > c.release_m:
+            return self._held_side
+        return 0
 
     def filter(self, world, action: Action) -> Action:
         state, roadmap = world.state, world.roadmap
@@ -397,8 +392,8 @@ class RoadKeepingShield(_ShieldPart):
     inside a junction too) and farther out than it is now; once vetoed, it is held until back within
     `release_m`. Not the lane-change part's extrapolation of the heading: around a junction the experts' own
     heading is 10-17 degrees off the lane's for a second (turning in, settling out) while they steer it back,
-    which a heading extrapolation reads as a pull-out;
-    the steer is the experts' path tracker along it (`control.track_path`); throttle and brake are the policy's.
+    which a heading extrapolation reads as a pull-out. The steer is the experts' path tracker along the chain
+    (`control.track_path`); throttle and brake are the policy's.
     Where a lane of the road is beside, the lane-change part judges the move instead. Why: trained on three road
     families, the policy leaves the road on geometry it has not seen (sumo-rl's `simple`: it under-steers a
     135-degree corner and runs off it at 3 m/s; real networks: wrong-way and off-road episodes the other parts
@@ -419,7 +414,7 @@ class RoadKeepingShield(_ShieldPart):
         self._held_side = 0
 
     def filter(self, world, action: Action) -> Action:
-        paths = self._chain.all(world)
+        lane, paths = self._chain.all(world)
         if not paths:
             self._held_side = 0
             return action
@@ -430,12 +425,13 @@ class RoadKeepingShield(_ShieldPart):
         # The chain the action keeps nearest to (a right turn may end in either lane of the road it enters).
         then, path = min(((tracking_errors(ahead, p.line, params).lateral, p) for p in paths),
                          key=lambda pair: abs(pair[0]))
+        if abs(then) <= c.reaching_over_m and not self._held_side:
+            return action  # the common case: nothing to look at further
         now = tracking_errors(ego, path.line, params).lateral
         side = 1 if then > 0 else -1
         if not (abs(then) > c.reaching_over_m and abs(then) > abs(now)) and \
                 not (self._held_side and now * self._held_side > c.release_m):
             side = 0
-        lane = _route_lane(world)
         if side == 0 or (lane is not None and world.roadmap.neighbour_lane(lane, side) is not None):
             self._held_side = 0
             return action

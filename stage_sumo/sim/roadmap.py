@@ -106,6 +106,11 @@ class WorldRaster:
         return (self.layers & bit) > 0
 
 
+def _into_car_lane(conn, edge_id: str) -> bool:
+    """Whether a sumolib connection leads into a car lane of `edge_id` (not its bus or bike lane)."""
+    return conn.getTo().getID() == edge_id and conn.getToLane().allows(CAR_CLASS)
+
+
 class RoadMap:
     """The car lanes of one network near the ego's route, plus the route through them.
 
@@ -251,11 +256,11 @@ class RoadMap:
         lane = self._net.getEdge(self.route_edges[0]).getLane(self.scenario.ego.depart_lane)
         path = [lane.getID()]
         for nxt_edge in self.route_edges[1:]:
-            conns = [c for c in lane.getOutgoing() if c.getTo().getID() == nxt_edge and c.getToLane().allows(CAR_CLASS)]
+            conns = [c for c in lane.getOutgoing() if _into_car_lane(c, nxt_edge)]
             if not conns:  # change lane on this edge to one that connects
                 edge = lane.getEdge()
                 conns = [c for l in edge.getLanes() if l.allows(CAR_CLASS)
-                         for c in l.getOutgoing() if c.getTo().getID() == nxt_edge and c.getToLane().allows(CAR_CLASS)]
+                         for c in l.getOutgoing() if _into_car_lane(c, nxt_edge)]
             if not conns:  # e.g. only a bus or bike lane of the next edge is connected
                 raise UserError(f"scenario '{self.scenario.name}': ego.route: no car lane of '{edge.getID()}' leads "
                                 f"into a car lane of '{nxt_edge}'")

@@ -27,7 +27,6 @@ SOURCE_SUFFIXES = (".nod.xml", ".edg.xml", ".con.xml", ".typ.xml", ".tll.xml")
 """Plain-XML sources netconvert builds a network from (`network.sources`)."""
 XML_SUFFIXES = (".xml", ".xml.gz")
 """Route and additional files, gzip-compressed or not (SUMO reads both)."""
-"""A ready network (`network.net_file`), loaded by SUMO as it is."""
 
 
 @dataclass(frozen=True)

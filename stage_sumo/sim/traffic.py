@@ -102,7 +102,8 @@ def traffic_additional_files(scenario: Scenario) -> list[Path]:
     traffic circling). The ego's route is the scenario's; the traffic is rerouted as before. In the copy, paths
     the file names (`file`, `output`, `href`) are made absolute, so they still point where they did."""
     files = list(scenario.additional_files)
-    if not any(_has_rerouter_for_all(f) for f in files):
+    rerouted = [_has_rerouter_for_all(f) for f in files]
+    if not any(rerouted):
         return files
     types = set(SUMO_DEFAULT_TYPES) | {IDM_TYPE}
     for source in (*files, *scenario.route_files):
@@ -111,7 +112,7 @@ def traffic_additional_files(scenario: Scenario) -> list[Path]:
                 if elem.tag in ("vType", "vTypeDistribution") and elem.get("id"):
                     types.add(elem.get("id"))
                 elem.clear()
-    return [_for_traffic_only(f, sorted(types)) if _has_rerouter_for_all(f) else f for f in files]
+    return [_for_traffic_only(f, sorted(types)) if has else f for f, has in zip(files, rerouted)]
 
 
 def _has_rerouter_for_all(path: Path) -> bool:

@@ -203,6 +203,7 @@ def spawn_blockers(x: float, y: float, heading: float, speed: float, ego_length_
     than that, kinematically or by its IDM: at motorway speeds the 80 m are too short.
     """
     cos_h, sin_h = math.cos(heading), math.sin(heading)
+    far_limit = SPAWN_FAR_CHECK_M if conflict_decel_mps2 is not None else SPAWN_FOLLOWER_CHECK_M
     blockers = []
     for vid, px, py, angle, vehicle_speed in vehicles:
         dx, dy = px - x, py - y
@@ -212,7 +213,6 @@ def spawn_blockers(x: float, y: float, heading: float, speed: float, ego_length_
         behind = -(dx * cos_h + dy * sin_h) - ego_length_m / 2
         across = abs(-dx * sin_h + dy * cos_h)
         same_way = math.cos(math.radians(90.0 - angle) - heading) > math.cos(math.radians(30.0))
-        far_limit = SPAWN_FAR_CHECK_M if conflict_decel_mps2 is not None else SPAWN_FOLLOWER_CHECK_M
         if not (same_way and across < 2.0 and 0.0 < behind < far_limit):
             continue
         closing = vehicle_speed - speed
